@@ -1,0 +1,93 @@
+"""Command line: `python -m app COMMAND ...`.
+
+The command tree lives here; each leaf command names a target that owns its own flags:
+``"pkg.module"`` means that module's ``add_arguments(parser)`` and ``main(args) -> int``;
+``"pkg.module:name"`` means ``add_name_arguments(parser)`` and ``cmd_name(args) -> int`` in it,
+so several commands can share one module. Modules are imported only when their command runs
+(or for that command's ``--help``), so ``python -m app --help`` stays fast.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from collections.abc import Callable, Sequence
+from typing import Any
+
+# (group, command) -> (module, one-line help). A group of None is a top-level command.
+COMMANDS: dict[tuple[str | None, str], tuple[str, str]] = {
+    (None, "serve"): ("app.api.serve", "serve the localization API with uvicorn"),
+    (None, "openapi"): ("app.api.openapi_cmd", "write the OpenAPI spec (openapi/openapi.json)"),
+    (None, "evaluate"): ("app.evaluation_cli", "run the paper's SURF / ICP-BP / EMD comparison"),
+    ("map", "build"): ("app.maps.cli:build", "build a map from a folder, .mat, COLMAP or Bundler"),
+    ("map", "add"): ("app.maps.cli:add", "add one reference image to a map"),
+    ("map", "remove"): ("app.maps.cli:remove", "remove one reference image from a map"),
+    ("map", "rebuild"): ("app.maps.cli:rebuild", "re-extract every image of a map"),
+    ("map", "info"): ("app.maps.cli:info", "print a map's manifest and counts"),
+    ("map", "default"): ("app.maps.cli:default", "build (once) and print the embedded default map"),
+    ("scene", "render"): ("app.maps.scene_cli", "render the synthetic two-rounds scene"),
+    ("bench", "surf"): ("app.features.bench", "time our SURF against OpenCV's figures"),
+    ("bench", "map"): ("app.maps.bench", "time render, build, add, load; ANN recall"),
+    ("bench", "http"): ("app.api.bench", "end-to-end latency and throughput over loopback"),
+    ("client", "localize"): ("app.client:localize", "send one image to a server"),
+    ("client", "replay"): ("app.client:replay", "play a folder of frames like a robot"),
+}
+
+GROUP_HELP = {
+    "map": "build and edit reference maps",
+    "scene": "synthetic scenes",
+    "bench": "benchmarks that print figures",
+    "client": "clients of a running server",
+}
+
+
+def _wants_help_for(argv: Sequence[str], group: str | None, name: str) -> bool:
+    """True when argv selects this command, so its module must be imported to add its flags."""
+    words = [a for a in argv if not a.startswith("-")]
+    if group is None:
+        return bool(words) and words[0] == name
+    return len(words) >= 2 and words[0] == group and words[1] == name
+
+
+def build_parser(argv: Sequence[str] = ()) -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="python -m app",
+        description="Visual localization service: SURF features, FAISS maps, HTTP API.",
+    )
+    top = parser.add_subparsers(dest="command", metavar="COMMAND")
+    top.required = True
+    groups: dict[str, argparse._SubParsersAction] = {}
+    for (group, name), (module, help_) in COMMANDS.items():
+        if group is None:
+            sub = top.add_parser(name, help=help_, description=help_)
+        else:
+            if group not in groups:
+                gp = top.add_parser(group, help=GROUP_HELP[group], description=GROUP_HELP[group])
+                groups[group] = gp.add_subparsers(dest="subcommand", metavar="SUBCOMMAND")
+                groups[group].required = True
+            sub = groups[group].add_parser(name, help=help_, description=help_)
+        sub.set_defaults(_target=module)
+        if _wants_help_for(argv, group, name):
+            _resolve(module)[0](sub)
+    return parser
+
+
+def _resolve(target: str) -> tuple[Callable[..., Any], Callable[..., Any]]:
+    """(add_arguments, main) of a command target, importing its module."""
+    module_name, _, name = target.partition(":")
+    module = importlib.import_module(module_name)
+    if name:
+        return getattr(module, f"add_{name}_arguments"), getattr(module, f"cmd_{name}")
+    return module.add_arguments, module.main
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    args = build_parser(argv).parse_args(argv)
+    run = _resolve(args._target)[1]
+    try:
+        return int(run(args) or 0)
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130

@@ -1,0 +1,49 @@
+"""Domain errors shared by the core modules; `app.api.errors` maps them to HTTP status codes.
+
+Every message says what is wrong and, where it helps, what to try instead.
+"""
+
+from __future__ import annotations
+
+
+class VprError(Exception):
+    """Base class of every error this project raises on purpose."""
+
+
+class InvalidImage(VprError, ValueError):
+    """The bytes or array given as an image cannot be used (empty, not an image, truncated...)."""
+
+
+class ImageTooLarge(InvalidImage):
+    """The image declares more pixels than allowed."""
+
+
+class NoFeaturesError(VprError):
+    """An image gave too few features to be localized or added to a map."""
+
+
+class MapError(VprError):
+    """A map on disk is missing, damaged or does not match what the code expects."""
+
+
+class MapNotReady(VprError):
+    """The map is still being loaded or built."""
+
+
+class NotFound(VprError, KeyError):
+    """A referenced object (image id, job id...) does not exist."""
+
+    def __str__(self) -> str:  # KeyError quotes its message; we want it plain
+        return str(self.args[0]) if self.args else "not found"
+
+
+class InvalidSource(VprError, ValueError):
+    """An import source (folder, poses file, model) is malformed; the message names the item."""
+
+
+class BackendUnavailable(VprError):
+    """A backend exists but cannot run (not built yet, or the map lacks what it needs)."""
+
+
+class BackendNotImplemented(BackendUnavailable):
+    """A backend name is known but its implementation is not available in this build."""
