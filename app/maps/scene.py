@@ -1,0 +1,301 @@
+"""The synthetic "two rounds around a church" scene: presets and the render driver.
+
+It recreates the acquisition of Yasin et al. (the seed paper's database): a church
+photographed from two circles around it, 364 photos at 1-degree steps on the first round
+and 114 at 3-degree steps on the second (478, numbered in acquisition order), every camera
+looking at the building. The output folder is readable by the map importers (images +
+``poses.csv``, and the paper's ``.mat`` layout); see ``app.maps.scene_write`` for the files.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from app.maps import scene_write
+from app.maps.scene_geometry import church_faces, intrinsics, look_at, rotation_to_quaternion
+from app.maps.scene_render import World, build_world, develop, render_view, visible_points
+
+
+@dataclass(frozen=True)
+class RoundSpec:
+    """One circle of photos: ``n_photos`` at ``step_deg`` azimuth steps from ``start_deg``.
+
+    radius, height: camera circle (metres, around the scene centre); target_z: height of
+    the point on the building's axis every camera looks at (above the camera: looking up).
+    """
+
+    n_photos: int
+    step_deg: float
+    radius: float
+    height: float
+    target_z: float
+    start_deg: float = 0.0
+
+
+@dataclass(frozen=True)
+class SceneConfig:
+    """Everything that defines a rendered scene besides the seed.
+
+    tex_res: facade texture resolution (px per metre, level 0 of the mip pyramid);
+    point_density: random 3D points per square metre of face (plus texture corners);
+    exposure, noise, blur: per-photo jitter ranges (see ``scene_render.develop``);
+    max_observations: rows per point in ``observations.mat`` (the paper's 102).
+    """
+
+    name: str
+    width: int
+    height: int
+    fov_deg: float
+    rounds: tuple[RoundSpec, ...]
+    centre: tuple[float, float] = (-2.5, -2.0)
+    tex_res: float = 32.0
+    point_density: float = 1.0
+    exposure: float = 0.15
+    noise: tuple[float, float] = (1.0, 3.0)
+    blur: tuple[float, float] = (0.3, 0.8)
+    max_observations: int = 102
+
+    @property
+    def n_images(self) -> int:
+        return sum(r.n_photos for r in self.rounds)
+
+
+PRESETS: dict[str, SceneConfig] = {
+    "paper": SceneConfig(
+        "paper",
+        640,
+        480,
+        60.0,
+        (RoundSpec(364, 1.0, 45.0, 1.6, 9.0), RoundSpec(114, 3.0, 56.0, 5.0, 10.0)),
+    ),
+    "small": SceneConfig(
+        "small",
+        320,
+        240,
+        60.0,
+        (RoundSpec(40, 1.5, 45.0, 1.6, 9.0, 30.0), RoundSpec(20, 3.0, 56.0, 5.0, 10.0, 30.0)),
+    ),
+}
+
+
+@dataclass(frozen=True)
+class SceneCamera:
+    """One photo's exact camera: position (3,) float64, R_cw (3, 3) float64 camera-to-world,
+    qwxyz (4,) float64 the same rotation as a quaternion; sequence is 1-based."""
+
+    name: str
+    sequence: int
+    round: int
+    azimuth_deg: float
+    label: str
+    position: np.ndarray
+    R_cw: np.ndarray
+    qwxyz: np.ndarray
+
+
+@dataclass(frozen=True)
+class SceneSummary:
+    """What ``render_scene`` wrote: counts and timing (seconds, wall clock)."""
+
+    out: Path
+    preset: str
+    seed: int
+    n_images: int
+    n_points: int
+    n_observations: int
+    n_truncated: int
+    seconds: float
+    contact_sheet: Path
+
+
+def get_preset(preset: str) -> SceneConfig:
+    """The named preset; ValueError listing the valid names otherwise."""
+    if preset not in PRESETS:
+        raise ValueError(f"unknown scene preset {preset!r}; choose one of {sorted(PRESETS)}")
+    return PRESETS[preset]
+
+
+def _label(round_no: int, az: float) -> str:
+    return f"r{round_no}-{az:03.0f}deg" if float(az).is_integer() else f"r{round_no}-{az:05.1f}deg"
+
+
+def scene_cameras(config: SceneConfig) -> list[SceneCamera]:
+    """Cameras of every photo in acquisition order (round 1 first, then round 2)."""
+    cams: list[SceneCamera] = []
+    cx, cy = config.centre
+    for r, spec in enumerate(config.rounds, start=1):
+        for k in range(spec.n_photos):
+            az = spec.start_deg + k * spec.step_deg
+            a = np.radians(az)
+            C = np.array([cx + spec.radius * np.cos(a), cy + spec.radius * np.sin(a), spec.height])
+            R = look_at(C, np.array([cx, cy, spec.target_z]))
+            seq = len(cams) + 1
+            cams.append(
+                SceneCamera(
+                    f"{seq:04d}.png",
+                    seq,
+                    r,
+                    float(az),
+                    _label(r, az),
+                    C,
+                    R,
+                    rotation_to_quaternion(R),
+                )
+            )
+    return cams
+
+
+@dataclass(frozen=True)
+class _Job:
+    """What every photo of one render shares (set once per worker process)."""
+
+    world: World
+    config: SceneConfig
+    seed: int
+    image_dir: str
+
+
+_JOB: _Job | None = None
+_SCENE_FILES = {
+    "images",
+    "poses.csv",
+    "cameras.json",
+    "points3D.mat",
+    "observations.mat",
+    "cameras.mat",
+    "scene.json",
+    "contact_sheet.png",
+}
+
+
+def _init_worker(job: _Job | None, single_thread: bool = True) -> None:
+    global _JOB
+    if single_thread:  # the pool already uses every core
+        cv2.setNumThreads(1)
+    _JOB = job
+
+
+def _render_one(cam: SceneCamera) -> tuple[int, np.ndarray, np.ndarray]:
+    """Render, develop and write one photo; returns (sequence, point idx, point xy)."""
+    job = _JOB
+    assert job is not None, "_init_worker must run first"
+    cfg = job.config
+    K = intrinsics(cfg.width, cfg.height, cfg.fov_deg)
+    img, fid = render_view(job.world, K, cam.R_cw, cam.position, cfg.width, cfg.height)
+    rng = np.random.default_rng([job.seed, 3, cam.sequence])  # one stream per photo
+    photo = develop(img, rng, cfg.exposure, cfg.noise, cfg.blur)
+    path = os.path.join(job.image_dir, cam.name)
+    if not cv2.imwrite(path, photo):
+        raise OSError(f"could not write {path}; check the disk and the folder's permissions")
+    idx, xy = visible_points(job.world, K, cam.R_cw, cam.position, fid)
+    return cam.sequence, idx, xy
+
+
+def _cpu_seconds() -> float:
+    """User + system CPU time of this process and its finished children."""
+    import resource
+
+    total = 0.0
+    for who in (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN):
+        r = resource.getrusage(who)
+        total += r.ru_utime + r.ru_stime
+    return total
+
+
+def _prepare_out(out: Path) -> Path:
+    """Create ``out/images``; refuse a folder holding anything but an earlier scene's files."""
+    out.mkdir(parents=True, exist_ok=True)
+    foreign = sorted(p.name for p in out.iterdir() if p.name not in _SCENE_FILES)
+    if foreign:
+        raise ValueError(
+            f"{out} holds files that are not a scene's ({', '.join(foreign[:3])}"
+            f"{', ...' if len(foreign) > 3 else ''}); choose an empty folder"
+        )
+    (out / "scene.json").unlink(missing_ok=True)  # written last: it marks a complete scene
+    images = out / "images"
+    images.mkdir(exist_ok=True)
+    for stale in images.glob("*.png"):
+        stale.unlink()
+    return images
+
+
+def render_scene(
+    out: Path,
+    preset: str = "paper",
+    seed: int = 0,
+    progress: bool = False,
+    workers: int | None = None,
+) -> SceneSummary:
+    """Render a preset into ``out`` (images, poses, intrinsics, 3D points, observations).
+
+    Photos are rendered in parallel by a process pool of ``workers`` (default: every core;
+    1 renders in this process). The output is the same for the same preset and seed, whatever
+    the number of workers. ``scene.json`` is written last, so its presence marks a complete
+    scene; an earlier scene in ``out`` is replaced.
+    """
+    config = get_preset(preset)
+    if not isinstance(seed, int) or seed < 0:
+        raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
+    t0 = time.perf_counter()
+    cpu0 = _cpu_seconds()
+    out = Path(out)
+    image_dir = _prepare_out(out)
+    world = build_world(church_faces(), seed, config.tex_res, config.point_density)
+    cams = scene_cameras(config)
+    t_world = time.perf_counter() - t0
+    n_workers = max(1, min(workers or os.cpu_count() or 1, len(cams)))
+    results: list[tuple[int, np.ndarray, np.ndarray]] = []
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(cams), desc=f"scene {preset}", unit="photo")
+    job = _Job(world, config, seed, str(image_dir))
+    if n_workers == 1:
+        _init_worker(job, single_thread=False)
+        try:
+            for r in map(_render_one, cams):
+                results.append(r)
+                if bar is not None:
+                    bar.update()
+        finally:
+            _init_worker(None, single_thread=False)
+    else:
+        ctx = mp.get_context("spawn")  # fork would inherit OpenCV's thread pool and hang
+        with ctx.Pool(n_workers, initializer=_init_worker, initargs=(job,)) as pool:
+            for r in pool.imap_unordered(_render_one, cams, chunksize=4):
+                results.append(r)
+                if bar is not None:
+                    bar.update()
+    if bar is not None:
+        bar.close()
+    t_render = time.perf_counter() - t0 - t_world
+    results.sort(key=lambda r: r[0])
+    stats = scene_write.write_scene(out, config, seed, world, cams, results)
+    seconds = time.perf_counter() - t0
+    timing = {
+        "world_s": round(t_world, 3),
+        "render_s": round(t_render, 3),
+        "total_s": round(seconds, 3),
+        "cpu_s": round(_cpu_seconds() - cpu0, 3),  # this process and its workers
+        "workers": n_workers,
+    }
+    scene_write.write_scene_json(out, config, seed, stats, timing)
+    return SceneSummary(
+        out,
+        preset,
+        seed,
+        len(cams),
+        stats["n_points"],
+        stats["n_observations"],
+        stats["n_truncated"],
+        seconds,
+        out / "contact_sheet.png",
+    )

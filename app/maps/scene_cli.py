@@ -1,0 +1,37 @@
+"""``python -m app scene render``: render the synthetic two-rounds church scene to a folder."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from app.maps.scene import PRESETS, render_scene
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--out", type=Path, required=True, help="output folder (empty or a scene)")
+    parser.add_argument(
+        "--preset",
+        choices=sorted(PRESETS),
+        default="paper",
+        help="paper: 364 + 114 photos at 640x480; small: 60 at 320x240",
+    )
+    parser.add_argument("--seed", type=int, default=0, help="seed of textures and jitter")
+    parser.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def main(args: argparse.Namespace) -> int:
+    try:
+        s = render_scene(
+            args.out, args.preset, args.seed, progress=not args.quiet, workers=args.workers
+        )
+    except (ValueError, OSError) as exc:
+        print(f"error: {exc}")
+        return 2
+    print(
+        f"{s.n_images} photos, {s.n_points} 3D points, {s.n_observations} observations "
+        f"({s.n_truncated} points kept to 102 sightings) in {s.seconds:.1f} s -> {s.out}"
+    )
+    print(f"contact sheet: {s.contact_sheet}")
+    return 0
