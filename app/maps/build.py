@@ -1,0 +1,136 @@
+"""Building a map directory from an import source (``MapSource``), atomically.
+
+The map is assembled in a hidden sibling folder (images, SQLite, first generation, manifest)
+and renamed into place, so a crash never leaves a half-built map under the target name.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+from pathlib import Path
+
+import numpy as np
+
+from app.errors import InvalidSource, MapError
+from app.maps import db
+from app.maps import index as fx
+from app.maps.extract import ExtractConfig, ProgressFn, extract_all
+from app.maps.generation import write_manifest
+from app.maps.generation_write import point_descriptors, write_generation
+from app.maps.model import MapSource
+from app.maps.records import feature_bytes, gen_name, make_row, new_manifest
+from app.maps.store import Map
+from app.maps.writer import MapWriter, calibrate
+
+
+def _place_image(src: Path, dst: Path) -> None:
+    dst.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        os.link(src, dst)  # same filesystem: no copy
+    except OSError:
+        shutil.copyfile(src, dst)
+
+
+def _check_source(source: MapSource) -> None:
+    if not source.images:
+        raise InvalidSource(f"source {source.name!r} has no images")
+    seen: set[str] = set()
+    for im in source.images:
+        if im.name in seen:
+            raise InvalidSource(f"image name {im.name!r} appears twice in source {source.name!r}")
+        seen.add(im.name)
+        if Path(im.name).is_absolute() or ".." in Path(im.name).parts:
+            raise InvalidSource(f"image name {im.name!r} must be a relative path without '..'")
+        if not Path(im.path).is_file():
+            raise InvalidSource(f"image {im.name!r} not found at {im.path}")
+
+
+def _points(
+    source: MapSource, ids: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(points3d (P, 3), obs_point, obs_image ids, obs_xy) sorted by (image id, point)."""
+    if source.points3d is None or source.obs_point is None:
+        return (
+            np.zeros((0, 3)),
+            np.zeros(0, np.int64),
+            np.zeros(0, np.int64),
+            np.zeros((0, 2), np.float32),
+        )
+    obs_point = np.asarray(source.obs_point, np.int64)
+    obs_image = ids[np.asarray(source.obs_image, np.int64)]
+    order = np.lexsort((obs_point, obs_image))
+    xy = np.asarray(source.obs_xy, np.float32).reshape(-1, 2)
+    pts = np.asarray(source.points3d, np.float64).reshape(-1, 3)
+    return pts, obs_point[order], obs_image[order], xy[order]
+
+
+def build_map(
+    source: MapSource,
+    out: Path | str,
+    config: ExtractConfig | None = None,
+    workers: int | None = None,
+    progress: ProgressFn | None = None,
+    bar: bool = False,
+    index_kind: str = "auto",
+    overwrite: bool = False,
+    name: str | None = None,
+) -> Map:
+    """Extract every photo of ``source`` and write a map at ``out``; returns its snapshot."""
+    out = Path(out)
+    config = config or ExtractConfig()
+    _check_source(source)
+    if (out / "manifest.json").exists() and not overwrite:
+        raise MapError(f"{out} already holds a map; use `map rebuild` or pass --overwrite")
+    if out.exists() and not (out / "manifest.json").exists() and any(out.iterdir()):
+        raise MapError(f"{out} exists and is not empty; choose another --out")
+    fx.choose_spec(0, index_kind)  # validates the name before the long part
+    feats = extract_all([im.path for im in source.images], config, workers, progress, bar)
+    tmp = out.parent / f".{out.name}.building-{os.getpid()}"
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir(parents=True)
+    try:
+        conn = db.connect(tmp, create=True)
+        entries = []
+        conn.execute("BEGIN")
+        for im, f in zip(source.images, feats, strict=True):
+            row = make_row(
+                im.name,
+                im.label,
+                im.position,
+                im.orientation,
+                im.intrinsics,
+                im.sequence,
+                im.round,
+                (f.height, f.width),
+                feature_bytes(f),
+            )
+            row = db.insert_image(conn, row)
+            _place_image(Path(im.path), tmp / row.image_file)
+            entries.append((row.id, f))
+        points = _points(source, np.array([i for i, _ in entries], np.int64))
+        db.write_points(conn, *points)
+        conn.execute("COMMIT")
+        conn.close()
+        dim = feats[0].descriptors.shape[1] if feats else 64
+        if any(f.descriptors.shape[1] != dim for f in feats if len(f.xy)):
+            raise MapError("images gave descriptors of different lengths; check SURF settings")
+        pdesc = point_descriptors(len(points[0]), dim, dict(entries), *points[1:4])
+        spec = fx.choose_spec(sum(len(f.xy) for f in feats), index_kind)
+        files = write_generation(tmp, gen_name(1), entries, dim, spec, pdesc, points)
+        label = name or source.name or out.name
+        manifest = new_manifest(label, 1, config, spec, dim, files, dict(source.meta))
+        write_manifest(tmp, manifest)
+        if out.exists():
+            old = out.parent / f".{out.name}.old-{os.getpid()}"
+            os.rename(out, old)
+            os.rename(tmp, out)
+            shutil.rmtree(old, ignore_errors=True)
+        else:
+            os.rename(tmp, out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    writer = MapWriter(out)
+    calibrate(writer)
+    return writer.snapshot

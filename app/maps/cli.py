@@ -1,0 +1,208 @@
+"""``python -m app map build|add|remove|rebuild|info|default``.
+
+Bad input (a malformed source, a damaged map, an unknown id) prints one line on stderr and
+exits with status 2; there is no traceback for a user's mistake.
+"""
+
+from __future__ import annotations
+
+import argparse
+import functools
+import json
+import sys
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from app.errors import VprError
+
+
+def _friendly(fn: Callable[[argparse.Namespace], int]) -> Callable[[argparse.Namespace], int]:
+    @functools.wraps(fn)
+    def run(args: argparse.Namespace) -> int:
+        try:
+            return fn(args)
+        except (VprError, ValueError, FileNotFoundError) as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 2
+
+    return run
+
+
+def _extract_flags(p: argparse.ArgumentParser, defaults: bool) -> None:
+    from app.maps.extract import DEFAULT_HESSIAN, DEFAULT_MAX_KEYPOINTS
+
+    h = f" (default {DEFAULT_HESSIAN:g})" if defaults else " (default: the map's)"
+    k = f" (default {DEFAULT_MAX_KEYPOINTS})" if defaults else " (default: the map's)"
+    p.add_argument(
+        "--workers", type=int, default=None, help="extraction processes (default: cores)"
+    )
+    p.add_argument("--hessian", type=float, default=None, help="SURF Hessian threshold" + h)
+    p.add_argument("--max-keypoints", type=int, default=None, help="strongest keypoints kept" + k)
+    p.add_argument("--extended", action="store_true", default=None, help="128-D descriptors")
+    p.add_argument(
+        "--index",
+        choices=["auto", "flat", "hnsw", "ivf"],
+        default="auto",
+        help="FAISS index: exact (flat), HNSW, IVF, or by size (auto: flat, HNSW past 200k)",
+    )
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def _config(args: argparse.Namespace, base: Any) -> Any:
+    from dataclasses import replace
+
+    changes = {
+        "hessian_threshold": args.hessian,
+        "max_keypoints": args.max_keypoints,
+        "extended": args.extended,
+    }
+    return replace(base, **{k: v for k, v in changes.items() if v is not None})
+
+
+def _print(obj: Any) -> None:
+    print(json.dumps(obj, indent=1, sort_keys=True, default=str))
+
+
+def add_build_arguments(p: argparse.ArgumentParser) -> None:
+    from app.maps.importers import FORMATS
+
+    p.add_argument("source", type=Path, help="source folder")
+    p.add_argument("--out", type=Path, required=True, help="map directory to create")
+    p.add_argument("--format", choices=list(FORMATS), default=None, help="default: detected")
+    p.add_argument("--name", default=None, help="map name (default: the source folder's)")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing map at --out")
+    _extract_flags(p, defaults=True)
+
+
+@_friendly
+def cmd_build(args: argparse.Namespace) -> int:
+    import time
+
+    from app.maps.build import build_map
+    from app.maps.extract import ExtractConfig
+    from app.maps.importers import load_source
+
+    t0 = time.perf_counter()
+    source = load_source(args.source, args.format)
+    snap = build_map(
+        source,
+        args.out,
+        _config(args, ExtractConfig()),
+        args.workers,
+        bar=not args.quiet,
+        index_kind=args.index,
+        overwrite=args.overwrite,
+        name=args.name,
+    )
+    _print({**snap.info(), "seconds": round(time.perf_counter() - t0, 2)})
+    return 0
+
+
+def add_add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("map", type=Path, help="map directory")
+    p.add_argument("image", type=Path, help="photo to add")
+    for axis in "xyz":
+        p.add_argument(f"--{axis}", type=float, required=True, help=f"camera centre {axis}")
+    p.add_argument("--label", default="", help="free-form label")
+    p.add_argument("--name", default=None, help="name in the map (default: the file name)")
+    p.add_argument("--sequence", type=int, default=0, help="acquisition number (0: unknown)")
+
+
+@_friendly
+def cmd_add(args: argparse.Namespace) -> int:
+    from app.maps.writer import MapWriter
+
+    writer = MapWriter(args.map)
+    before = set(writer.snapshot.image_ids.tolist())
+    snap = writer.add(
+        args.image,
+        (args.x, args.y, args.z),
+        label=args.label,
+        name=args.name,
+        sequence=args.sequence,
+    )
+    (new_id,) = set(snap.image_ids.tolist()) - before
+    rec = snap.image(new_id)
+    _print(
+        {
+            "id": rec.id,
+            "name": rec.name,
+            "n_keypoints": rec.n_keypoints,
+            "generation": snap.generation,
+            "images": len(snap.image_ids),
+        }
+    )
+    return 0
+
+
+def add_remove_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("map", type=Path, help="map directory")
+    p.add_argument("id", type=int, help="image id (see `map info --images`)")
+
+
+@_friendly
+def cmd_remove(args: argparse.Namespace) -> int:
+    from app.maps.writer import MapWriter
+
+    snap = MapWriter(args.map).remove(args.id)
+    _print({"removed": args.id, "generation": snap.generation, "images": len(snap.image_ids)})
+    return 0
+
+
+def add_rebuild_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("map", type=Path, help="map directory")
+    _extract_flags(p, defaults=False)
+
+
+@_friendly
+def cmd_rebuild(args: argparse.Namespace) -> int:
+    from app.maps.writer import MapWriter
+
+    writer = MapWriter(args.map)
+    config = _config(args, writer.snapshot.extract_config)
+    snap = writer.rebuild(config, args.workers, bar=not args.quiet, index_kind=args.index)
+    _print(snap.info())
+    return 0
+
+
+def add_info_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("map", type=Path, help="map directory")
+    p.add_argument("--images", action="store_true", help="also list every image")
+
+
+@_friendly
+def cmd_info(args: argparse.Namespace) -> int:
+    from app.maps.store import open_map
+
+    snap = open_map(args.map)
+    out = snap.info()
+    if args.images:
+        out["image_list"] = [
+            {
+                "id": r.id,
+                "name": r.name,
+                "label": r.label,
+                "position": r.position.tolist(),
+                "sequence": r.sequence,
+                "round": r.round,
+                "n_keypoints": r.n_keypoints,
+            }
+            for r in snap.images()
+        ]
+    _print(out)
+    return 0
+
+
+def add_default_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--index-dir", type=Path, default=None, help="default: the project's index/")
+
+
+@_friendly
+def cmd_default(args: argparse.Namespace) -> int:
+    from app.maps.default import ensure_default_map
+    from app.maps.store import open_map
+
+    path = ensure_default_map(args.index_dir, bar=True)
+    _print(open_map(path, verify=False).info())
+    return 0

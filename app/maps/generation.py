@@ -1,0 +1,150 @@
+"""On-disk generations of a map: consolidated arrays + FAISS index, checksummed, atomically swapped.
+
+A generation directory ``gen-NNNNNN/`` holds (all .npy, aligned as documented in
+index/README.md) the descriptors and keypoints of every image it covers, their histograms, the
+3D points' mean descriptors and ``faiss.index``. ``manifest.json`` names the current base
+generation, lists every file's size and CRC-32, and the images added since (whose
+features live in per-image files until the next compaction). Files are written to a temp name,
+fsynced and ``os.replace``d, so a crash leaves either the old or the new manifest.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import zlib
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from app.errors import MapError
+
+FORMAT = "vpr-map"
+VERSION = 1
+MANIFEST = "manifest.json"
+GEN_ARRAYS = (
+    "image_ids",  # (M,) int64 image ids covered, in storage order
+    "offsets",  # (M + 1,) int64 start of each image's descriptors
+    "histograms",  # (M, 256) float32
+    "descriptors",  # (N, D) float32
+    "kp_xy",  # (N, 2) float32
+    "kp_size",  # (N,) float32
+    "kp_angle",  # (N,) float32
+    "kp_response",  # (N,) float32
+    "kp_octave",  # (N,) int32
+    "desc_laplacian",  # (N,) int8
+    "point_descriptors",  # (P, D) float32, NaN rows for points seen by no keypoint
+    "points3d",  # (P, 3) float64 (mirror of the SQLite points table)
+    "obs_point",  # (O,) int64 index into points3d, sorted by (image id, point)
+    "obs_image",  # (O,) int64 image id
+    "obs_xy",  # (O, 2) float32 OpenCV pixels
+)
+INDEX_FILE = "faiss.index"
+
+
+def file_digest(path: Path) -> str:
+    """CRC-32 of a file as 8 hex digits: catches truncation and edits, and reads ~2 GB/s."""
+    crc = 0
+    with open(path, "rb") as f:
+        while chunk := f.read(1 << 24):
+            crc = zlib.crc32(chunk, crc)
+    return f"{crc:08x}"
+
+
+def bytes_digest(data: bytes) -> str:
+    """The ``file_digest`` of a file holding ``data``."""
+    return f"{zlib.crc32(data):08x}"
+
+
+def fsync_dir(path: Path) -> None:
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def atomic_write_bytes(path: Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` via temp file + fsync + os.replace (+ fsync of the folder)."""
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    with open(tmp, "wb") as f:
+        f.write(data)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+    fsync_dir(path.parent)
+
+
+def save_array(path: Path, array: np.ndarray) -> None:
+    with open(path, "wb") as f:
+        np.save(f, np.ascontiguousarray(array), allow_pickle=False)
+        f.flush()
+        os.fsync(f.fileno())
+
+
+def describe_files(map_dir: Path, rel_paths: list[str]) -> dict[str, dict[str, Any]]:
+    """{relative path: {"size": bytes, "crc32": hex}} of files of a generation."""
+    out = {}
+    for rel in rel_paths:
+        p = map_dir / rel
+        out[rel] = {"size": p.stat().st_size, "crc32": file_digest(p)}
+    return out
+
+
+def verify_files(map_dir: Path, files: dict[str, dict[str, Any]]) -> None:
+    """Raise MapError naming the first missing, truncated or altered file."""
+    for rel, want in files.items():
+        p = map_dir / rel
+        if not p.is_file():
+            raise MapError(f"{p}: file missing (listed in {MANIFEST}); rebuild the map")
+        size = p.stat().st_size
+        if size != want["size"]:
+            raise MapError(
+                f"{p}: size {size} bytes, manifest expects {want['size']} (truncated or "
+                "replaced); restore it or rebuild the map"
+            )
+        found = file_digest(p)
+        if found != want["crc32"]:
+            raise MapError(
+                f"{p}: crc32 {found}, manifest expects {want['crc32']} (file altered); "
+                "restore it or rebuild the map"
+            )
+
+
+def write_manifest(map_dir: Path, manifest: dict[str, Any]) -> None:
+    data = json.dumps(manifest, indent=1, sort_keys=True).encode()
+    atomic_write_bytes(Path(map_dir) / MANIFEST, data)
+
+
+def read_manifest(map_dir: Path) -> dict[str, Any]:
+    path = Path(map_dir) / MANIFEST
+    if not path.is_file():
+        raise MapError(f"{path}: not found; {map_dir} is not a map (build one with `map build`)")
+    try:
+        manifest = json.loads(path.read_text())
+    except (OSError, ValueError) as exc:
+        raise MapError(f"{path}: unreadable JSON ({exc}); restore it or rebuild the map") from exc
+    if manifest.get("format") != FORMAT:
+        raise MapError(f"{path}: format {manifest.get('format')!r}, expected {FORMAT!r}")
+    if manifest.get("version") != VERSION:
+        raise MapError(
+            f"{path}: format version {manifest.get('version')!r}, this build reads {VERSION}; "
+            "rebuild the map with this version"
+        )
+    for key in ("generation", "base", "files", "extract", "index", "delta_images", "dim"):
+        if key not in manifest:
+            raise MapError(f"{path}: key {key!r} missing; rebuild the map")
+    return manifest
+
+
+def load_arrays(map_dir: Path, base: str) -> dict[str, np.ndarray]:
+    """The arrays of a generation, memory-mapped (read-only)."""
+    out = {}
+    for name in GEN_ARRAYS:
+        p = Path(map_dir) / base / f"{name}.npy"
+        try:
+            out[name] = np.load(p, mmap_mode="r", allow_pickle=False)
+        except (OSError, ValueError) as exc:
+            raise MapError(f"{p}: unreadable array ({exc}); rebuild the map") from exc
+    return out

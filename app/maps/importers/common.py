@@ -1,0 +1,63 @@
+"""Helpers shared by the importers: number parsing that names the bad cell, intrinsics files."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from app.errors import InvalidSource
+
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".ppm", ".pgm", ".webp")
+
+
+def number(text: str, where: str) -> float:
+    """float(text), or InvalidSource naming the file, line and column."""
+    try:
+        value = float(text)
+    except (TypeError, ValueError):
+        raise InvalidSource(f"{where}: {text!r} is not a number") from None
+    if not np.isfinite(value):
+        raise InvalidSource(f"{where}: {text!r} is not a finite number")
+    return value
+
+
+def image_dir(root: Path) -> Path:
+    """``root/images`` when it exists, else ``root`` itself."""
+    sub = root / "images"
+    return sub if sub.is_dir() else root
+
+
+def read_cameras_json(root: Path) -> tuple[np.ndarray | None, dict[str, dict[str, Any]]]:
+    """(shared intrinsics (4,) fx, fy, cx, cy or None, per-name entries) of cameras.json."""
+    path = root / "cameras.json"
+    if not path.is_file():
+        return None, {}
+    try:
+        doc = json.loads(path.read_text())
+        k = None
+        if all(key in doc for key in ("fx", "fy", "cx", "cy")):
+            k = np.array([float(doc[key]) for key in ("fx", "fy", "cx", "cy")], np.float64)
+        per = {str(e["name"]): e for e in doc.get("images", []) if "name" in e}
+    except (ValueError, TypeError, KeyError) as exc:
+        raise InvalidSource(f"{path}: unreadable camera file ({exc})") from exc
+    return k, per
+
+
+def quaternion_from_matrix(R: np.ndarray) -> np.ndarray:
+    """(4,) unit quaternion qw, qx, qy, qz (qw >= 0) of a 3x3 rotation matrix (Shepperd)."""
+    from scipy.spatial.transform import Rotation
+
+    x, y, z, w = Rotation.from_matrix(np.asarray(R, np.float64)).as_quat()
+    q = np.array([w, x, y, z], np.float64)
+    return q if q[0] >= 0 else -q
+
+
+def matrix_from_quaternion(q: np.ndarray) -> np.ndarray:
+    """3x3 rotation of a quaternion qw, qx, qy, qz."""
+    from scipy.spatial.transform import Rotation
+
+    w, x, y, z = np.asarray(q, np.float64)
+    return Rotation.from_quat([x, y, z, w]).as_matrix()

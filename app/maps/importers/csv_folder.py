@@ -1,0 +1,78 @@
+"""Importer: a folder of photos plus ``poses.csv`` (name,label,x,y,z and optional qw,qx,qy,qz).
+
+Layout: ``DIR/poses.csv`` and the photos in ``DIR/images/`` (or ``DIR`` itself). An optional
+``DIR/cameras.json`` (fx, fy, cx, cy, and per-image sequence/round) adds intrinsics. Rows keep
+the file's order; ``sequence`` is the row number unless cameras.json says otherwise.
+"""
+
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+
+import numpy as np
+
+from app.errors import InvalidSource
+from app.maps.importers.common import image_dir, number, read_cameras_json
+from app.maps.model import MapSource, SourceImage
+
+REQUIRED = ("name", "x", "y", "z")
+QUAT = ("qw", "qx", "qy", "qz")
+
+
+def read_poses(path: Path) -> list[dict[str, str]]:
+    """Rows of a poses file as dicts; InvalidSource when it is missing or lacks columns."""
+    if not path.is_file():
+        raise InvalidSource(f"{path}: poses file not found (expected name,label,x,y,z[,qw..qz])")
+    with open(path, newline="") as f:
+        reader = csv.DictReader(f)
+        cols = [c.strip() for c in reader.fieldnames or []]
+        missing = [c for c in REQUIRED if c not in cols]
+        if missing:
+            raise InvalidSource(f"{path}: missing column(s) {', '.join(missing)}; found {cols}")
+        rows = [{(k or "").strip(): (v or "").strip() for k, v in r.items()} for r in reader]
+    if not rows:
+        raise InvalidSource(f"{path}: no pose rows")
+    return rows
+
+
+def load(root: Path | str) -> MapSource:
+    """Read a csv folder source (see module docstring)."""
+    root = Path(root)
+    if not root.is_dir():
+        raise InvalidSource(f"{root}: source folder not found")
+    poses = root / "poses.csv"
+    rows = read_poses(poses)
+    images = image_dir(root)
+    k, per = read_cameras_json(root)
+    out = []
+    for n, r in enumerate(rows, start=2):  # line 1 is the header
+        where = f"{poses.name} line {n}"
+        name = r["name"]
+        if not name:
+            raise InvalidSource(f"{where}: empty image name")
+        path = images / name
+        if not path.is_file():
+            raise InvalidSource(f"{where}: image {name!r} not found in {images}")
+        pos = np.array([number(r[c], f"{where}, column {c}") for c in "xyz"], np.float64)
+        q = None
+        if all(r.get(c, "") for c in QUAT):
+            q = np.array([number(r[c], f"{where}, column {c}") for c in QUAT], np.float64)
+            norm = np.linalg.norm(q)
+            if norm < 1e-9:
+                raise InvalidSource(f"{where}: quaternion qw,qx,qy,qz is zero")
+            q = q / norm
+        extra = per.get(name, {})
+        out.append(
+            SourceImage(
+                name=name,
+                path=path,
+                position=pos,
+                label=r.get("label", ""),
+                orientation=q,
+                intrinsics=None if k is None else k.copy(),
+                sequence=int(extra.get("sequence", n - 1)),
+                round=int(extra.get("round", 0)),
+            )
+        )
+    return MapSource(images=tuple(out), name=root.name)

@@ -1,0 +1,264 @@
+"""Writing maps: build from a source, add/remove images, rebuild, compact, set meta.
+
+Durability: an add is acknowledged (the call returns) only after its feature file is fsynced
+and its SQLite row committed; the manifest then lists it. A crash between those steps is
+healed on load (``open_map``). A new base generation (build, rebuild, compaction) is written
+beside the old one and swapped in by the manifest's ``os.replace``. One ``MapWriter`` per
+process serialises writes with a thread lock; an ``flock`` on the map keeps other processes out.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import fcntl
+import logging
+import threading
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from app.errors import InvalidSource, NoFeaturesError, NotFound
+from app.maps import db
+from app.maps import index as fx
+from app.maps.extract import ExtractConfig, ImageFeatures, ProgressFn, describe_gray
+from app.maps.generation import (
+    atomic_write_bytes,
+    read_manifest,
+    write_manifest,
+)
+from app.maps.generation_write import point_descriptors, write_generation
+from app.maps.records import cleanup, feature_bytes, gen_name, image_input, make_row
+from app.maps.store import Map, load_base, open_map
+
+log = logging.getLogger(__name__)
+MIN_KEYPOINTS = 10
+COMPACT_FRACTION = 0.25  # compact when added + removed descriptors exceed this share of base
+COMPACT_MIN = 50_000
+
+
+def calibrate(writer: MapWriter) -> None:
+    """Store ``app.localize.calibrate_average_selection(map)`` in meta when available."""
+    try:
+        from app.localize import calibrate_average_selection
+    except ImportError:
+        return
+    try:
+        result = calibrate_average_selection(writer.snapshot)
+    except Exception as exc:  # noqa: BLE001 - calibration is optional, the map is still valid
+        log.warning("average-selection calibration failed: %s", exc)
+        return
+    writer.set_meta("average_selection", result)
+
+
+class MapWriter:
+    """Serialised writer of one map directory; every operation returns the new snapshot."""
+
+    def __init__(self, path: Path | str) -> None:
+        self.path = Path(path)
+        self._lock = threading.Lock()
+        self._snap = open_map(self.path)
+
+    @property
+    def snapshot(self) -> Map:
+        return self._snap
+
+    @contextlib.contextmanager
+    def _locked(self) -> Iterator[Map]:
+        with self._lock, open(self.path / ".write.lock", "a+") as lockf:
+            fcntl.flock(lockf.fileno(), fcntl.LOCK_EX)
+            try:
+                if read_manifest(self.path)["generation"] != self._snap.generation:
+                    self._snap = open_map(self.path)  # another process wrote meanwhile
+                yield self._snap
+            finally:
+                fcntl.flock(lockf.fileno(), fcntl.LOCK_UN)
+
+    def _next_manifest(self, snap: Map, **changes: Any) -> dict[str, Any]:
+        m = {**snap.manifest, **changes, "generation": snap.generation + 1}
+        write_manifest(self.path, m)
+        return m
+
+    def add(
+        self,
+        image: Path | str | bytes | np.ndarray,
+        position: Any,
+        label: str = "",
+        orientation: Any = None,
+        intrinsics: Any = None,
+        sequence: int = 0,
+        round: int = 0,
+        name: str | None = None,
+    ) -> Map:
+        """Extract one photo's features and append it; returns the new snapshot."""
+        data, gray, name = image_input(image, name)
+        pos = np.asarray(position, np.float64).reshape(-1)
+        if pos.shape != (3,) or not np.all(np.isfinite(pos)):
+            raise InvalidSource(
+                f"image {name!r}: position must be 3 finite numbers, got {position}"
+            )
+        q = None if orientation is None else np.asarray(orientation, np.float64).reshape(4)
+        k = None if intrinsics is None else np.asarray(intrinsics, np.float64).reshape(4)
+        feats = describe_gray(gray, self._snap.extract_config)
+        if len(feats.xy) < MIN_KEYPOINTS:
+            raise NoFeaturesError(
+                f"image {name!r}: {len(feats.xy)} SURF keypoints, need {MIN_KEYPOINTS}; "
+                "use a sharper photo with more texture"
+            )
+        fbytes = feature_bytes(feats)
+        with self._locked() as snap:
+            if any(r.name == name for r in snap._rows.values()):
+                raise InvalidSource(f"image {name!r} is already in map {snap.name!r}")
+            conn = db.connect(self.path)
+            try:
+                conn.execute("BEGIN IMMEDIATE")
+                row = db.insert_image(
+                    conn, make_row(name, label, pos, q, k, sequence, round, gray.shape, fbytes)
+                )
+                (self.path / "features").mkdir(exist_ok=True)
+                atomic_write_bytes(self.path / "features" / f"{row.id:08d}.npz", fbytes)
+                img = self.path / row.image_file
+                img.parent.mkdir(parents=True, exist_ok=True)
+                atomic_write_bytes(img, data)
+                conn.execute("COMMIT")
+            except BaseException:
+                if conn.in_transaction:
+                    conn.execute("ROLLBACK")
+                raise
+            finally:
+                conn.close()
+            delta = [*snap._delta, (row.id, feats)]
+            m = self._next_manifest(snap, delta_images=[i for i, _ in delta])
+            self._snap = snap.with_changes(m, [*snap._rows.values(), row], delta)
+        self._maybe_compact()
+        return self._snap
+
+    def remove(self, image_id: int) -> Map:
+        """Delete one image (SQLite first, then the manifest); returns the new snapshot."""
+        image_id = int(image_id)
+        with self._locked() as snap:
+            if image_id not in snap._rows:
+                raise NotFound(f"image {image_id} is not in map {snap.name!r}")
+            conn = db.connect(self.path)
+            try:
+                db.delete_image(conn, image_id)
+            finally:
+                conn.close()
+            row = snap._rows[image_id]
+            rows = [r for r in snap._rows.values() if r.id != image_id]
+            delta = [(i, f) for i, f in snap._delta if i != image_id]
+            removed = list(snap.manifest.get("removed_images", []))
+            if len(delta) == len(snap._delta):
+                removed.append(image_id)
+            m = self._next_manifest(
+                snap, delta_images=[i for i, _ in delta], removed_images=removed
+            )
+            self._snap = snap.with_changes(m, rows, delta)
+            for p in (self.path / "features" / f"{image_id:08d}.npz", self.path / row.image_file):
+                p.unlink(missing_ok=True)
+        if self._snap.index_spec.kind == "flat" and len(self._snap._excluded):
+            # exact search with an id filter loses BLAS speed; a flat base is cheap to rewrite
+            return self.compact()
+        self._maybe_compact()
+        return self._snap
+
+    def set_meta(self, key: str, value: Any) -> Map:
+        """Store a JSON-serialisable value under meta[key] in a new generation."""
+        import json
+
+        json.dumps(value)  # raises TypeError now rather than corrupting the manifest
+        with self._locked() as snap:
+            m = self._next_manifest(snap, meta={**snap.meta, key: value})
+            self._snap = snap.with_changes(m, list(snap._rows.values()), list(snap._delta))
+        return self._snap
+
+    def _maybe_compact(self) -> None:
+        s = self._snap
+        nb = int(s._base.arrays["offsets"][-1])
+        pending = s.n_descriptors - nb + len(s._excluded)
+        if pending > max(COMPACT_MIN, COMPACT_FRACTION * nb):
+            self.compact()
+
+    def compact(
+        self,
+        config: ExtractConfig | None = None,
+        entries: list | None = None,
+        index_kind: str = "auto",
+    ) -> Map:
+        """Write every present image into a new base generation and drop the delta."""
+        with self._locked() as snap:
+            if entries is None:
+                order = [int(i) for i in snap._base.arrays["image_ids"]] + [
+                    i for i, _ in snap._delta
+                ]
+                entries = [(i, snap.image_features(i)) for i in order if i in snap._rows]
+            config = config or snap.extract_config
+            self._snap = self._write_base(snap, entries, config, index_kind)
+        return self._snap
+
+    def rebuild(
+        self,
+        config: ExtractConfig | None = None,
+        workers: int | None = None,
+        progress: ProgressFn | None = None,
+        bar: bool = False,
+        index_kind: str = "auto",
+    ) -> Map:
+        """Re-extract every image (e.g. with new SURF parameters) into a new generation."""
+        from app.maps.extract import extract_all
+
+        snap = self._snap
+        config = config or snap.extract_config
+        ids = [int(i) for i in snap.image_ids]
+        paths = [self.path / snap._rows[i].image_file for i in ids]
+        feats = extract_all(paths, config, workers, progress, bar)
+        self.compact(config, list(zip(ids, feats, strict=True)), index_kind)
+        calibrate(self)
+        return self._snap
+
+    def _write_base(
+        self,
+        snap: Map,
+        entries: list[tuple[int, ImageFeatures]],
+        config: ExtractConfig,
+        index_kind: str,
+    ) -> Map:
+        generation = snap.generation + 1
+        dim = entries[0][1].descriptors.shape[1] if entries else snap.dim
+        n = sum(len(f.xy) for _, f in entries)
+        spec = fx.choose_spec(n, index_kind)
+        base_ids = [int(i) for i in snap._base.arrays["image_ids"]]
+        same = (
+            config == snap.extract_config
+            and spec.kind == snap.index_spec.kind
+            and [i for i, _ in entries[: len(base_ids)]] == base_ids
+        )
+        reuse = (snap._base.index, int(snap._base.arrays["offsets"][-1])) if same else None
+        if reuse is not None:
+            spec = snap.index_spec  # keep the trained lists / graph settings
+        a = snap._base.arrays
+        points = (
+            np.asarray(a["points3d"]),
+            np.asarray(a["obs_point"]),
+            np.asarray(a["obs_image"]),
+            np.asarray(a["obs_xy"]),
+        )
+        pdesc = point_descriptors(len(points[0]), dim, dict(entries), *points[1:4])
+        name = gen_name(generation)
+        files = write_generation(self.path, name, entries, dim, spec, pdesc, points, reuse)
+        m = {
+            **snap.manifest,
+            "generation": generation,
+            "base": name,
+            "files": files,
+            "delta_images": [],
+            "removed_images": [],
+            "extract": config.to_json(),
+            "index": spec.to_json(),
+            "dim": dim,
+        }
+        write_manifest(self.path, m)
+        cleanup(self.path, name)
+        rows = list(snap._rows.values())
+        return Map(self.path, m, rows, load_base(self.path, m, verify=False), [])

@@ -1,0 +1,173 @@
+"""``python -m app map ...``: build/info/add/remove/rebuild, and one-line errors (exit 2)."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from app.cli import main
+from app.maps.store import open_map
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+@pytest.fixture()
+def tiny_source(small_scene: Path, tmp_path: Path) -> Path:
+    """The first 4 photos of the small scene as a csv folder."""
+    src = tmp_path / "src"
+    (src / "images").mkdir(parents=True)
+    lines = (small_scene / "poses.csv").read_text().splitlines()[:5]
+    (src / "poses.csv").write_text("\n".join(lines) + "\n")
+    for line in lines[1:]:
+        name = line.split(",")[0]
+        shutil.copy(small_scene / "images" / name, src / "images" / name)
+    return src
+
+
+def test_build_info_add_remove_rebuild(
+    tiny_source: Path, tmp_path: Path, small_scene: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "map"
+    assert (
+        main(
+            [
+                "map",
+                "build",
+                str(tiny_source),
+                "--out",
+                str(out),
+                "--workers",
+                "1",
+                "--quiet",
+                "--max-keypoints",
+                "300",
+            ]
+        )
+        == 0
+    )
+    built = json.loads(capsys.readouterr().out)
+    assert built["images"] == 4 and built["extract"]["max_keypoints"] == 300
+    assert main(["map", "info", str(out), "--images"]) == 0
+    info = json.loads(capsys.readouterr().out)
+    assert [im["name"] for im in info["image_list"]] == [
+        "0001.png",
+        "0002.png",
+        "0003.png",
+        "0004.png",
+    ]
+    assert all(im["n_keypoints"] <= 300 for im in info["image_list"])
+    photo = small_scene / "images" / "0010.png"
+    assert (
+        main(
+            [
+                "map",
+                "add",
+                str(out),
+                str(photo),
+                "--x",
+                "1",
+                "--y",
+                "2",
+                "--z",
+                "3",
+                "--label",
+                "new",
+            ]
+        )
+        == 0
+    )
+    added = json.loads(capsys.readouterr().out)
+    assert added["images"] == 5 and open_map(out).image(added["id"]).label == "new"
+    assert main(["map", "remove", str(out), "1"]) == 0
+    assert json.loads(capsys.readouterr().out)["images"] == 4
+    assert (
+        main(["map", "rebuild", str(out), "--quiet", "--workers", "1", "--max-keypoints", "100"])
+        == 0
+    )
+    rebuilt = json.loads(capsys.readouterr().out)
+    assert rebuilt["images"] == 4 and rebuilt["added_since_base"] == 0
+    m = open_map(out)
+    assert m.extract_config.max_keypoints == 100
+    assert max(m.image(int(i)).n_keypoints for i in m.image_ids) <= 100
+    assert 1 not in m.image_ids
+
+
+def test_bad_source_is_one_line_exit_2(tiny_source: Path, tmp_path: Path) -> None:
+    text = (tiny_source / "poses.csv").read_text().replace("0003.png", "missing.png")
+    (tiny_source / "poses.csv").write_text(text)
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "app",
+            "map",
+            "build",
+            str(tiny_source),
+            "--out",
+            str(tmp_path / "m"),
+        ],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert proc.returncode == 2
+    lines = proc.stderr.strip().splitlines()
+    assert lines == [
+        f"error: poses.csv line 4: image 'missing.png' not found in {tiny_source / 'images'}"
+    ]
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["map", "info", "{tmp}/none"], "not a map"),
+        (["map", "remove", "{map}", "999"], "image 999 is not in map"),
+        (["map", "build", "{tmp}", "--out", "{tmp}/x"], "cannot tell the format"),
+    ],
+)
+def test_errors_exit_2(
+    argv: list[str],
+    message: str,
+    small_map: Path,
+    tmp_path: Path,
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    m = tmp_path / "map"
+    shutil.copytree(small_map, m)
+    args = [a.format(tmp=tmp_path, map=m) for a in argv]
+    assert main(args) == 2
+    err = capsys.readouterr().err
+    assert message in err and len(err.strip().splitlines()) == 1
+
+
+@pytest.mark.slow
+def test_default_map_is_built_once_even_when_raced(tmp_path: Path) -> None:
+    recipe = json.loads((ROOT / "index" / "default.json").read_text())
+    recipe["scene"] = {"preset": "small", "seed": 0}
+    recipe["extract"]["max_keypoints"] = 200
+    (tmp_path / "default.json").write_text(json.dumps(recipe))
+    racer = subprocess.Popen(
+        [sys.executable, "-m", "app", "map", "default", "--index-dir", str(tmp_path)],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.DEVNULL,
+        text=True,
+    )
+    from app.maps.default import ensure_default_map
+
+    path = ensure_default_map(tmp_path)
+    mine = (path / "manifest.json").stat().st_ino
+    out, _ = racer.communicate(timeout=600)
+    assert racer.returncode == 0 and json.loads(out)["images"] == 60
+    assert (path / "manifest.json").stat().st_ino == mine  # nobody rebuilt it afterwards
+    m = open_map(path)
+    assert m.meta["recipe"]["scene"]["preset"] == "small" and m.extract_config.max_keypoints == 200
+    assert not list(tmp_path.glob(".default-scene*"))  # the rendered scene was cleaned up
+    assert ensure_default_map(tmp_path) == path
+    assert (path / "manifest.json").stat().st_ino == mine

@@ -1,0 +1,145 @@
+"""Map storage: reload identity, add/remove/compact surviving reloads, search semantics."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from app.errors import InvalidSource, NotFound
+from app.maps.extract import describe_file
+from app.maps.store import open_map
+from app.maps.writer import MapWriter
+
+
+def _same_map(a, b) -> None:
+    np.testing.assert_array_equal(a.image_ids, b.image_ids)
+    np.testing.assert_array_equal(a.positions, b.positions)
+    np.testing.assert_array_equal(a.histograms, b.histograms)
+    for i in a.image_ids:
+        fa, fb = a.image_features(int(i)), b.image_features(int(i))
+        np.testing.assert_array_equal(fa.descriptors, fb.descriptors)
+        np.testing.assert_array_equal(fa.xy, fb.xy)
+        assert a.image(int(i)).name == b.image(int(i)).name
+
+
+def test_reload_is_identical(small_map: Path, small_scene: Path) -> None:
+    a, b = open_map(small_map), open_map(small_map)
+    assert len(a.image_ids) == 60 and a.generation == b.generation
+    _same_map(a, b)
+    np.testing.assert_array_equal(a.descriptors, b.descriptors)
+    np.testing.assert_array_equal(a.desc_image, b.desc_image)
+    np.testing.assert_array_equal(a.desc_laplacian, b.desc_laplacian)
+    np.testing.assert_array_equal(a.point_descriptors, b.point_descriptors)
+    # poses are the scene's: first row is picture 1 of cameras.mat
+    first = a.image(int(a.image_ids[0]))
+    assert first.sequence == 1 and first.name == "0001.png"
+    np.testing.assert_allclose(np.linalg.norm(first.orientation), 1.0)
+
+
+def test_arrays_are_consistent(small_map: Path) -> None:
+    m = open_map(small_map)
+    n = len(m.descriptors)
+    assert m.descriptors.dtype == np.float32 and m.descriptors.shape[1] == 64
+    assert m.desc_image.shape == m.desc_keypoint.shape == m.desc_laplacian.shape == (n,)
+    assert set(np.unique(m.desc_laplacian)) <= {-1, 1}
+    np.testing.assert_allclose(m.histograms.sum(axis=1), 1.0, rtol=1e-5)
+    assert all(0 < m.image(int(i)).n_keypoints <= 1000 for i in m.image_ids)
+    # descriptor id -> (image, keypoint) -> the same descriptor again
+    for gid in (0, n // 2, n - 1):
+        f = m.image_features(int(m.desc_image[gid]))
+        np.testing.assert_array_equal(f.descriptors[m.desc_keypoint[gid]], m.descriptors[gid])
+    # observed points index points3d, and most have a descriptor
+    obs = m.observed_points(int(m.image_ids[10]))
+    assert len(obs) and obs.max() < len(m.points3d)
+    seen = ~np.isnan(m.point_descriptors[:, 0])
+    assert seen.mean() > 0.3
+
+
+def test_search_finds_stored_descriptors(small_map: Path) -> None:
+    m = open_map(small_map)
+    rng = np.random.default_rng(0)
+    ids = rng.choice(len(m.descriptors), 50, replace=False)
+    dist, got = m.search(m.descriptors[ids], 3)
+    assert dist.shape == got.shape == (50, 3) and got.dtype == np.int64
+    np.testing.assert_array_equal(got[:, 0], ids)
+    np.testing.assert_allclose(dist[:, 0], 0.0, atol=1e-5)
+    assert np.all(np.diff(dist, axis=1) >= 0)
+
+
+def test_add_then_remove_survive_reload(map_copy: Path, small_scene: Path) -> None:
+    writer = MapWriter(map_copy)
+    before = writer.snapshot
+    photo = small_scene / "images" / "0007.png"
+    snap = writer.add(photo, (1.0, 2.0, 3.0), label="extra", name="extra.png")
+    (new_id,) = set(snap.image_ids.tolist()) - set(before.image_ids.tolist())
+    expected = describe_file(photo, snap.extract_config)
+    np.testing.assert_array_equal(snap.image_features(new_id).descriptors, expected.descriptors)
+    assert len(snap.descriptors) == len(before.descriptors) + len(expected.xy)
+    # its descriptors are searchable and map back to it
+    _, got = snap.search(expected.descriptors[:20], 1)
+    assert set(snap.desc_image[got[:, 0]]) <= {new_id, before.image_ids[6]}
+    reloaded = open_map(map_copy)
+    _same_map(snap, reloaded)
+    np.testing.assert_array_equal(reloaded.image(new_id).position, [1.0, 2.0, 3.0])
+    with pytest.raises(InvalidSource, match="already in map"):
+        writer.add(photo, (0, 0, 0), name="extra.png")
+
+    victim = int(before.image_ids[3])
+    snap = writer.remove(victim)
+    assert victim not in snap.image_ids and len(snap.image_ids) == 60
+    with pytest.raises(NotFound):
+        snap.image(victim)
+    victim_desc = before.image_features(victim).descriptors
+    _, got = snap.search(victim_desc, 2)
+    assert victim not in set(snap.desc_image[got[got >= 0]])
+    reloaded = open_map(map_copy)
+    _same_map(snap, reloaded)
+    _, got = reloaded.search(victim_desc, 2)
+    assert victim not in set(reloaded.desc_image[got[got >= 0]])
+    snap = writer.remove(new_id)
+    assert new_id not in open_map(map_copy).image_ids
+    with pytest.raises(NotFound):
+        writer.remove(new_id)
+
+
+def test_compact_keeps_content(map_copy: Path, small_scene: Path) -> None:
+    writer = MapWriter(map_copy)
+    writer.add(small_scene / "images" / "0002.png", (0, 0, 1), name="again.png")
+    writer.remove(int(writer.snapshot.image_ids[0]))
+    before = writer.snapshot
+    after = writer.compact()
+    assert after.info()["added_since_base"] == 0 and after.info()["removed_since_base"] == 0
+    assert after.info()["descriptors"] == before.info()["descriptors"]
+    _same_map(before, after)
+    _same_map(after, open_map(map_copy))
+    assert sorted(p.name for p in map_copy.glob("gen-*")) == [after.manifest["base"]]
+
+
+def test_set_meta_persists(map_copy: Path) -> None:
+    writer = MapWriter(map_copy)
+    snap = writer.set_meta("note", {"a": [1, 2]})
+    assert snap.meta["note"] == {"a": [1, 2]}
+    assert open_map(map_copy).meta["note"] == {"a": [1, 2]}
+    with pytest.raises(TypeError):
+        writer.set_meta("bad", object())
+
+
+def test_snapshots_are_independent(map_copy: Path, small_scene: Path) -> None:
+    writer = MapWriter(map_copy)
+    first = writer.snapshot
+    n_first = len(first.descriptors)
+    second = writer.add(small_scene / "images" / "0005.png", (0, 0, 0), name="later.png")
+    kept = second.descriptors.copy()
+    third = writer.add(small_scene / "images" / "0006.png", (0, 0, 1), name="later2.png")
+    assert len(first.descriptors) == n_first and len(first.image_ids) == 60
+    np.testing.assert_array_equal(second.descriptors, kept)
+    assert len(third.descriptors) == len(kept) + third.image(int(third.image_ids[1])).n_keypoints
+    new_id = max(int(i) for i in third.image_ids)
+    s, e = np.nonzero(third.desc_image == new_id)[0][[0, -1]]
+    np.testing.assert_array_equal(
+        third.descriptors[s : e + 1], third.image_features(new_id).descriptors
+    )
+    _, got = first.search(first.descriptors[:10], 5)
+    assert got.max() < n_first
