@@ -1,0 +1,189 @@
+"""`python -m app bench http`: end-to-end latency and throughput of POST /localize over loopback.
+
+Starts a real server (``python -m app serve``) in a subprocess on a free loopback port unless
+``--url`` is given, sends 640x480 JPEG frames from C concurrent keep-alive clients, and prints
+p50/p95/p99 latency, throughput and the error count; then times the same frames in process
+(SURF extraction alone, and the search) so the HTTP and search overhead shows as a ratio.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import cv2
+import httpx
+import numpy as np
+
+FRAME_SIZE = (640, 480)
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def load_frames(folder: Path, n: int) -> list[bytes]:
+    """Up to n JPEG frames (640x480, quality 90) from the images of a folder, evenly spread."""
+    paths = sorted(p for p in folder.rglob("*") if p.suffix.lower() in (".png", ".jpg", ".jpeg"))
+    if not paths:
+        raise SystemExit(f"no images found under {folder}; pass --frames DIR")
+    picks = [paths[i] for i in np.linspace(0, len(paths) - 1, min(n, len(paths))).astype(int)]
+    frames = []
+    for p in picks:
+        img = cv2.imread(str(p), cv2.IMREAD_COLOR)
+        if img is None:
+            continue
+        img = cv2.resize(img, FRAME_SIZE, interpolation=cv2.INTER_AREA)
+        ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, 90])
+        if ok:
+            frames.append(buf.tobytes())
+    return frames
+
+
+def start_server(map_dir: Path | None, port: int) -> subprocess.Popen[bytes]:
+    cmd = [sys.executable, "-m", "app", "serve", "--port", str(port), "--log-level", "warning"]
+    if map_dir is not None:
+        cmd += ["--map", str(map_dir)]
+    return subprocess.Popen(cmd, env=dict(os.environ))
+
+
+def wait_ready(url: str, proc: subprocess.Popen[bytes] | None, timeout: float = 600.0) -> None:
+    deadline = time.time() + timeout
+    while time.time() < deadline:
+        if proc is not None and proc.poll() is not None:
+            raise SystemExit(f"server exited with code {proc.returncode}")
+        try:
+            if httpx.get(f"{url}/ready", timeout=2.0).status_code == 200:
+                return
+        except httpx.HTTPError:
+            pass
+        time.sleep(0.3)
+    raise SystemExit(f"server at {url} not ready after {timeout:.0f} s")
+
+
+def load_test(
+    url: str, frames: list[bytes], concurrency: int, requests: int, duration: float | None
+) -> tuple[list[float], int, float]:
+    """(latencies ms of successful requests, error count, wall seconds)."""
+    lock = threading.Lock()
+    counter = {"next": 0}
+    latencies: list[float] = []
+    errors = [0]
+    stop_at = time.perf_counter() + duration if duration else None
+
+    def take() -> int | None:
+        with lock:
+            i = counter["next"]
+            if stop_at is None and i >= requests:
+                return None
+            if stop_at is not None and time.perf_counter() >= stop_at:
+                return None
+            counter["next"] = i + 1
+            return i
+
+    def worker() -> None:
+        with httpx.Client(base_url=url, timeout=60.0) as client:
+            while (i := take()) is not None:
+                t0 = time.perf_counter()
+                try:
+                    r = client.post(
+                        "/localize", content=frames[i % len(frames)],
+                        headers={"content-type": "image/jpeg"},
+                    )  # fmt: skip
+                    ok = r.status_code == 200
+                except httpx.HTTPError:
+                    ok = False
+                ms = (time.perf_counter() - t0) * 1e3
+                with lock:
+                    if ok:
+                        latencies.append(ms)
+                    else:
+                        errors[0] += 1
+
+    t0 = time.perf_counter()
+    threads = [threading.Thread(target=worker) for _ in range(concurrency)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    return latencies, errors[0], time.perf_counter() - t0
+
+
+def in_process(map_dir: Path, frames: list[bytes], repeats: int = 3) -> tuple[float, float]:
+    """(median SURF extraction ms, median search ms) of the frames, in this process."""
+    import faiss
+
+    from app.api.uploads import decode_image
+    from app.features import detect_and_describe
+    from app.localize import localize
+    from app.maps.store import open_map
+    from app.settings import Settings
+
+    faiss.omp_set_num_threads(Settings().search_threads)  # as the server does
+    ref_map = open_map(map_dir)
+    grays = [decode_image(f, 10**9) for f in frames]
+    localize(ref_map, grays[0])  # warm-up (index pages, numba compile)
+    surf_ms, search_ms = [], []
+    for _ in range(repeats):
+        for g in grays:
+            t0 = time.perf_counter()
+            detect_and_describe(g, ref_map.config)
+            surf_ms.append((time.perf_counter() - t0) * 1e3)
+            search_ms.append(localize(ref_map, g).timings.search_ms)
+    return float(np.median(surf_ms)), float(np.median(search_ms))
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--map", type=Path, default=None, help="map dir (default: default map)")
+    parser.add_argument("--url", default=None, help="use a running server instead of starting one")
+    parser.add_argument("--frames", type=Path, default=None, help="folder of frames to send")
+    parser.add_argument("--concurrency", type=int, default=2, help="concurrent clients")
+    parser.add_argument("--requests", type=int, default=100, help="requests in all")
+    parser.add_argument("--duration", type=float, default=None, help="run S seconds instead")
+    parser.add_argument("--n-frames", type=int, default=20, help="distinct frames to cycle")
+
+
+def main(args: argparse.Namespace) -> int:
+    map_dir = args.map
+    if map_dir is None:
+        from app.maps.default import ensure_default_map
+
+        map_dir = Path(ensure_default_map())
+    frames_dir = args.frames
+    if frames_dir is None:
+        from app.maps.store import open_map
+
+        source = open_map(map_dir).meta.get("source")
+        frames_dir = Path(source) if source else map_dir
+    frames = load_frames(frames_dir, args.n_frames)
+    proc = None
+    url = args.url
+    if url is None:
+        port = free_port()
+        url = f"http://127.0.0.1:{port}"
+        proc = start_server(map_dir, port)
+    try:
+        wait_ready(url, proc)
+        load_test(url, frames, 1, min(4, len(frames)), None)  # warm-up
+        lat, errors, wall = load_test(url, frames, args.concurrency, args.requests, args.duration)
+        surf_ms, search_ms = in_process(map_dir, frames)
+    finally:
+        if proc is not None:
+            proc.terminate()
+            proc.wait(timeout=30)
+    pct = {q: float(np.percentile(lat, q)) if lat else float("nan") for q in (50, 95, 99)}
+    n = len(lat) + errors
+    print(f"map {map_dir}  frames {len(frames)} x 640x480 JPEG  concurrency {args.concurrency}")
+    print(f"requests {n}  errors {errors}  wall {wall:.1f} s  throughput {len(lat) / wall:.2f} /s")
+    print(f"latency ms  p50 {pct[50]:.1f}  p95 {pct[95]:.1f}  p99 {pct[99]:.1f}")
+    print(f"in-process  SURF {surf_ms:.1f} ms  search {search_ms:.1f} ms (medians)")
+    print(f"ratio p50 / in-process SURF = {pct[50] / surf_ms:.2f}")
+    return 0 if errors == 0 else 1

@@ -1,0 +1,68 @@
+"""FastAPI dependencies as ``Annotated`` aliases: settings, the map snapshot, admin access."""
+
+from __future__ import annotations
+
+import hmac
+from typing import Annotated
+
+from fastapi import Depends, HTTPException, Request
+from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
+
+from app.api.holder import MapHolder
+from app.api.metrics import Metrics
+from app.jobs import JobRunner
+from app.maps.model import ReferenceMap
+from app.settings import Settings
+
+_bearer = HTTPBearer(auto_error=False, description="VPR_ADMIN_TOKEN as a Bearer token")
+
+
+def get_app_settings(request: Request) -> Settings:
+    return request.app.state.settings
+
+
+def get_holder(request: Request) -> MapHolder:
+    return request.app.state.holder
+
+
+def get_map(holder: Annotated[MapHolder, Depends(get_holder)]) -> ReferenceMap:
+    """The current map snapshot (503 while it loads), fixed for the whole request."""
+    return holder.get()
+
+
+def get_jobs(request: Request) -> JobRunner:
+    return request.app.state.jobs
+
+
+def get_metrics(request: Request) -> Metrics:
+    return request.app.state.metrics
+
+
+SettingsDep = Annotated[Settings, Depends(get_app_settings)]
+HolderDep = Annotated[MapHolder, Depends(get_holder)]
+MapDep = Annotated[ReferenceMap, Depends(get_map)]
+JobsDep = Annotated[JobRunner, Depends(get_jobs)]
+MetricsDep = Annotated[Metrics, Depends(get_metrics)]
+
+
+def require_admin(
+    settings: SettingsDep,
+    credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)],
+) -> None:
+    """403 when admin is disabled (no token configured), 401 for a missing or wrong token."""
+    if not settings.admin_enabled:
+        raise HTTPException(
+            403, "the admin API is disabled; set VPR_ADMIN_TOKEN on the server to enable it"
+        )
+    challenge = {"WWW-Authenticate": "Bearer"}
+    if credentials is None or credentials.scheme.lower() != "bearer":
+        raise HTTPException(
+            401, "missing admin token; send 'Authorization: Bearer <token>'", challenge
+        )
+    assert settings.admin_token is not None
+    expected = settings.admin_token.get_secret_value().encode()
+    if not hmac.compare_digest(credentials.credentials.encode(), expected):
+        raise HTTPException(401, "wrong admin token", challenge)
+
+
+AdminDep = Annotated[None, Depends(require_admin)]

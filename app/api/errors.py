@@ -1,0 +1,120 @@
+"""Maps domain errors (app.errors) to HTTP status codes; every error answer is JSON.
+
+The body is always ``{"detail": "<what is wrong>", ...}`` (a string, so clients can show it);
+validation errors add ``errors`` with FastAPI's per-field list.
+
+| error                                   | status |
+|-----------------------------------------|--------|
+| InvalidImage (empty, not an image, ...) | 400    |
+| ImageTooLarge, body over the limit      | 413    |
+| wrong content type                      | 415    |
+| NotFound                                | 404    |
+| BackendUnavailable (map lacks data)     | 422    |
+| request validation (k, pose fields...)  | 422    |
+| BackendNotImplemented                   | 501    |
+| MapNotReady                             | 503    |
+| MapError (map on disk damaged)          | 503    |
+| NoFeaturesError                         | 422    |
+| ValueError from the core (bad argument) | 422    |
+"""
+
+from __future__ import annotations
+
+import logging
+from typing import Any
+
+from fastapi import FastAPI, Request
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import JSONResponse
+from starlette.exceptions import HTTPException
+
+from app.errors import (
+    BackendNotImplemented,
+    BackendUnavailable,
+    ImageTooLarge,
+    InvalidImage,
+    MapError,
+    MapNotReady,
+    NoFeaturesError,
+    NotFound,
+    VprError,
+)
+
+log = logging.getLogger("app.api")
+
+
+class UnsupportedMediaType(InvalidImage):
+    """The request's content type is neither multipart/form-data nor image/*."""
+
+
+class PayloadTooLarge(HTTPException):
+    """The request body is over VPR_MAX_UPLOAD_MB (raised while it streams in)."""
+
+    def __init__(self, limit: int) -> None:
+        super().__init__(
+            413,
+            f"request body is larger than {limit} bytes; send a smaller image or raise "
+            "VPR_MAX_UPLOAD_MB",
+        )
+
+
+# Checked in order: the first matching class wins (subclasses before their bases).
+STATUS: tuple[tuple[type[Exception], int], ...] = (
+    (ImageTooLarge, 413),
+    (UnsupportedMediaType, 415),
+    (InvalidImage, 400),
+    (NotFound, 404),
+    (BackendNotImplemented, 501),
+    (BackendUnavailable, 422),
+    (NoFeaturesError, 422),
+    (MapNotReady, 503),
+    (MapError, 503),
+    (ValueError, 422),
+)
+
+
+def status_of(exc: Exception) -> int | None:
+    for cls, status in STATUS:
+        if isinstance(exc, cls):
+            return status
+    return None
+
+
+def _json(
+    status: int, detail: str, headers: dict[str, str] | None = None, **extra: Any
+) -> JSONResponse:
+    return JSONResponse({"detail": detail, **extra}, status_code=status, headers=headers)
+
+
+def install_error_handlers(app: FastAPI) -> None:
+    """Register the handlers that turn every error into a JSON answer with a 4xx/5xx code."""
+
+    async def on_domain_error(request: Request, exc: Exception) -> JSONResponse:
+        status = status_of(exc)
+        if status is None:  # not ours: a bug, logged, answered without internals
+            log.exception("unhandled error on %s %s", request.method, request.url.path)
+            return _json(500, "internal error; see the server log")
+        headers = {"Retry-After": "5"} if status == 503 else None
+        return _json(status, str(exc) or type(exc).__name__, headers)
+
+    async def on_http_error(request: Request, exc: HTTPException) -> JSONResponse:
+        detail = exc.detail if isinstance(exc.detail, str) else str(exc.detail)
+        return _json(exc.status_code, detail, dict(exc.headers or {}) or None)
+
+    async def on_validation_error(request: Request, exc: RequestValidationError) -> JSONResponse:
+        errors = exc.errors()
+        parts = []
+        for err in errors:
+            where = ".".join(str(p) for p in err.get("loc", ()) if p != "body")
+            parts.append(f"{where}: {err.get('msg', 'invalid')}")
+        clean = [
+            {"loc": list(e.get("loc", ())), "msg": e.get("msg"), "type": e.get("type")}
+            for e in errors
+        ]
+        return _json(422, "invalid request: " + "; ".join(parts), errors=clean)
+
+    app.add_exception_handler(HTTPException, on_http_error)  # type: ignore[arg-type]
+    app.add_exception_handler(RequestValidationError, on_validation_error)  # type: ignore[arg-type]
+    app.add_exception_handler(VprError, on_domain_error)
+    app.add_exception_handler(ValueError, on_domain_error)
+    app.add_exception_handler(Exception, on_domain_error)  # last resort: JSON 500

@@ -1,0 +1,157 @@
+"""POST /localize: where was this photo taken?"""
+
+from __future__ import annotations
+
+import time
+from typing import Annotated
+
+import numpy as np
+from fastapi import APIRouter, Query, Request
+from starlette.concurrency import run_in_threadpool
+from starlette.datastructures import UploadFile
+
+from app.api.deps import MapDep, MetricsDep, SettingsDep
+from app.api.errors import UnsupportedMediaType
+from app.api.schemas import ErrorResponse, LocalizeResponse
+from app.api.uploads import IMAGE_TYPES, check_image_content_type, decode_image
+from app.backends.base import backend_names
+from app.errors import InvalidImage
+from app.localize import LocalizeResult, localize
+
+router = APIRouter(tags=["localize"])
+
+_BODY = {
+    "required": True,
+    "content": {
+        "multipart/form-data": {
+            "schema": {
+                "type": "object",
+                "properties": {"image": {"type": "string", "format": "binary"}},
+                "required": ["image"],
+            }
+        },
+        **{t: {"schema": {"type": "string", "format": "binary"}} for t in IMAGE_TYPES},
+    },
+}
+
+_ERRORS = {
+    s: {"model": ErrorResponse, "description": d}
+    for s, d in {
+        400: "empty or unreadable image",
+        413: "body or image too large",
+        415: "wrong content type",
+        422: "invalid parameter",
+        501: "backend not built yet",
+        503: "map not ready",
+    }.items()
+}
+
+
+async def read_image_bytes(request: Request) -> bytes:
+    """The image bytes of a multipart field ``image`` or of a raw image/* body."""
+    content_type = request.headers.get("content-type", "")
+    if content_type.lower().startswith("multipart/form-data"):
+        form = await request.form(max_files=2, max_fields=10)
+        field = form.get("image")
+        if field is None:
+            raise InvalidImage("missing multipart field 'image' (the photo to localize)")
+        if not isinstance(field, UploadFile):
+            raise InvalidImage("multipart field 'image' must be a file, not a text value")
+        return await field.read()
+    if not content_type:
+        raise UnsupportedMediaType(
+            "no content type; send the image as a multipart field 'image' or as a raw body "
+            "with an image/* content type"
+        )
+    check_image_content_type(content_type)
+    chunks = [chunk async for chunk in request.stream()]
+    return b"".join(chunks)
+
+
+def to_response(result: LocalizeResult, ref_map: object, decode_ms: float, total_ms: float) -> dict:
+    def pos(p: np.ndarray) -> dict[str, float]:
+        return {"x": float(p[0]), "y": float(p[1]), "z": float(p[2])}
+
+    def orient(q: np.ndarray | None) -> list[float] | None:
+        return None if q is None else [float(v) for v in q]
+
+    return {
+        "localized": result.localized,
+        "reason": result.reason,
+        "backend": result.backend,
+        "n_features": result.n_features,
+        "matches": [
+            {
+                "rank": m.rank,
+                "image_id": m.image_id,
+                "name": m.name,
+                "label": m.label,
+                "score": m.score,
+                "position": pos(m.position),
+                "orientation": orient(m.orientation),
+            }
+            for m in result.matches
+        ],
+        "averages": [
+            {"n": a.n, "position": pos(a.position), "score": a.score} for a in result.averages
+        ],
+        "estimate": None
+        if result.estimate is None
+        else {
+            "position": pos(result.estimate.position),
+            "method": result.estimate.method,
+            "n": result.estimate.n,
+        },
+        "timing_ms": {
+            "decode": round(decode_ms, 3),
+            "features": round(result.timings.features_ms, 3),
+            "search": round(result.timings.search_ms, 3),
+            "total": round(total_ms, 3),
+        },
+        "map": {"name": ref_map.name, "generation": int(ref_map.generation)},  # type: ignore[attr-defined]
+    }
+
+
+@router.post(
+    "/localize",
+    response_model=LocalizeResponse,
+    operation_id="localize",
+    summary="Localize a photo against the map",
+    openapi_extra={"requestBody": _BODY},
+    responses=_ERRORS,  # type: ignore[arg-type]
+)
+async def localize_photo(
+    request: Request,
+    ref_map: MapDep,
+    settings: SettingsDep,
+    metrics: MetricsDep,
+    k: Annotated[int, Query(ge=1, le=20, description="how many best references")] = 4,
+    backend: Annotated[
+        str, Query(description=f"one of {', '.join(backend_names())}", pattern="^[a-z_]+$")
+    ] = "surf",
+) -> dict:
+    """The image is a multipart field ``image`` or a raw body with an ``image/*`` type."""
+    start = time.perf_counter()
+    if backend not in backend_names():
+        raise ValueError(
+            f"unknown backend {backend!r}; valid backends: {', '.join(backend_names())}"
+        )
+    data = await read_image_bytes(request)
+
+    def work() -> tuple[LocalizeResult, float]:
+        t0 = time.perf_counter()
+        gray = decode_image(data, settings.max_pixels)
+        decode_ms = (time.perf_counter() - t0) * 1e3
+        result = localize(
+            ref_map,
+            gray,
+            k=k,
+            backend=backend,
+            min_matches=settings.min_matches,
+            min_features=settings.min_features,
+        )
+        return result, decode_ms
+
+    result, decode_ms = await run_in_threadpool(work)
+    metrics.localize.labels("localized" if result.localized else "not_localized").inc()
+    return to_response(result, ref_map, decode_ms, (time.perf_counter() - start) * 1e3)

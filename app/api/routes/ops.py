@@ -1,0 +1,61 @@
+"""Operations: liveness, readiness and Prometheus metrics."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from fastapi import APIRouter, Response
+from fastapi.responses import JSONResponse
+from prometheus_client import CONTENT_TYPE_LATEST
+
+from app.api.deps import HolderDep, MetricsDep
+from app.api.schemas import Health, Ready
+
+router = APIRouter(tags=["ops"])
+
+
+@router.get("/health", response_model=Health, operation_id="health")
+def health() -> dict[str, str]:
+    """The process is alive (it answers even while the map loads)."""
+    return {"status": "ok"}
+
+
+@router.get(
+    "/ready",
+    response_model=Ready,
+    operation_id="ready",
+    responses={503: {"model": Ready, "description": "map loading or failed"}},
+)
+def ready(holder: HolderDep) -> Any:
+    """200 once a map is loaded and serving; 503 while it loads (or if loading failed)."""
+    try:
+        ref_map = holder.get()
+    except Exception:
+        body = {"status": holder.state, "detail": holder.error or "map is loading"}
+        return JSONResponse(body, status_code=503, headers={"Retry-After": "5"})
+    return {
+        "status": "ready",
+        "map": ref_map.name,
+        "generation": int(ref_map.generation),
+        "images": int(len(ref_map.image_ids)),
+        "descriptors": int(ref_map.descriptors.shape[0]),
+    }
+
+
+@router.get(
+    "/metrics",
+    response_class=Response,
+    operation_id="metrics",
+    responses={200: {"content": {"text/plain": {}}, "description": "Prometheus text format"}},
+)
+def metrics(holder: HolderDep, m: MetricsDep) -> Response:
+    """Request counts and latency histograms per route, map size, localize outcomes."""
+    try:
+        ref_map = holder.get()
+    except Exception:
+        pass
+    else:
+        m.map_images.set(len(ref_map.image_ids))
+        m.map_descriptors.set(ref_map.descriptors.shape[0])
+        m.map_generation.set(int(ref_map.generation))
+    return Response(m.render(), media_type=CONTENT_TYPE_LATEST)

@@ -1,0 +1,204 @@
+"""Request and response models of the HTTP API (with the examples shown in the OpenAPI spec)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from pydantic import BaseModel, ConfigDict, Field
+
+
+class Position(BaseModel):
+    """Camera centre in world coordinates (map units, usually metres)."""
+
+    model_config = ConfigDict(json_schema_extra={"example": {"x": 12.5, "y": -3.2, "z": 1.6}})
+    x: float
+    y: float
+    z: float
+
+
+class MatchOut(BaseModel):
+    rank: int = Field(description="1 = best")
+    image_id: int
+    name: str
+    label: str
+    score: float = Field(description="SURF: ratio-test matches with this reference")
+    position: Position
+    orientation: list[float] | None = Field(
+        default=None, description="camera-to-world quaternion qw, qx, qy, qz, when known"
+    )
+
+
+class AverageOut(BaseModel):
+    n: int = Field(description="how many of the best references are averaged")
+    position: Position
+    score: float = Field(description="their mean score")
+
+
+class EstimateOut(BaseModel):
+    position: Position
+    method: str = Field(description="'best' or 'mean_topN': the average selected for this map")
+    n: int
+
+
+class TimingOut(BaseModel):
+    decode: float
+    features: float
+    search: float
+    total: float
+
+
+class MapRef(BaseModel):
+    name: str
+    generation: int
+
+
+class LocalizeResponse(BaseModel):
+    """Where the photo was taken, or why that cannot be said."""
+
+    model_config = ConfigDict(
+        json_schema_extra={
+            "example": {
+                "localized": True,
+                "reason": None,
+                "backend": "surf",
+                "n_features": 812,
+                "matches": [
+                    {
+                        "rank": 1,
+                        "image_id": 42,
+                        "name": "0042.png",
+                        "label": "r1-041deg",
+                        "score": 187.0,
+                        "position": {"x": 11.9, "y": 13.8, "z": 1.6},
+                        "orientation": [0.65, -0.27, 0.27, -0.65],
+                    }
+                ],
+                "averages": [{"n": 1, "position": {"x": 11.9, "y": 13.8, "z": 1.6}, "score": 187}],
+                "estimate": {
+                    "position": {"x": 11.9, "y": 13.8, "z": 1.6},
+                    "method": "best",
+                    "n": 1,
+                },
+                "timing_ms": {"decode": 2.1, "features": 118.0, "search": 9.5, "total": 131.0},
+                "map": {"name": "default", "generation": 3},
+            }
+        }
+    )
+    localized: bool
+    reason: str | None = Field(default=None, description="why not localized (else null)")
+    backend: str
+    n_features: int = Field(description="SURF features of the query (-1 if not extracted)")
+    matches: list[MatchOut]
+    averages: list[AverageOut]
+    estimate: EstimateOut | None
+    timing_ms: TimingOut
+    map: MapRef
+
+
+class ErrorResponse(BaseModel):
+    model_config = ConfigDict(
+        json_schema_extra={"example": {"detail": "k must be between 1 and 20"}}
+    )
+    detail: str
+
+
+class ReferenceOut(BaseModel):
+    model_config = ConfigDict(
+        json_schema_extra={
+            "example": {
+                "id": 7,
+                "name": "0007.png",
+                "label": "r1-006deg",
+                "position": {"x": 19.9, "y": 2.1, "z": 1.6},
+                "orientation": None,
+                "sequence": 7,
+                "n_keypoints": 950,
+                "width": 640,
+                "height": 480,
+            }
+        }
+    )
+    id: int
+    name: str
+    label: str
+    position: Position
+    orientation: list[float] | None
+    sequence: int
+    n_keypoints: int
+    width: int
+    height: int
+
+
+class ReferenceCreated(BaseModel):
+    model_config = ConfigDict(
+        json_schema_extra={"example": {"id": 479, "generation": 4, "n_keypoints": 903}}
+    )
+    id: int
+    generation: int
+    n_keypoints: int
+
+
+class ReferencePage(BaseModel):
+    items: list[ReferenceOut]
+    total: int
+    offset: int
+    limit: int
+
+
+class Deleted(BaseModel):
+    id: int
+    generation: int
+
+
+class JobAccepted(BaseModel):
+    model_config = ConfigDict(
+        json_schema_extra={
+            "example": {"job_id": "3f2a9c1b7d4e5f60", "url": "/admin/jobs/3f2a9c1b7d4e5f60"}
+        }
+    )
+    job_id: str
+    url: str
+
+
+class JobOut(BaseModel):
+    model_config = ConfigDict(
+        json_schema_extra={
+            "example": {
+                "id": "3f2a9c1b7d4e5f60",
+                "kind": "rebuild",
+                "state": "running",
+                "progress": 0.4,
+                "result": None,
+                "error": None,
+                "files": [],
+                "created": 1765526400.0,
+                "finished": None,
+            }
+        }
+    )
+    id: str
+    kind: str
+    state: str = Field(description="queued | running | succeeded | failed")
+    progress: float = Field(ge=0, le=1)
+    result: Any = None
+    error: str | None = None
+    files: list[str] = Field(default_factory=list, description="URLs of the job's files")
+    created: float
+    finished: float | None
+
+
+class Health(BaseModel):
+    status: str = "ok"
+
+
+class Ready(BaseModel):
+    model_config = ConfigDict(
+        json_schema_extra={
+            "example": {"status": "ready", "map": "default", "generation": 3, "images": 478}
+        }
+    )
+    status: str
+    map: str | None = None
+    generation: int | None = None
+    images: int | None = None
+    descriptors: int | None = None

@@ -1,0 +1,64 @@
+"""`python -m app serve [--map MAPDIR] [--host 127.0.0.1] [--port 8000]`: run the API."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import os
+import sys
+from pathlib import Path
+from typing import Any
+
+from app.settings import Settings
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--map", help="map directory (default: VPR_MAP, else the default map)")
+    parser.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1)")
+    parser.add_argument("--port", type=int, default=8000, help="port (default 8000)")
+    parser.add_argument(
+        "--workers", type=int, default=None, help="worker processes (default VPR_WORKERS or 1)"
+    )
+    parser.add_argument("--log-level", default=None, help="log level (default VPR_LOG_LEVEL)")
+
+
+def configure_logging(level: str) -> None:
+    """Plain message lines: the access log's messages are already one JSON object each."""
+    logging.basicConfig(level=level.upper(), format="%(message)s")
+
+
+def main(args: argparse.Namespace) -> int:
+    import uvicorn
+
+    if args.map and not (Path(args.map) / "manifest.json").is_file():
+        print(f"no map at {args.map} (manifest.json missing); build one with "
+              "`python -m app map build SOURCE --out MAPDIR`", file=sys.stderr)  # fmt: skip
+        return 2
+    if args.map:
+        os.environ["VPR_MAP"] = str(args.map)  # worker processes read settings from env
+    settings = Settings()
+    level = args.log_level or settings.log_level
+    os.environ["VPR_LOG_LEVEL"] = level
+    workers = args.workers or settings.workers
+    configure_logging(level)
+    # With no map, each worker's loader builds the default map once (a lock file keeps two
+    # builders apart) while /health answers and /ready says 503 until it is loaded.
+    uvicorn.run(
+        "app.api.serve:app_from_env",
+        factory=True,
+        host=args.host,
+        port=args.port,
+        workers=workers,
+        log_level=level.lower(),
+        access_log=False,  # our middleware writes one JSON line per request
+    )
+    return 0
+
+
+def app_from_env() -> Any:
+    """Factory uvicorn calls in each worker: settings from the environment."""
+    from app.api.app import create_app
+
+    settings = Settings()
+    configure_logging(settings.log_level)
+    return create_app(settings)

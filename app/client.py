@@ -1,0 +1,129 @@
+"""Clients of a running server: `client localize IMAGE` and `client replay DIR --hz 10`.
+
+``replay`` plays a folder of frames the way a robot would: one HTTP connection kept alive,
+frames sent at a fixed rate (a frame that takes longer than the period delays the next one;
+none are skipped), one line per pose, then latency percentiles and the share localized.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import httpx
+import numpy as np
+
+DEFAULT_URL = "http://127.0.0.1:8000"
+IMAGE_SUFFIXES = {".jpg": "image/jpeg", ".jpeg": "image/jpeg", ".png": "image/png",
+                  ".bmp": "image/bmp", ".tif": "image/tiff", ".tiff": "image/tiff"}  # fmt: skip
+
+
+def content_type(path: Path) -> str:
+    return IMAGE_SUFFIXES.get(path.suffix.lower(), "application/octet-stream")
+
+
+def post_frame(
+    client: httpx.Client, path: Path, k: int = 4, backend: str = "surf"
+) -> tuple[int, dict[str, Any]]:
+    """(status, JSON answer) of one frame sent as a raw image/* body."""
+    resp = client.post(
+        "/localize",
+        params={"k": k, "backend": backend},
+        content=path.read_bytes(),
+        headers={"content-type": content_type(path)},
+    )
+    try:
+        body = resp.json()
+    except ValueError:
+        body = {"detail": resp.text}
+    return resp.status_code, body
+
+
+def percentiles(ms: list[float]) -> dict[str, float]:
+    if not ms:
+        return {"p50": float("nan"), "p95": float("nan"), "p99": float("nan")}
+    a = np.asarray(ms, dtype=np.float64)
+    return {f"p{q}": float(np.percentile(a, q)) for q in (50, 95, 99)}
+
+
+def add_localize_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("image", type=Path, help="photo to localize (JPEG or PNG)")
+    parser.add_argument("--url", default=DEFAULT_URL, help=f"server (default {DEFAULT_URL})")
+    parser.add_argument("-k", type=int, default=4, help="best references to return (1..20)")
+    parser.add_argument("--backend", default="surf", help="surf, icp_bp or emd")
+
+
+def cmd_localize(args: argparse.Namespace) -> int:
+    if not args.image.is_file():
+        print(f"no such image: {args.image}", file=sys.stderr)
+        return 2
+    try:
+        with httpx.Client(base_url=args.url, timeout=60.0) as client:
+            status, body = post_frame(client, args.image, args.k, args.backend)
+    except httpx.HTTPError as exc:
+        print(f"cannot reach {args.url}: {exc}", file=sys.stderr)
+        return 1
+    print(json.dumps(body, indent=2))
+    return 0 if status == 200 else 1
+
+
+def add_replay_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("folder", type=Path, help="folder of frames, played in name order")
+    parser.add_argument("--hz", type=float, default=10.0, help="frames per second (default 10)")
+    parser.add_argument("--url", default=DEFAULT_URL, help=f"server (default {DEFAULT_URL})")
+    parser.add_argument("-k", type=int, default=4, help="best references per frame")
+    parser.add_argument("--limit", type=int, default=None, help="play at most N frames")
+
+
+def pose_line(path: Path, status: int, body: dict[str, Any], ms: float) -> str:
+    if status != 200:
+        return f"{path.name}  error {status}: {body.get('detail')}  ({ms:.0f} ms)"
+    if not body.get("localized"):
+        return f"{path.name}  not localized: {body.get('reason')}  ({ms:.0f} ms)"
+    est = body["estimate"]
+    p = est["position"]
+    best = body["matches"][0]
+    return (f"{path.name}  x={p['x']:.3f} y={p['y']:.3f} z={p['z']:.3f}  ({est['method']}; "
+            f"best {best['name']} score {best['score']:.0f})  {ms:.0f} ms")  # fmt: skip
+
+
+def cmd_replay(args: argparse.Namespace) -> int:
+    frames = sorted(p for p in args.folder.glob("*") if p.suffix.lower() in IMAGE_SUFFIXES)
+    if args.limit:
+        frames = frames[: args.limit]
+    if not frames:
+        print(f"no JPEG/PNG frames in {args.folder}", file=sys.stderr)
+        return 2
+    if args.hz <= 0:
+        print("--hz must be > 0", file=sys.stderr)
+        return 2
+    period = 1.0 / args.hz
+    latencies: list[float] = []
+    localized = errors = 0
+    try:
+        with httpx.Client(base_url=args.url, timeout=60.0) as client:  # one kept-alive connection
+            next_t = time.perf_counter()
+            for path in frames:
+                delay = next_t - time.perf_counter()
+                if delay > 0:
+                    time.sleep(delay)
+                next_t = max(next_t + period, time.perf_counter())
+                t0 = time.perf_counter()
+                status, body = post_frame(client, path, args.k)
+                ms = (time.perf_counter() - t0) * 1e3
+                latencies.append(ms)
+                errors += status != 200
+                localized += bool(status == 200 and body.get("localized"))
+                print(pose_line(path, status, body, ms), flush=True)
+    except httpx.HTTPError as exc:
+        print(f"cannot reach {args.url}: {exc}", file=sys.stderr)
+        return 1
+    pct = percentiles(latencies)
+    n = len(latencies)
+    print(f"frames {n}  localized {localized}/{n} ({100.0 * localized / n:.1f}%)  errors {errors}")
+    print(f"latency ms  p50 {pct['p50']:.1f}  p95 {pct['p95']:.1f}  p99 {pct['p99']:.1f}")
+    return 0 if errors == 0 else 1

@@ -1,0 +1,116 @@
+"""A small in-process job runner: each job runs in its own thread and reports progress.
+
+A job's function receives a progress callback (0..1) and its own files directory, and returns
+a JSON-able result; an exception becomes the job's error (its message, for a domain error
+the message it was raised with). State goes queued -> running -> succeeded | failed.
+"""
+
+from __future__ import annotations
+
+import tempfile
+import threading
+import time
+import traceback
+import uuid
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any
+
+from app.errors import NotFound, VprError
+
+JobFn = Callable[[Callable[[float], None], Path], Any]
+
+
+@dataclass(frozen=True)
+class Job:
+    """A snapshot of one job's status."""
+
+    id: str
+    kind: str
+    state: str  # queued | running | succeeded | failed
+    progress: float  # 0..1
+    created: float  # Unix time
+    finished: float | None
+    result: Any
+    error: str | None
+    files_dir: Path
+
+
+class JobRunner:
+    """Runs jobs in background threads; ``get`` returns consistent snapshots."""
+
+    def __init__(self, root: Path | None = None, max_jobs: int = 100) -> None:
+        if root is None:
+            root = Path(tempfile.mkdtemp(prefix="vpr-jobs-"))
+        self.root = Path(root)
+        self.root.mkdir(parents=True, exist_ok=True)
+        self._jobs: dict[str, Job] = {}
+        self._threads: dict[str, threading.Thread] = {}
+        self._lock = threading.Lock()
+        self._max_jobs = max_jobs
+
+    def submit(self, kind: str, fn: JobFn) -> Job:
+        """Start ``fn(progress, files_dir)`` in a new thread; returns the queued job."""
+        job_id = uuid.uuid4().hex[:16]
+        files = self.root / job_id
+        files.mkdir(parents=True, exist_ok=True)
+        job = Job(job_id, kind, "queued", 0.0, time.time(), None, None, None, files)
+        with self._lock:
+            self._forget_old()
+            self._jobs[job_id] = job
+        thread = threading.Thread(target=self._run, args=(job_id, fn), name=f"job-{kind}")
+        thread.daemon = True
+        with self._lock:
+            self._threads[job_id] = thread
+        thread.start()
+        return job
+
+    def get(self, job_id: str) -> Job:
+        with self._lock:
+            if job_id not in self._jobs:
+                raise NotFound(
+                    f"no job {job_id!r}; job ids are returned by the POST that starts one"
+                )
+            return self._jobs[job_id]
+
+    def wait(self, job_id: str, timeout: float | None = None) -> Job:
+        """Block until the job ends (or the timeout passes) and return its snapshot."""
+        with self._lock:
+            thread = self._threads.get(job_id)
+        if thread is not None:
+            thread.join(timeout)
+        return self.get(job_id)
+
+    def _update(self, job_id: str, **changes: Any) -> None:
+        with self._lock:
+            self._jobs[job_id] = replace(self._jobs[job_id], **changes)
+
+    def _run(self, job_id: str, fn: JobFn) -> None:
+        self._update(job_id, state="running")
+
+        def progress(fraction: float) -> None:
+            self._update(job_id, progress=float(min(1.0, max(0.0, fraction))))
+
+        try:
+            result = fn(progress, self.get(job_id).files_dir)
+        except VprError as exc:
+            self._update(job_id, state="failed", error=str(exc), finished=time.time())
+        except Exception as exc:  # a job must never take the server down with it
+            detail = "".join(traceback.format_exception_only(type(exc), exc)).strip()
+            self._update(job_id, state="failed", error=detail, finished=time.time())
+        else:
+            self._update(
+                job_id, state="succeeded", progress=1.0, result=result, finished=time.time()
+            )
+        finally:
+            with self._lock:
+                self._threads.pop(job_id, None)
+
+    def _forget_old(self) -> None:
+        """Drop the oldest finished jobs beyond ``max_jobs`` (their files stay on disk)."""
+        done = [j for j in self._jobs.values() if j.finished is not None]
+        for job in sorted(done, key=lambda j: j.created)[
+            : max(0, len(self._jobs) - self._max_jobs)
+        ]:
+            del self._jobs[job.id]

@@ -1,0 +1,258 @@
+"""Localize one photo against a reference map: the service's core, with no web code.
+
+The pipeline of Yasin et al.: extract SURF features of the query, score every reference photo
+(for SURF, the number of ratio-test matches), keep the k best, and estimate the robot's
+position from the camera positions of the best references. The paper reports, for each query,
+which average of the 1st..4th best reference positions lands closest to the true position
+(its Table 6); ``calibrate_average_selection`` computes that count on the map's own photos
+when the map is built, and ``localize`` answers with the average that won there.
+
+A query is refused (``localized=False`` with a reason, never an invented position) when it has
+fewer than ``min_features`` SURF features or when no reference reaches ``min_matches``
+ratio-test matches (default 12: below that, matches between unrelated photos of a textured
+scene are common enough to mislead).
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from app.backends.base import Scorer, get_backend
+from app.features import detect_and_describe, to_gray
+from app.maps.model import ReferenceMap
+
+DEFAULT_MIN_MATCHES = 12
+DEFAULT_MIN_FEATURES = 20
+MAX_AVERAGE = 4  # the paper averages the 1st to the 4th best
+
+
+@dataclass(frozen=True)
+class Match:
+    """One of the top-k references. position: (3,) float64; orientation: (4,) or None."""
+
+    rank: int
+    image_id: int
+    name: str
+    label: str
+    score: float
+    position: np.ndarray
+    orientation: np.ndarray | None
+
+
+@dataclass(frozen=True)
+class Average:
+    """Mean position (3,) float64 of the top n references, and their mean score."""
+
+    n: int
+    position: np.ndarray
+    score: float
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """The selected position (3,) float64; method names the average, n its size."""
+
+    position: np.ndarray
+    method: str
+    n: int
+
+
+@dataclass(frozen=True)
+class Timings:
+    """Milliseconds spent extracting query features and scoring references."""
+
+    features_ms: float
+    search_ms: float
+
+
+@dataclass(frozen=True)
+class LocalizeResult:
+    """The answer to one query. ``estimate`` is None exactly when ``localized`` is False."""
+
+    localized: bool
+    reason: str | None
+    matches: tuple[Match, ...]
+    averages: tuple[Average, ...]
+    estimate: Estimate | None
+    timings: Timings
+    n_features: int
+    backend: str
+
+
+class _ScorerCache:
+    """Prepared scorers per (map snapshot, backend); a new generation replaces the old."""
+
+    def __init__(self, size: int = 4) -> None:
+        self._lock = threading.Lock()
+        self._items: list[tuple[ReferenceMap, str, Scorer]] = []
+        self._size = size
+
+    def get(self, ref_map: ReferenceMap, backend: str) -> Scorer:
+        with self._lock:
+            for m, b, scorer in self._items:
+                if m is ref_map and b == backend:
+                    return scorer
+        scorer = get_backend(backend).prepare(ref_map)
+        with self._lock:
+            self._items = [(m, b, s) for m, b, s in self._items if m is ref_map or b != backend]
+            self._items.append((ref_map, backend, scorer))
+            del self._items[: -self._size]
+        return scorer
+
+
+_SCORERS = _ScorerCache()
+
+
+def average_method(n: int) -> str:
+    """Name of the average of the top n positions ('best' for n = 1)."""
+    return "best" if n == 1 else f"mean_top{n}"
+
+
+def top_averages(positions: np.ndarray, scores: np.ndarray) -> tuple[Average, ...]:
+    """Averages of the first 1..min(4, K) rows of (K, 3) positions and (K,) scores."""
+    n_max = min(MAX_AVERAGE, positions.shape[0])
+    return tuple(
+        Average(n, positions[:n].mean(axis=0), float(scores[:n].mean()))
+        for n in range(1, n_max + 1)
+    )
+
+
+def selected_average(ref_map: ReferenceMap) -> int:
+    """The n recorded by ``calibrate_average_selection`` in the map's meta (1 if none)."""
+    sel = ref_map.meta.get("average_selection") if ref_map.meta else None
+    if isinstance(sel, dict) and isinstance(sel.get("n"), int) and 1 <= sel["n"] <= MAX_AVERAGE:
+        return int(sel["n"])
+    return 1
+
+
+def rank(scores: np.ndarray, higher_is_better: bool, k: int) -> np.ndarray:
+    """(min(k, R),) int64 indices of the k best scores; ties broken by index (map order)."""
+    key = -scores if higher_is_better else scores
+    order = np.argsort(key, kind="stable")
+    return order[: min(k, scores.size)]
+
+
+def localize(
+    ref_map: ReferenceMap,
+    gray: np.ndarray,
+    k: int = 4,
+    backend: str = "surf",
+    min_matches: int = DEFAULT_MIN_MATCHES,
+    min_features: int = DEFAULT_MIN_FEATURES,
+) -> LocalizeResult:
+    """Localize a (H, W) uint8 greyscale photo against ``ref_map``.
+
+    Raises ValueError for an unknown backend or k < 1, BackendUnavailable when the backend
+    cannot run on this map; a photo that cannot be localized is a result, not an error.
+    """
+    if k < 1:
+        raise ValueError(f"k must be >= 1, got {k}")
+    scorer = _SCORERS.get(ref_map, backend)
+    gray = to_gray(gray)
+    t0 = time.perf_counter()
+    if hasattr(scorer, "score_features"):
+        features = detect_and_describe(gray, ref_map.config)
+        n_features = int(features.descriptors.shape[0])
+        t1 = time.perf_counter()
+        if n_features < min_features:
+            return _refused(
+                f"too few features ({n_features} < {min_features}); try a sharper "
+                "photo with more texture",
+                t0,
+                t1,
+                t1,
+                n_features,
+                backend,
+            )
+        scores = scorer.score_features(features)
+    else:
+        n_features = -1
+        t1 = t0
+        scores = scorer.score_image(gray)
+    t2 = time.perf_counter()
+    if scores.size == 0:
+        return _refused("the map has no reference photos", t0, t1, t2, n_features, backend)
+    top = rank(scores, scorer.higher_is_better, k)
+    matches = tuple(_match(ref_map, scorer, i, r, float(scores[i])) for r, i in enumerate(top))
+    if scorer.higher_is_better and backend == "surf" and scores[top[0]] < min_matches:
+        reason = (
+            f"no reference with enough matches (best has {int(scores[top[0]])} < "
+            f"{min_matches}); the photo may show a place the map does not cover"
+        )
+        return _refused(reason, t0, t1, t2, n_features, backend, matches)
+    positions = np.stack([m.position for m in matches])
+    averages = top_averages(positions, scores[top])
+    n = min(selected_average(ref_map), len(averages))
+    estimate = Estimate(averages[n - 1].position, average_method(n), n)
+    timings = Timings((t1 - t0) * 1e3, (t2 - t1) * 1e3)
+    return LocalizeResult(True, None, matches, averages, estimate, timings, n_features, backend)
+
+
+def _match(ref_map: ReferenceMap, scorer: Scorer, index: int, r: int, score: float) -> Match:
+    image_id = int(scorer.reference_ids[index])
+    rec = ref_map.image(image_id)
+    position = np.asarray(rec.position, dtype=np.float64)
+    return Match(r + 1, image_id, rec.name, rec.label, score, position, rec.orientation)
+
+
+def _refused(
+    reason: str,
+    t0: float,
+    t1: float,
+    t2: float,
+    n_features: int,
+    backend: str,
+    matches: tuple[Match, ...] = (),
+) -> LocalizeResult:
+    timings = Timings((t1 - t0) * 1e3, (t2 - t1) * 1e3)
+    return LocalizeResult(False, reason, matches, (), None, timings, n_features, backend)
+
+
+def calibrate_average_selection(ref_map: ReferenceMap, max_queries: int = 120) -> dict[str, Any]:
+    """The paper's Table 6 on the map's own photos, and the average it selects.
+
+    Protocol: when the photos carry acquisition numbers and both odd and even ones exist,
+    odd-numbered photos are queries and even-numbered ones references (the paper's split);
+    otherwise leave-one-out (each photo against all others). For each query, the SURF votes
+    rank the references, the mean positions of the top 1..4 are compared with the query's
+    own camera position, and the n whose average is closest gets the count. The selected n
+    is the most counted (the smaller n on a tie). At most ``max_queries`` queries, evenly
+    spread, keep this fast on large maps.
+
+    Returns {"backend", "protocol", "n_queries", "counts": [4 ints], "n"}.
+    """
+    ids = np.asarray(ref_map.image_ids, dtype=np.int64)
+    seq = np.array([ref_map.image(int(i)).sequence for i in ids], dtype=np.int64)
+    odd, even = ids[(seq > 0) & (seq % 2 == 1)], ids[(seq > 0) & (seq % 2 == 0)]
+    if odd.size and even.size >= 2:
+        protocol, queries, refs = "odd-even", odd, even
+    else:
+        protocol, queries, refs = "leave-one-out", ids, ids
+    counts = [0] * MAX_AVERAGE
+    if queries.size and refs.size >= 2:
+        if queries.size > max_queries:
+            queries = queries[np.linspace(0, queries.size - 1, max_queries).astype(np.int64)]
+        scorer = get_backend("surf").prepare(ref_map, refs)
+        ref_rows = ref_map.row_of(scorer.reference_ids)
+        ref_pos = np.asarray(ref_map.positions, dtype=np.float64)[ref_rows]
+        for q in queries:
+            scores = scorer.score_map_image(int(q))
+            if protocol == "leave-one-out":
+                scores[scorer.reference_ids == q] = -np.inf
+            top = rank(scores, True, MAX_AVERAGE)
+            truth = np.asarray(ref_map.image(int(q)).position, dtype=np.float64)
+            cum = np.cumsum(ref_pos[top], axis=0) / np.arange(1, top.size + 1)[:, None]
+            counts[int(np.argmin(np.linalg.norm(cum - truth, axis=1)))] += 1
+    n = int(np.argmax(counts)) + 1 if any(counts) else 1
+    return {
+        "backend": "surf",
+        "protocol": protocol,
+        "n_queries": int(sum(counts)),
+        "counts": counts,
+        "n": n,
+    }

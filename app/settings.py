@@ -1,0 +1,57 @@
+"""Service settings, read from ``VPR_*`` environment variables (and an optional ``.env``).
+
+Nothing is read at import time: call ``get_settings()`` (cached) or build ``Settings(...)``
+explicitly (tests and ``create_app(settings=...)`` do).
+
+| variable              | default | meaning                                                    |
+|-----------------------|---------|------------------------------------------------------------|
+| VPR_MAP               | (none)  | map directory to serve; none = the embedded default map    |
+| VPR_ADMIN_TOKEN       | (none)  | Bearer token of the admin API; none = admin disabled (403) |
+| VPR_MAX_UPLOAD_MB     | 10      | largest accepted request body, in MiB (413 above)          |
+| VPR_MAX_PIXELS        | 25e6    | largest accepted image, width x height (413 above)         |
+| VPR_WORKERS           | 1       | uvicorn worker processes                                   |
+| VPR_MIN_MATCHES       | 12      | ratio-test matches the best reference needs to localize    |
+| VPR_MIN_FEATURES      | 20      | SURF features a query needs to be localized                |
+| VPR_JOBS_DIR          | (none)  | where job files (comparison reports) go; none = a temp dir |
+| VPR_SEARCH_THREADS    | 1       | FAISS threads per search (requests already run in parallel)|
+| VPR_LOG_LEVEL         | info    | log level of the JSON request log                          |
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+from pathlib import Path
+
+from pydantic import Field, SecretStr
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+
+class Settings(BaseSettings):
+    """Settings of the localization service (environment prefix ``VPR_``)."""
+
+    model_config = SettingsConfigDict(env_prefix="VPR_", env_file=".env", extra="ignore")
+
+    map: Path | None = Field(default=None, description="map directory; none = default map")
+    admin_token: SecretStr | None = Field(default=None, description="admin Bearer token")
+    max_upload_mb: float = Field(default=10.0, gt=0, description="largest request body, MiB")
+    max_pixels: int = Field(default=25_000_000, gt=0, description="largest image, pixels")
+    workers: int = Field(default=1, ge=1, description="uvicorn worker processes")
+    min_matches: int = Field(default=12, ge=1, description="matches needed to localize")
+    min_features: int = Field(default=20, ge=1, description="query features needed")
+    jobs_dir: Path | None = Field(default=None, description="job files; none = temp dir")
+    search_threads: int = Field(default=1, ge=1, description="FAISS threads per search")
+    log_level: str = Field(default="info", description="log level")
+
+    @property
+    def max_upload_bytes(self) -> int:
+        return int(self.max_upload_mb * 1024 * 1024)
+
+    @property
+    def admin_enabled(self) -> bool:
+        return self.admin_token is not None and self.admin_token.get_secret_value() != ""
+
+
+@lru_cache(maxsize=1)
+def get_settings() -> Settings:
+    """The process-wide settings, read from the environment once on first call."""
+    return Settings()

@@ -1,0 +1,121 @@
+"""A real uvicorn server on loopback, serving a small-scene map with a few photos held out."""
+
+from __future__ import annotations
+
+import socket
+import threading
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import httpx
+import pytest
+import uvicorn
+from pydantic import SecretStr
+
+from app.api.app import create_app
+from app.settings import Settings
+
+TOKEN = "test-admin-token-1234"
+HELD_OUT = (10, 25, 40)  # sequence numbers of photos left out of the served map
+MAX_UPLOAD_MB = 0.25
+MAX_PIXELS = 4_000_000
+
+
+@dataclass(frozen=True)
+class Live:
+    """The running server and what tests need to know about it."""
+
+    url: str
+    map_dir: Path
+    scene_dir: Path
+    settings: Settings
+    token: str = TOKEN
+    held_out: tuple[int, ...] = HELD_OUT
+
+    def photo(self, sequence: int) -> Path:
+        return scene_photo(self.scene_dir, sequence)
+
+    def jpeg(self, sequence: int, quality: int = 92) -> bytes:
+        return jpeg_of(self.photo(sequence), quality)
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+@pytest.fixture(scope="session")
+def api_map_dir(small_scene_dir: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The small scene's map without the HELD_OUT photos (so they can be queried or added)."""
+    from app.maps.build import build_map
+    from app.maps.importers import load_source
+    from app.maps.model import MapSource
+
+    src = load_source(small_scene_dir)
+    kept = tuple(im for im in src.images if im.sequence not in HELD_OUT)
+    assert len(kept) == len(src.images) - len(HELD_OUT)
+    out = tmp_path_factory.mktemp("api-map") / "map"
+    build_map(MapSource(images=kept, name="api-small"), out)
+    return out
+
+
+def scene_photo(scene_dir: Path, sequence: int) -> Path:
+    return scene_dir / "images" / f"{sequence:04d}.png"
+
+
+def jpeg_of(path: Path, quality: int = 92) -> bytes:
+    ok, buf = cv2.imencode(".jpg", cv2.imread(str(path)), [cv2.IMWRITE_JPEG_QUALITY, quality])
+    assert ok
+    return buf.tobytes()
+
+
+@pytest.fixture(scope="session")
+def live(
+    api_map_dir: Path, small_scene_dir: Path, tmp_path_factory: pytest.TempPathFactory
+) -> Iterator[Live]:
+    settings = Settings(
+        map=api_map_dir,
+        admin_token=SecretStr(TOKEN),
+        max_upload_mb=MAX_UPLOAD_MB,
+        max_pixels=MAX_PIXELS,
+        jobs_dir=tmp_path_factory.mktemp("jobs"),
+    )
+    port = free_port()
+    config = uvicorn.Config(
+        create_app(settings), host="127.0.0.1", port=port, log_level="warning", lifespan="on"
+    )
+    server = uvicorn.Server(config)
+    thread = threading.Thread(target=server.run, name="test-server", daemon=True)
+    thread.start()
+    url = f"http://127.0.0.1:{port}"
+    deadline = time.time() + 120
+    while time.time() < deadline:
+        try:
+            if httpx.get(f"{url}/ready", timeout=2).status_code == 200:
+                break
+        except httpx.HTTPError:
+            pass
+        time.sleep(0.1)
+    else:
+        server.should_exit = True
+        pytest.fail("test server did not become ready")
+    yield Live(url, api_map_dir, small_scene_dir, settings)
+    server.should_exit = True
+    thread.join(timeout=30)
+
+
+@pytest.fixture()
+def client(live: Live) -> Iterator[httpx.Client]:
+    with httpx.Client(base_url=live.url, timeout=60) as c:
+        yield c
+
+
+@pytest.fixture()
+def admin(live: Live) -> Iterator[httpx.Client]:
+    headers = {"Authorization": f"Bearer {TOKEN}"}
+    with httpx.Client(base_url=live.url, timeout=60, headers=headers) as c:
+        yield c

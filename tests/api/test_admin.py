@@ -1,0 +1,201 @@
+"""Admin API over the live server: token checks, references, rebuild, jobs, compare."""
+
+from __future__ import annotations
+
+import importlib.util
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import httpx
+import pytest
+from fastapi.testclient import TestClient
+from pydantic import SecretStr
+
+from app.api.app import create_app
+from app.api.deps import get_app_settings
+from app.maps.store import open_map
+from app.settings import Settings
+
+ENDPOINTS = [
+    ("GET", "/admin/references"),
+    ("POST", "/admin/references"),
+    ("DELETE", "/admin/references/1"),
+    ("POST", "/admin/index/rebuild"),
+    ("GET", "/admin/jobs/0123456789abcdef"),
+    ("GET", "/admin/jobs/0123456789abcdef/files/report.json"),
+    ("POST", "/admin/compare"),
+]
+
+
+def _wait_job(admin: Any, url: str, timeout: float = 300) -> dict[str, Any]:
+    deadline = time.time() + timeout
+    while time.time() < deadline:
+        job = admin.get(url).json()
+        assert 0.0 <= job["progress"] <= 1.0
+        if job["state"] in ("succeeded", "failed"):
+            return job
+        time.sleep(0.1)
+    raise AssertionError(f"job {url} did not finish")
+
+
+@pytest.mark.parametrize(("method", "path"), ENDPOINTS)
+def test_admin_without_token_is_401(client: httpx.Client, method: str, path: str) -> None:
+    r = client.request(method, path)
+    assert r.status_code == 401, r.text
+    assert r.headers["www-authenticate"] == "Bearer" and "token" in r.json()["detail"]
+
+
+@pytest.mark.parametrize(("method", "path"), ENDPOINTS)
+def test_admin_with_wrong_token_is_401(client: httpx.Client, method: str, path: str) -> None:
+    r = client.request(method, path, headers={"Authorization": "Bearer wrong-token"})
+    assert r.status_code == 401 and r.json()["detail"] == "wrong admin token"
+
+
+@pytest.mark.parametrize(("method", "path"), ENDPOINTS)
+def test_admin_disabled_without_configured_token_is_403(live: Any, method: str, path: str) -> None:
+    app = create_app(Settings(map=live.map_dir), ref_map=open_map(live.map_dir))
+    app.dependency_overrides[get_app_settings] = lambda: Settings(admin_token=None)
+    with TestClient(app) as tc:
+        r = tc.request(method, path, headers={"Authorization": f"Bearer {live.token}"})
+    assert r.status_code == 403 and "VPR_ADMIN_TOKEN" in r.json()["detail"]
+
+
+def test_list_references_paginated(admin: httpx.Client) -> None:
+    first = admin.get("/admin/references", params={"limit": 5}).json()
+    assert first["offset"] == 0 and first["limit"] == 5 and len(first["items"]) == 5
+    total = first["total"]
+    rest = admin.get("/admin/references", params={"offset": 5, "limit": 1000}).json()
+    assert len(rest["items"]) == total - 5
+    ids = [i["id"] for i in first["items"] + rest["items"]]
+    assert len(set(ids)) == total
+    assert set(first["items"][0]) >= {"id", "name", "label", "position", "sequence"}
+    assert admin.get("/admin/references", params={"limit": 0}).status_code == 422
+
+
+def test_add_then_localize_finds_it(live: Any, admin: httpx.Client, client: httpx.Client) -> None:
+    seq = live.held_out[1]
+    photo = live.photo(seq)
+    form = {"x": "1.5", "y": "-2.25", "z": "0.75", "label": "added", "name": "added-25.png"}
+    r = admin.post("/admin/references", data=form,
+                   files={"image": (photo.name, photo.read_bytes(), "image/png")})  # fmt: skip
+    assert r.status_code == 201, r.text
+    new_id = r.json()["id"]
+    listed = admin.get("/admin/references", params={"limit": 1000}).json()["items"]
+    assert any(i["id"] == new_id and i["label"] == "added" for i in listed)
+    best = client.post("/localize", content=live.jpeg(seq),
+                       headers={"content-type": "image/jpeg"}).json()["matches"][0]  # fmt: skip
+    assert best["image_id"] == new_id
+    assert best["position"] == {"x": 1.5, "y": -2.25, "z": 0.75}
+    # durable: a fresh load of the map directory has it
+    assert open_map(live.map_dir).image(new_id).name == "added-25.png"
+
+
+def test_delete_reference(live: Any, admin: httpx.Client) -> None:
+    photo = live.photo(live.held_out[0])
+    r = admin.post("/admin/references", data={"x": "0", "y": "0", "z": "0"},
+                   files={"image": ("d.png", photo.read_bytes(), "image/png")})  # fmt: skip
+    new_id = r.json()["id"]
+    d = admin.delete(f"/admin/references/{new_id}")
+    assert d.status_code == 200 and d.json()["id"] == new_id
+    ids = [i["id"] for i in admin.get("/admin/references", params={"limit": 1000}).json()["items"]]
+    assert new_id not in ids
+    again = admin.delete(f"/admin/references/{new_id}")
+    assert again.status_code == 404 and str(new_id) in again.json()["detail"]
+
+
+BAD_FORMS = {
+    "nan x": ({"x": "nan", "y": "0", "z": "0"}, "x"),
+    "inf y": ({"x": "0", "y": "inf", "z": "0"}, "y"),
+    "text z": ({"x": "0", "y": "0", "z": "north"}, "z"),
+    "missing z": ({"x": "0", "y": "0"}, "z"),
+    "partial quaternion": ({"x": "0", "y": "0", "z": "0", "qw": "1"}, "qw"),
+}
+
+
+@pytest.mark.parametrize("case", list(BAD_FORMS))
+def test_add_reference_bad_pose(live: Any, admin: httpx.Client, case: str) -> None:
+    form, word = BAD_FORMS[case]
+    photo = live.photo(3)
+    r = admin.post("/admin/references", data=form,
+                   files={"image": ("p.png", photo.read_bytes(), "image/png")})  # fmt: skip
+    assert r.status_code == 422, r.text
+    assert word in r.json()["detail"]
+
+
+def test_add_reference_bad_image(admin: httpx.Client) -> None:
+    r = admin.post("/admin/references", data={"x": "0", "y": "0", "z": "0"},
+                   files={"image": ("p.png", b"not a png", "image/png")})  # fmt: skip
+    assert r.status_code == 400 and "not a readable image" in r.json()["detail"]
+    missing = admin.post("/admin/references", data={"x": "0", "y": "0", "z": "0"})
+    assert missing.status_code == 422 and "image" in missing.json()["detail"]
+
+
+def test_unknown_job_is_404(admin: httpx.Client) -> None:
+    r = admin.get("/admin/jobs/doesnotexist")
+    assert r.status_code == 404 and "no job" in r.json()["detail"]
+
+
+def test_localize_keeps_answering_during_rebuild(
+    live: Any, admin: httpx.Client, client: httpx.Client
+) -> None:
+    before = client.get("/ready").json()["generation"]
+    r = admin.post("/admin/index/rebuild")
+    assert r.status_code == 202
+    url = r.json()["url"]
+    statuses: list[int] = []
+    during = [0]
+    done = threading.Event()
+
+    def poll() -> None:
+        headers = {"Authorization": f"Bearer {live.token}"}
+        with httpx.Client(base_url=live.url, timeout=60, headers=headers) as c:
+            while not done.is_set():
+                state = c.get(url).json()["state"]
+                resp = c.post("/localize", content=live.jpeg(31),
+                              headers={"content-type": "image/jpeg"})  # fmt: skip
+                statuses.append(resp.status_code)
+                if state == "running" and resp.status_code == 200 and resp.json()["localized"]:
+                    during[0] += 1
+
+    t = threading.Thread(target=poll)
+    t.start()
+    job = _wait_job(admin, url)
+    done.set()
+    t.join()
+    assert job["state"] == "succeeded", job["error"]
+    assert set(statuses) == {200} and during[0] >= 1
+    assert job["result"]["generation"] > before
+    assert admin.get("/ready").json()["generation"] == job["result"]["generation"]
+
+
+def test_compare(small_map_dir: Path, tmp_path: Path) -> None:
+    """On the untouched small map (photos in acquisition order), as a job with its files."""
+    settings = Settings(admin_token=SecretStr("t0k"), jobs_dir=tmp_path)
+    app = create_app(settings, ref_map=open_map(small_map_dir))
+    with TestClient(app, headers={"Authorization": "Bearer t0k"}) as admin:
+        r = admin.post("/admin/compare", json={"backends": ["surf", "emd"]})
+        if importlib.util.find_spec("app.evaluation") is None:
+            assert r.status_code == 501 and "not available" in r.json()["detail"]
+            return
+        if r.status_code == 501:  # a requested backend is not built yet
+            assert "not built" in r.json()["detail"]
+            return
+        assert r.status_code == 202, r.text
+        job = _wait_job(admin, r.json()["url"])
+        assert job["state"] == "succeeded", job["error"]
+        assert "surf" in str(job["result"])
+        reports = [f for f in job["files"] if f.endswith("report.json")]
+        assert reports, job["files"]
+        report = admin.get(reports[0])
+        assert report.status_code == 200
+        assert set(report.json()["backends"]) == {"surf", "emd"}
+        escape = admin.get(f"/admin/jobs/{job['id']}/files/..%2F..%2Fetc%2Fpasswd")
+        assert escape.status_code == 404
+
+
+def test_compare_unknown_backend(admin: httpx.Client) -> None:
+    r = admin.post("/admin/compare", json={"backends": ["sift"]})
+    assert r.status_code in (422, 501)
+    assert "sift" in r.json()["detail"] or "not available" in r.json()["detail"]

@@ -1,0 +1,61 @@
+"""Health, readiness and metrics; readiness while the map loads or after it failed to."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Any
+
+import httpx
+from fastapi.testclient import TestClient
+
+from app.api.app import create_app
+from app.settings import Settings
+
+
+def test_health(client: httpx.Client) -> None:
+    r = client.get("/health")
+    assert r.status_code == 200 and r.json() == {"status": "ok"}
+
+
+def test_ready_reports_the_map(live: Any, client: httpx.Client) -> None:
+    body = client.get("/ready").json()
+    assert body["status"] == "ready" and body["map"] == "api-small"
+    assert body["images"] >= 50 and body["descriptors"] > 1000
+
+
+def test_metrics_count_requests_per_route(live: Any, client: httpx.Client) -> None:
+    client.post("/localize", content=live.jpeg(7), headers={"content-type": "image/jpeg"})
+    client.post("/localize", content=b"", headers={"content-type": "image/jpeg"})
+    r = client.get("/metrics")
+    assert r.status_code == 200 and r.headers["content-type"].startswith("text/plain")
+    text = r.text
+    assert 'vpr_requests_total{method="POST",route="/localize",status="200"}' in text
+    assert 'vpr_requests_total{method="POST",route="/localize",status="400"}' in text
+    assert 'vpr_request_seconds_bucket{le="0.5",method="POST",route="/localize"}' in text
+    assert 'vpr_localize_total{outcome="localized"}' in text
+    images = next(line for line in text.splitlines() if line.startswith("vpr_map_images "))
+    assert float(images.split()[1]) >= 50
+
+
+def test_ready_is_503_while_loading(small_map_dir: Path) -> None:
+    app = create_app(Settings(map=small_map_dir))
+    client = TestClient(app)  # not entered: the lifespan (the loader) has not started
+    r = client.get("/ready")
+    assert r.status_code == 503 and r.json()["status"] == "loading"
+    assert r.headers["retry-after"] == "5"
+    assert client.get("/health").status_code == 200
+    loc = client.post("/localize", content=b"x", headers={"content-type": "image/jpeg"})
+    assert loc.status_code == 503 and "loading" in loc.json()["detail"]
+
+
+def test_ready_is_503_when_the_map_is_broken(tmp_path: Path) -> None:
+    (tmp_path / "manifest.json").write_text("{not json")
+    with TestClient(create_app(Settings(map=tmp_path))) as client:
+        holder = client.app.state.holder  # type: ignore[attr-defined]
+        deadline = time.time() + 30
+        while holder.state == "loading" and time.time() < deadline:
+            time.sleep(0.05)
+        r = client.get("/ready")
+        assert r.status_code == 503 and r.json()["status"] == "failed"
+        assert "manifest" in r.json()["detail"]
