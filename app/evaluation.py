@@ -1,0 +1,331 @@
+"""The seed paper's comparison of SURF, ICP-BP and EMD on a map (Yasin et al., Section 4).
+
+Protocol: on a map whose photos are numbered in acquisition order (``sequence``), the
+odd-numbered photos are the queries and the even-numbered ones the references; or the queries
+are given (image ids of the map, whose remaining photos are then the references, or another
+source of photos with known poses scored against the whole map). Each backend scores every
+query against every reference; from the scores:
+
+- version 1 (Tables 2 and 4): the four best references, the averages of the top 1..4 reference
+  positions, their errors to the query's camera position, the minimum error and which average
+  gave it;
+- version 2 (Tables 3 and 5): the best reference only, with its error;
+- Table 6: for how many queries each average (top 1, mean of 2, of 3, of 4) was the closest;
+- Table 7: N1 = the best reference is a neighbour of the query in acquisition order (i +- 1),
+  N1+N2 = it is a neighbour or a second neighbour among the references (i +- 3 when the
+  references are the even photos: the paper's "within i +- 2" counts reference indices). In
+  general the neighbour order of a reference is the rank of its |sequence difference| among
+  the distinct differences of all references to that query. Also by distance: the share of
+  queries whose best reference's camera lies within each radius of the query's camera;
+- Table 8: time per query (mean, median, p95 over all queries).
+
+Files written into the output folder (CSV with one header row, ``<b>`` = backend name):
+
+- ``<b>_v1.csv``: query_id, query_seq, query_label, query_x, query_y, query_z, then for
+  k = 1..4: best<k>_id, best<k>_seq, best<k>_label, best<k>_score, best<k>_x, best<k>_y,
+  best<k>_z; then for k = 1..4: avg<k>_x, avg<k>_y, avg<k>_z, avg<k>_error; then min_error,
+  best_average (1..4, the k of the closest average);
+- ``<b>_v2.csv``: query_id, query_seq, query_label, best_id, best_seq, best_label, best_score,
+  best_x, best_y, best_z, error, neighbour_order (1 = N1, 2 = N2, ..., 0 = unknown), query_ms;
+- ``<b>_scores.csv``: query_id, then one column ``ref_<id>`` per reference (the raw scores);
+- ``table6.csv``, ``table7.csv``, ``table8.csv``: one row per backend and per paper column;
+- ``<b>_matrix.png`` (Figures 9-11) and ``<b>_query.png`` (Figures 14-16), ``report.md``,
+  ``report.json``.
+Query ids are -1 for queries that are not photos of the map. Positions are map units.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from app.backends.base import get_backend
+from app.errors import InvalidSource
+from app.evaluation_figures import write_figures
+from app.evaluation_tables import PAPER, write_report_md, write_tables
+from app.maps.model import MapSource, ReferenceMap
+
+TOP_K = 4
+RADIUS_MULTIPLES = (
+    1.5,
+    3.0,
+    6.0,
+)  # default radii of Table 7, in query-to-nearest-reference spacings
+
+
+@dataclass(frozen=True)
+class Photos:
+    """Photos on one side of the comparison (queries or references), in acquisition order.
+
+    ids: (K,) int64 map image ids (-1 for photos outside the map); sequences: (K,) int64
+    (0 = unknown); labels: (K,) str; positions: (K, 3) float64 camera centres;
+    paths: file of each photo, only for photos outside the map (else empty).
+    """
+
+    ids: np.ndarray
+    sequences: np.ndarray
+    labels: np.ndarray
+    positions: np.ndarray
+    paths: tuple[Path, ...] = ()
+
+    def __len__(self) -> int:
+        return len(self.ids)
+
+
+@dataclass(frozen=True)
+class BackendRun:
+    """Scores of one backend: scores (Q, R) float64, query_ms (Q,) float64, prepare_s."""
+
+    name: str
+    higher_is_better: bool
+    scores: np.ndarray
+    query_ms: np.ndarray
+    prepare_s: float
+
+
+@dataclass(frozen=True)
+class Analysis:
+    """Version-1/2 matrices of one backend (Tables 2-5).
+
+    top: (Q, 4) int64 reference columns of the four best, best first; averages: (Q, 4, 3)
+    float64 mean position of the top 1..4; avg_errors: (Q, 4) float64; best_average: (Q,)
+    int64 in 1..4; errors: (Q,) float64 error of the best reference alone; neighbour_order:
+    (Q,) int64 (1 = N1, 0 = unknown).
+    """
+
+    top: np.ndarray
+    averages: np.ndarray
+    avg_errors: np.ndarray
+    best_average: np.ndarray
+    errors: np.ndarray
+    neighbour_order: np.ndarray
+
+
+def _photos_of(ref_map: ReferenceMap, ids: np.ndarray) -> Photos:
+    rows = np.asarray(ref_map.row_of(ids))
+    records = [ref_map.image(int(i)) for i in ids]
+    return Photos(
+        ids=np.asarray(ids, dtype=np.int64),
+        sequences=np.array([r.sequence for r in records], dtype=np.int64),
+        labels=np.array([r.label for r in records], dtype=object),
+        positions=np.asarray(ref_map.positions, dtype=np.float64)[rows],
+    )
+
+
+def split_photos(
+    ref_map: ReferenceMap, queries: MapSource | Sequence[int] | np.ndarray | None = None
+) -> tuple[Photos, Photos]:
+    """(queries, references) of the paper's protocol, or of given queries (module docstring)."""
+    ids = np.asarray(ref_map.image_ids, dtype=np.int64)
+    if isinstance(queries, MapSource):
+        if not queries.images:
+            raise InvalidSource("the query source has no photos")
+        q = Photos(
+            ids=np.full(len(queries.images), -1, dtype=np.int64),
+            sequences=np.array([im.sequence for im in queries.images], dtype=np.int64),
+            labels=np.array([im.label for im in queries.images], dtype=object),
+            positions=np.stack([np.asarray(im.position, np.float64) for im in queries.images]),
+            paths=tuple(Path(im.path) for im in queries.images),
+        )
+        return q, _photos_of(ref_map, ids)
+    if queries is None:
+        seqs = np.array([ref_map.image(int(i)).sequence for i in ids], dtype=np.int64)
+        if np.any(seqs <= 0):
+            raise InvalidSource(
+                f"map {ref_map.name!r} has photos without an acquisition number (sequence), so "
+                "the odd/even split is undefined; pass the queries explicitly (--queries)"
+            )
+        q_ids, r_ids = ids[seqs % 2 == 1], ids[seqs % 2 == 0]
+    else:
+        q_ids = np.asarray(queries, dtype=np.int64).reshape(-1)
+        ref_map.row_of(q_ids)  # raises NotFound for an unknown id
+        r_ids = ids[~np.isin(ids, q_ids)]
+    if len(q_ids) == 0 or len(r_ids) == 0:
+        raise InvalidSource(
+            f"the comparison needs queries and references; got {len(q_ids)} queries and "
+            f"{len(r_ids)} references from map {ref_map.name!r}"
+        )
+    return _photos_of(ref_map, q_ids), _photos_of(ref_map, r_ids)
+
+
+def neighbour_orders(
+    query_seq: np.ndarray, ref_seq: np.ndarray, best_col: np.ndarray
+) -> np.ndarray:
+    """(Q,) int64 neighour order of each query's best reference (Table 7; 0 when unknown)."""
+    out = np.zeros(len(query_seq), dtype=np.int64)
+    for i, (qs, col) in enumerate(zip(query_seq, best_col, strict=True)):
+        if qs <= 0 or ref_seq[col] <= 0:
+            continue
+        gaps = np.unique(np.abs(ref_seq[ref_seq > 0] - qs))
+        out[i] = int(np.searchsorted(gaps, abs(ref_seq[col] - qs))) + 1
+    return out
+
+
+def analyse(run: BackendRun, queries: Photos, refs: Photos) -> Analysis:
+    """Tables 2-5 of one backend from its score matrix (ties: the earlier reference wins)."""
+    key = -run.scores if run.higher_is_better else run.scores
+    k = min(TOP_K, key.shape[1])
+    top = np.argsort(key, axis=1, kind="stable")[:, :k]
+    if k < TOP_K:  # fewer than four references: repeat the last one
+        top = np.concatenate([top, np.repeat(top[:, -1:], TOP_K - k, axis=1)], axis=1)
+    pos = refs.positions[top]  # (Q, 4, 3)
+    averages = np.cumsum(pos, axis=1) / np.arange(1, TOP_K + 1)[None, :, None]
+    avg_errors = np.linalg.norm(averages - queries.positions[:, None, :], axis=2)
+    return Analysis(
+        top=top.astype(np.int64),
+        averages=averages,
+        avg_errors=avg_errors,
+        best_average=(np.argmin(avg_errors, axis=1) + 1).astype(np.int64),
+        errors=avg_errors[:, 0],
+        neighbour_order=neighbour_orders(queries.sequences, refs.sequences, top[:, 0]),
+    )
+
+
+def default_radii(queries: Photos, refs: Photos) -> list[float]:
+    """Table 7 radii: RADIUS_MULTIPLES x the median distance of a query to its nearest reference."""
+    d = np.linalg.norm(queries.positions[:, None, :] - refs.positions[None, :, :], axis=2)
+    spacing = float(np.median(d.min(axis=1)))
+    return [round(m * spacing, 6) for m in RADIUS_MULTIPLES]
+
+
+def summarise(run: BackendRun, an: Analysis, radii: Sequence[float]) -> dict[str, Any]:
+    """Report entry of one backend (the report.json keys named in issue 5, and more)."""
+    n = len(an.errors)
+    n1 = int(np.sum(an.neighbour_order == 1))
+    n1_n2 = int(np.sum((an.neighbour_order >= 1) & (an.neighbour_order <= 2)))
+    counts = np.bincount(an.best_average - 1, minlength=TOP_K)[:TOP_K]
+    ms = run.query_ms
+    return {
+        "n_queries": n,
+        "n1": n1,
+        "n1_n2": n1_n2,
+        "n1_accuracy": n1 / n,
+        "n1_n2_accuracy": n1_n2 / n,
+        "best_average_counts": [int(c) for c in counts],
+        "query_ms_mean": float(np.mean(ms)),
+        "query_ms_median": float(np.median(ms)),
+        "query_ms_p95": float(np.percentile(ms, 95)),
+        "query_ms_first10_mean": float(np.mean(ms[:10])),
+        "prepare_s": run.prepare_s,
+        "higher_is_better": run.higher_is_better,
+        "error_mean": float(np.mean(an.errors)),
+        "error_median": float(np.median(an.errors)),
+        "min_error_mean": float(np.mean(an.avg_errors.min(axis=1))),
+        "within_radius": {f"{r:g}": float(np.mean(an.errors <= r)) for r in radii},
+    }
+
+
+def _read_gray(path: Path) -> np.ndarray:
+    import cv2
+
+    gray = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+    if gray is None:
+        raise InvalidSource(f"cannot read query photo {path}; is it an image file?")
+    return gray
+
+
+def score_backend(
+    name: str,
+    ref_map: ReferenceMap,
+    queries: Photos,
+    refs: Photos,
+    step: Callable[[], None] | None = None,
+) -> BackendRun:
+    """Prepare backend ``name`` on the references and time it on every query."""
+    backend = get_backend(name)
+    t0 = time.perf_counter()
+    scorer = backend.prepare(ref_map, refs.ids)
+    prepare_s = time.perf_counter() - t0
+    if not np.array_equal(np.asarray(scorer.reference_ids), refs.ids):
+        order = {int(i): c for c, i in enumerate(scorer.reference_ids)}
+        cols = np.array([order[int(i)] for i in refs.ids])
+    else:
+        cols = None
+    scores = np.zeros((len(queries), len(refs)), dtype=np.float64)
+    query_ms = np.zeros(len(queries), dtype=np.float64)
+    for i in range(len(queries)):
+        gray = _read_gray(queries.paths[i]) if queries.paths else None
+        t = time.perf_counter()
+        if gray is None:
+            row = scorer.score_map_image(int(queries.ids[i]))
+        else:
+            row = scorer.score_image(gray)
+        query_ms[i] = (time.perf_counter() - t) * 1e3
+        scores[i] = row if cols is None else np.asarray(row)[cols]
+        if step is not None:
+            step()
+    return BackendRun(name, bool(scorer.higher_is_better), scores, query_ms, prepare_s)
+
+
+def check_backends(ref_map: ReferenceMap, backends: Sequence[str]) -> None:
+    """Fail fast, before a long run: ValueError for an unknown name (or none),
+    BackendNotImplemented / BackendUnavailable when a backend cannot run on this map."""
+    if not backends:
+        raise ValueError("name at least one backend (surf, icp_bp, emd)")
+    for name in backends:
+        get_backend(name)
+        if name == "icp_bp":
+            from app.backends.icp_bp import require_points
+
+            require_points(ref_map)
+
+
+def run_comparison(
+    ref_map: ReferenceMap,
+    backends: list[str],
+    out_dir: Path,
+    progress: Callable[[float], None] | None = None,
+    queries: MapSource | Sequence[int] | np.ndarray | None = None,
+    radii: Sequence[float] | None = None,
+    figure_query: int | None = None,
+) -> dict[str, Any]:
+    """Run the comparison, write every file into ``out_dir`` and return report.json's dict.
+
+    progress: called with the fraction done in [0, 1]. figure_query: index (in query order) of
+    the query of Figures 14-16 (default: the middle one). Raises ValueError for an unknown
+    backend, BackendUnavailable when a backend cannot run on this map.
+    """
+    check_backends(ref_map, backends)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    q, refs = split_photos(ref_map, queries)
+    radii = list(radii) if radii is not None else default_radii(q, refs)
+    total = len(backends) * len(q) + 1
+    done = 0
+
+    def step() -> None:
+        nonlocal done
+        done += 1
+        if progress is not None:
+            progress(min(done / total, 1.0))
+
+    runs = [score_backend(name, ref_map, q, refs, step) for name in backends]
+    analyses = [analyse(run, q, refs) for run in runs]
+    report: dict[str, Any] = {
+        "map": ref_map.name,
+        "protocol": "given queries" if queries is not None else "odd queries, even references",
+        "n_queries": len(q),
+        "n_references": len(refs),
+        "radii": radii,
+        "backends": {r.name: summarise(r, a, radii) for r, a in zip(runs, analyses, strict=True)},
+        "paper": {name: PAPER[name] for name in backends if name in PAPER},
+    }
+    chosen = len(q) // 2 if figure_query is None else int(figure_query)
+    files = write_tables(out, runs, analyses, q, refs, report)
+    files += write_figures(out, runs, q, refs, chosen)
+    report["figure_query"] = {
+        "index": chosen,
+        "id": int(q.ids[chosen]),
+        "seq": int(q.sequences[chosen]),
+    }
+    report["files"] = sorted([*files, "report.md", "report.json"])
+    write_report_md(out / "report.md", report)
+    (out / "report.json").write_text(json.dumps(report, indent=2) + "\n")
+    step()
+    return report
