@@ -316,6 +316,9 @@ def run_comparison(
         "backends": {r.name: summarise(r, a, radii) for r, a in zip(runs, analyses, strict=True)},
         "paper": {name: PAPER[name] for name in backends if name in PAPER},
     }
+    # Each backend's summary is also a top-level key, so report.json reads per backend both as
+    # report["surf"]["n1"] and as report["backends"]["surf"]["n1"].
+    report.update(report["backends"])
     chosen = len(q) // 2 if figure_query is None else int(figure_query)
     files = write_tables(out, runs, analyses, q, refs, report)
     files += write_figures(out, runs, q, refs, chosen)

@@ -72,6 +72,7 @@ def test_report_keys_and_protocol(compared: tuple[Path, dict, list], small_map: 
     assert report["n_references"] == len(seqs) - report["n_queries"]
     for b in BACKENDS:
         s = report["backends"][b]
+        assert report[b] == s  # per backend at the top level too
         for key in ("n_queries", "n1", "n1_n2", "n1_accuracy", "n1_n2_accuracy",
                     "best_average_counts", "query_ms_mean", "query_ms_median"):  # fmt: skip
             assert key in s, (b, key)

@@ -79,20 +79,58 @@ class ReferenceMap(Protocol):
     Implementations: ``app.maps.store.Map``.
     """
 
-    name: str
-    path: Path
-    generation: int
-    config: SurfConfig
-    image_ids: np.ndarray  # (M,) int64
-    positions: np.ndarray  # (M, 3) float64
-    histograms: np.ndarray  # (M, 256) float32, each row sums to 1 (grey levels 0..255)
-    descriptors: np.ndarray  # (N, D) float32, every reference descriptor (may be mmapped)
-    desc_image: np.ndarray  # (N,) int64: image id owning global descriptor id n
-    desc_laplacian: np.ndarray  # (N,) int8: sign of the Laplacian of descriptor n
-    desc_keypoint: np.ndarray  # (N,) int32: keypoint index of descriptor n within its image
-    points3d: np.ndarray | None  # (P, 3) float64
-    point_descriptors: np.ndarray | None  # (P, D) float32, mean descriptor of observations
-    meta: dict[str, Any]  # free-form, e.g. meta["average_selection"]
+    # Read-only attributes (plain attributes or properties both satisfy them).
+    @property
+    def name(self) -> str: ...
+
+    @property
+    def path(self) -> Path: ...
+
+    @property
+    def generation(self) -> int: ...
+
+    @property
+    def config(self) -> SurfConfig: ...
+
+    @property
+    def image_ids(self) -> np.ndarray:
+        """(M,) int64."""
+
+    @property
+    def positions(self) -> np.ndarray:
+        """(M, 3) float64."""
+
+    @property
+    def histograms(self) -> np.ndarray:
+        """(M, 256) float32, each row sums to 1 (grey levels 0..255)."""
+
+    @property
+    def descriptors(self) -> np.ndarray:
+        """(N, D) float32, every reference descriptor (may be mmapped)."""
+
+    @property
+    def desc_image(self) -> np.ndarray:
+        """(N,) int64: image id owning global descriptor id n."""
+
+    @property
+    def desc_laplacian(self) -> np.ndarray:
+        """(N,) int8: sign of the Laplacian of descriptor n."""
+
+    @property
+    def desc_keypoint(self) -> np.ndarray:
+        """(N,) int32: keypoint index of descriptor n within its image."""
+
+    @property
+    def points3d(self) -> np.ndarray | None:
+        """(P, 3) float64."""
+
+    @property
+    def point_descriptors(self) -> np.ndarray | None:
+        """(P, D) float32, mean descriptor of observations."""
+
+    @property
+    def meta(self) -> dict[str, Any]:
+        """Free-form, e.g. meta["average_selection"]."""
 
     def image(self, image_id: int) -> ImageRecord: ...
 
