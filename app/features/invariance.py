@@ -2,12 +2,19 @@
 
 Two keypoints correspond when their circles (radius size / 2) overlap with an
 intersection-over-union of at least 0.5. Detector rotation: detect with a 16 px border of
-the image masked out, rotate image and mask onto a canvas of the diagonal's size, map the original
-keypoints, and score the fraction that finds a corresponding detection (match ratio) and,
-among those, the fraction whose angle differs by less than 15 degrees. Descriptor rotation:
-descriptors at the mapped keypoints of the rotated image, brute-force L2 matched from the
-original, counted when they land on a corresponding keypoint. Scale: downscale by 1.5, 2.0
-and 2.5 and do the same with positions mapped by x * s + (s - 1) / 2 and sizes by s.
+the image masked out, rotate image and mask onto a canvas of the diagonal's size, detect in
+the rotated image under the rotated mask, map the original keypoints, and score the fraction
+of originals whose best-overlapping detection corresponds (match ratio) and, among those,
+the fraction whose angle differs by less than 15 degrees. Descriptor rotation: descriptors at
+the mapped keypoints of the rotated image, brute-force L2 matched from the original, counted
+when they land on a corresponding keypoint. Scale: downscale by 1.5, 2.0 and 2.5 with
+``cv2.resize`` (INTER_LINEAR_EXACT), map the detections of the small image up by
+x * s + (s - 1) / 2 and sizes by s, and score them against the full-size detections the
+same way (match ratio over the small image's keypoints; size inliers: sizes within 0.8x).
+
+As in OpenCV's ``matchKeyPoints``, each keypoint takes the detection of highest overlap
+among all of the other set: a detection may serve several keypoints (there is no one-to-one
+assignment), which is what the reference figures in ``opencv_figures.json`` count.
 Bay et al. 2008, sec. 5 evaluate repeatability the same way (Mikolajczyk et al. 2005).
 """
 
@@ -29,6 +36,9 @@ ROTATIONS = tuple(range(0, 360, 15))
 SCALES = (1.5, 2.0, 2.5)
 MIN_IOU = 0.5
 BORDER = 16
+# Scale mapping x * s + OFFSET * (s - 1) / 2 aligns pixel centres of the two resolutions. The
+# reference figures use it; OpenCV's upstream test maps by x * s alone (OFFSET = 0), which
+# moves the reference images' scale figures by at most 0.007.
 OFFSET = 1.0
 
 
@@ -50,31 +60,28 @@ def circle_iou(x0, y0, r0, x1, y1, r1):  # pragma: no cover
 
 @jit()
 def match_keypoints(xy0, r0, xy1, r1):  # pragma: no cover
-    """Greedy best-IoU partner in set 1 of each keypoint of set 0, in order (OpenCV's rule).
+    """Best-IoU partner in set 1 of each keypoint of set 0 (OpenCV's ``matchKeyPoints``).
 
     xy0 (N0, 2) already mapped into set 1's frame, r0 (N0,), xy1 (N1, 2), r1 (N1,).
-    Returns index (N0,) int64 (-1: none) and iou (N0,) float64.
+    Every keypoint of set 0 searches all of set 1, so one keypoint of set 1 may be the
+    partner of several; on equal overlap the lower index wins. Returns index (N0,) int64
+    (-1: no overlap at all) and iou (N0,) float64.
     """
     order = np.argsort(xy1[:, 0])
     xs = xy1[order, 0]
     reach = r1.max() if r1.size else 0.0
-    used = np.zeros(xy1.shape[0], np.bool_)
     index = np.full(xy0.shape[0], -1, np.int64)
     best_iou = np.zeros(xy0.shape[0])
     for i in range(xy0.shape[0]):
+        # discs overlap only when |dx| < r0 + r1, so a window on x bounds the search
         lo = np.searchsorted(xs, xy0[i, 0] - r0[i] - reach)
         hi = np.searchsorted(xs, xy0[i, 0] + r0[i] + reach, side="right")
-        cand = np.sort(order[lo:hi])
         best, best_k = 0.0, -1
-        for k in cand:
-            if best_k >= 0 and used[k]:
-                continue
+        for k in np.sort(order[lo:hi]):
             v = circle_iou(xy0[i, 0], xy0[i, 1], r0[i], xy1[k, 0], xy1[k, 1], r1[k])
             if v > best:
                 best, best_k = v, k
         index[i], best_iou[i] = best_k, best
-        if best_k >= 0:
-            used[best_k] = True
     return index, best_iou
 
 
@@ -106,6 +113,14 @@ def _apply(hom: np.ndarray, xy: np.ndarray) -> np.ndarray:
 
 
 def _in_mask(mask: np.ndarray, xy: np.ndarray) -> np.ndarray:
+    """(N,) bool: the detection mask, applied at the keypoint's rounded position.
+
+    OpenCV's SURF applies a mask inside the detector instead: a grid maximum is kept when at
+    least half of its filter box lies on non-zero mask pixels. For keypoints away from the
+    mask's edge both rules agree; on the reference images, recovering each keypoint's grid
+    box and applying OpenCV's rule moved no figure by more than 0.001, so the simpler rule
+    stands here.
+    """
     col = np.clip(np.rint(xy[:, 0]).astype(int), 0, mask.shape[1] - 1)
     row = np.clip(np.rint(xy[:, 1]).astype(int), 0, mask.shape[0] - 1)
     return mask[row, col] > 0
@@ -154,11 +169,12 @@ def rotation_scores(
         match.append(hit.sum() / len(f0))
         diff = np.abs((f0.angle[hit] + angle) % 360.0 - f1.angle[idx[hit]])
         diff = np.minimum(diff, 360.0 - diff)
-        angle_ok.append(float((diff < 15.0).mean()) if hit.any() else 0.0)
+        if hit.any():  # OpenCV scores angles only at rotations with some match
+            angle_ok.append(float((diff < 15.0).mean()))
         mapped = describe(img1, xy0.astype(np.float32), f0.size, config=config)
         nearest = _nearest_descriptor(f0.descriptors, mapped.descriptors)
         desc.append(_desc_inliers(mapped, nearest) / len(f0))
-    return RotationScores(float(min(match)), float(min(angle_ok)), float(min(desc)))
+    return RotationScores(float(min(match)), float(min(angle_ok, default=0.0)), float(min(desc)))
 
 
 @dataclass(frozen=True)
@@ -185,7 +201,8 @@ def scale_scores(
         hit = iou >= MIN_IOU
         match.append(float(hit.sum() / max(len(f1), 1)))
         s0, s1 = f0.size[idx[hit]], up_size[hit]
-        size_ok.append(float((np.minimum(s0, s1) > 0.8 * np.maximum(s0, s1)).mean()))
+        inlier = np.minimum(s0, s1) > 0.8 * np.maximum(s0, s1)
+        size_ok.append(float(inlier.mean()) if inlier.size else 0.0)
         k = 1.0 / s
         xy1 = (f0.xy * k + OFFSET * (k - 1.0) / 2.0).astype(np.float32)
         h1, w1 = img1.shape

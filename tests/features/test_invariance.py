@@ -4,14 +4,6 @@ Each of our scores must be at least OpenCV's in ``opencv_figures.json`` minus 0.
 the suite fast the rotation tests run a subset of the 24 rotations (ROTATIONS below) and
 compare the minimum over that subset (a minimum over fewer rotations can only be higher);
 ``python -m app bench surf --invariance`` runs the full protocol on all four images.
-
-The detector-side figures, which count detections on the transformed image that coincide
-with the mapped originals (rotation and scale match ratios, and the size inliers among
-those matches), fall short of the figures file although our keypoints equal OpenCV's on
-every reference image and the descriptor-side figures agree to 0.005. OpenCV's own test
-suite only asks 0.40 (rotation) and 0.64 (scale) of its SURF on this protocol, near what we
-measure, so the file's detector figures may come from a different procedure. These tests
-are strict expected failures (they turn red once the gap closes) until that is settled.
 """
 
 from __future__ import annotations
@@ -25,14 +17,17 @@ import numpy as np
 import pytest
 
 from app.features import SurfConfig
-from app.features.invariance import RotationScores, ScaleScores, rotation_scores, scale_scores
+from app.features.invariance import (
+    RotationScores,
+    ScaleScores,
+    match_keypoints,
+    rotation_scores,
+    scale_scores,
+)
 
 ROTATIONS = (0, 45, 165, 270)
 TOLERANCE = 0.03
 CONFIG = SurfConfig(hessian_threshold=100.0)
-KNOWN_GAP = pytest.mark.xfail(
-    strict=True, reason="detector-side figures below opencv_figures.json (module docstring)"
-)
 
 
 @functools.cache
@@ -43,7 +38,9 @@ def _figures(reference: str) -> dict:
 
 @functools.cache
 def _gray(reference: str, name: str) -> np.ndarray:
-    return cv2.imread(f"{reference}/images/{name}", cv2.IMREAD_GRAYSCALE)
+    gray = cv2.imread(f"{reference}/images/{name}", cv2.IMREAD_GRAYSCALE)
+    assert gray is not None, f"cannot read reference image {name}"
+    return gray
 
 
 @functools.cache
@@ -70,10 +67,10 @@ def test_detector_rotation_angles(surf_reference, name):
     assert ours >= theirs - TOLERANCE
 
 
-@KNOWN_GAP
-def test_detector_rotation_matches(surf_reference):
-    ours = _rotation(str(surf_reference), "box.png").match_ratio
-    theirs = _figures(str(surf_reference))["box.png"]["detector_rotation_min_match_ratio"]
+@pytest.mark.parametrize("name", ["box.png", "box_in_scene.png"])
+def test_detector_rotation_matches(surf_reference, name):
+    ours = _rotation(str(surf_reference), name).match_ratio
+    theirs = _figures(str(surf_reference))[name]["detector_rotation_min_match_ratio"]
     assert ours >= theirs - TOLERANCE
 
 
@@ -84,18 +81,17 @@ def test_descriptor_scale(surf_reference, name):
     assert min(o - (t - TOLERANCE) for o, t in zip(ours, theirs, strict=True)) >= 0
 
 
-@KNOWN_GAP
-def test_detector_scale_sizes(surf_reference):
-    ours = _scale(str(surf_reference), "box.png").size_inlier_ratio
-    ref = _figures(str(surf_reference))["box.png"]
-    theirs = ref["detector_scale_size_inlier_ratio_at_1.5_2.0_2.5"]
+@pytest.mark.parametrize("name", ["box.png", "aero1_640x480.png"])
+def test_detector_scale_sizes(surf_reference, name):
+    ours = _scale(str(surf_reference), name).size_inlier_ratio
+    theirs = _figures(str(surf_reference))[name]["detector_scale_size_inlier_ratio_at_1.5_2.0_2.5"]
     assert min(o - (t - TOLERANCE) for o, t in zip(ours, theirs, strict=True)) >= 0
 
 
-@KNOWN_GAP
-def test_detector_scale_matches(surf_reference):
-    ours = _scale(str(surf_reference), "box.png").match_ratio
-    theirs = _figures(str(surf_reference))["box.png"]["detector_scale_match_ratio_at_1.5_2.0_2.5"]
+@pytest.mark.parametrize("name", ["box.png", "aero1_640x480.png"])
+def test_detector_scale_matches(surf_reference, name):
+    ours = _scale(str(surf_reference), name).match_ratio
+    theirs = _figures(str(surf_reference))[name]["detector_scale_match_ratio_at_1.5_2.0_2.5"]
     assert min(o - (t - TOLERANCE) for o, t in zip(ours, theirs, strict=True)) >= 0
 
 
@@ -106,3 +102,13 @@ def test_protocol_scores_identity_as_perfect():
     img = cv2.GaussianBlur(rng.integers(0, 256, (160, 160), dtype=np.uint8), (0, 0), 2.0)
     s = scale_scores(img, SurfConfig(hessian_threshold=50.0), scales=(1.0,))
     assert s.match_ratio[0] == 1.0 and s.descriptor_inlier_ratio[0] == 1.0
+
+
+def test_match_keypoints_lets_detections_serve_several_keypoints():
+    """OpenCV's rule: each keypoint takes its best-overlap detection, even one already taken
+    by another keypoint; ties go to the lower index, and no overlap gives -1."""
+    xy0 = np.array([[10.0, 10.0], [10.5, 10.0], [50.0, 50.0]])
+    xy1 = np.array([[10.2, 10.0], [10.2, 10.0], [30.0, 30.0]])
+    index, iou = match_keypoints(xy0, np.full(3, 4.0), xy1, np.full(3, 4.0))
+    assert index.tolist() == [0, 0, -1]
+    assert iou[0] > 0.9 and iou[1] > 0.9 and iou[2] == 0.0
