@@ -46,7 +46,8 @@ class SceneConfig:
     tex_res: facade texture resolution (px per metre, level 0 of the mip pyramid);
     point_density: random 3D points per square metre of face (plus texture corners);
     exposure, noise, blur: per-photo jitter ranges (see ``scene_render.develop``);
-    max_observations: rows per point in ``observations.mat`` (the paper's 102).
+    max_observations: rows per point in ``observations.mat`` (the paper's 102); a point seen
+    more often keeps its most frontal sightings (``scene_write.observation_tensor``).
     """
 
     name: str

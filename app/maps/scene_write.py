@@ -5,7 +5,10 @@ poses.csv             name,label,x,y,z,qw,qx,qy,qz (quaternion of R_cw, camera-t
 cameras.json          intrinsics and every photo's exact pose
 points3D.mat          "points3D": 3 x N float64 (the seed paper's database layout)
 observations.mat      "observations": R x 3 x N float64, rows (picture 1..M, x, y) in
-                      MATLAB 1-based pixels (x_matlab = x_opencv + 1), unused rows zero
+                      MATLAB 1-based pixels (x_matlab = x_opencv + 1), unused rows zero;
+                      a point seen in more than R photos keeps its R most frontal
+                      sightings (then the closest), as an SfM database keeps its most
+                      reliable ones, so neighbouring photos share their points
 cameras.mat           "cameras": M x 3 float64 camera positions
 scene.json            preset, seed, counts, rendering parameters, timing
 contact_sheet.png     thumbnails of every ~10th photo
@@ -32,6 +35,10 @@ if TYPE_CHECKING:
     from app.maps.scene_render import World
 
 FORMAT_VERSION = 1
+TRUNCATION_RULE = (
+    "most reliable sightings first: smallest angle between the viewing ray and the face "
+    "normal, then closest camera, then earliest picture; kept rows in picture order"
+)
 
 
 def _atomic_text(path: Path, text: str) -> None:
@@ -85,30 +92,53 @@ def write_cameras_json(out: Path, config: SceneConfig, cams: list[SceneCamera]) 
     _atomic_text(out / "cameras.json", json.dumps(doc, indent=1))
 
 
+def viewing_angles(
+    points: np.ndarray, normals: np.ndarray, centres: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Angle between each sighting's viewing ray and its face normal, and its distance.
+
+    points (O, 3), normals (O, 3) unit, centres (O, 3) camera positions, all float64, one row
+    per sighting. Returns (angle (O,) float64 degrees in 0..180, distance (O,) float64).
+    """
+    ray = centres - points
+    distance = np.linalg.norm(ray, axis=1)
+    cos = np.einsum("ij,ij->i", ray, normals) / np.maximum(distance, 1e-12)
+    return np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))), distance
+
+
 def observation_tensor(
-    n_points: int, point: np.ndarray, seq: np.ndarray, xy: np.ndarray, max_rows: int
+    n_points: int,
+    point: np.ndarray,
+    seq: np.ndarray,
+    xy: np.ndarray,
+    max_rows: int,
+    angle: np.ndarray,
+    distance: np.ndarray,
 ) -> tuple[np.ndarray, int]:
     """The paper's (max_rows, 3, N) observation matrix and the number of truncated points.
 
     point (O,) int64 in 0..N-1, seq (O,) int64 picture numbers 1..M, xy (O, 2) float64
-    OpenCV pixels. A point seen in more than ``max_rows`` photos keeps ``max_rows`` of them
-    evenly spread over its sightings (in picture order).
+    OpenCV pixels, angle (O,) and distance (O,) float64 from ``viewing_angles``. A point
+    seen in more than ``max_rows`` photos keeps its ``max_rows`` most reliable sightings,
+    as an SfM database would: the most frontal first (smallest angle between the viewing
+    ray and the face normal), then the closest, then the earliest picture. The frontal
+    views of a point form one contiguous arc of each camera circle, so neighbouring photos
+    keep the points they share. Kept rows are in picture order.
     """
-    obs = np.zeros((max_rows, 3, n_points), np.float64)
-    order = np.lexsort((seq, point))
-    point, seq, xy = point[order], seq[order], xy[order]
     counts = np.bincount(point, minlength=n_points)
-    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
-    truncated = 0
-    for n in range(n_points):
-        k = counts[n]
-        rows = np.arange(starts[n], starts[n] + k)
-        if k > max_rows:
-            rows = rows[np.round(np.linspace(0, k - 1, max_rows)).astype(int)]
-            truncated += 1
-        obs[: len(rows), 0, n] = seq[rows]
-        obs[: len(rows), 1:, n] = xy[rows] + 1.0  # MATLAB pixels are 1-based
-    return obs, truncated
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.int64)
+    best = np.lexsort((seq, distance, angle, point))  # per point, most reliable first
+    rank = np.arange(len(best)) - starts[point[best]]
+    kept = best[rank < max_rows]
+    kept = kept[np.lexsort((seq[kept], point[kept]))]  # back to picture order per point
+    kept_counts = np.minimum(counts, max_rows)
+    kept_starts = np.concatenate([[0], np.cumsum(kept_counts)[:-1]]).astype(np.int64)
+    row = np.arange(len(kept)) - kept_starts[point[kept]]
+    obs = np.zeros((max_rows, 3, n_points), np.float64)
+    obs[row, 0, point[kept]] = seq[kept]
+    obs[row, 1, point[kept]] = xy[kept, 0] + 1.0  # MATLAB pixels are 1-based
+    obs[row, 2, point[kept]] = xy[kept, 1] + 1.0
+    return obs, int((counts > max_rows).sum())
 
 
 def _contact_sheet(out: Path, cams: list[SceneCamera], width: int, height: int) -> None:
@@ -162,8 +192,11 @@ def write_scene(
     used = np.unique(point)
     renumber = np.full(len(world.points), -1, np.int64)
     renumber[used] = np.arange(len(used))
+    normals = np.stack([f.normal for f in world.faces])[world.point_face[point]]
+    centres = np.stack([c.position for c in cams])[seq - 1]
+    angle, distance = viewing_angles(world.points[point], normals, centres)
     obs, truncated = observation_tensor(
-        len(used), renumber[point], seq, xy, config.max_observations
+        len(used), renumber[point], seq, xy, config.max_observations, angle, distance
     )
     scipy.io.savemat(out / "points3D.mat", {"points3D": world.points[used].T.copy()})
     scipy.io.savemat(out / "observations.mat", {"observations": obs}, do_compression=True)
@@ -197,9 +230,9 @@ def write_scene_json(
         **stats,
         "observations_note": (
             f"{stats['n_truncated']} points were seen in more than {config.max_observations} "
-            f"photos; observations.mat keeps {config.max_observations} of their sightings, "
-            "evenly spread"
+            f"photos; observations.mat keeps {config.max_observations} of their sightings"
         ),
+        "observations_rule": TRUNCATION_RULE,
         "world": "metres, x east, y north, z up; ground plane z = 0",
         "camera": "pinhole, OpenCV axes (x right, y down, z forward), pixel centres at integers",
         "config": asdict(config),

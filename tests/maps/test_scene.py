@@ -15,7 +15,7 @@ from app.cli import main as cli_main
 from app.maps.scene import PRESETS, get_preset, render_scene, scene_cameras
 from app.maps.scene_geometry import church_faces, intrinsics, look_at
 from app.maps.scene_render import build_world, render_view, visible_points
-from app.maps.scene_write import observation_tensor
+from app.maps.scene_write import observation_tensor, viewing_angles
 
 
 @pytest.fixture(scope="module")
@@ -209,18 +209,52 @@ def test_same_seed_same_bytes_and_other_seed_differs(small: Path, tmp_path: Path
     assert not np.array_equal(w0.pyramids[0][0], w1.pyramids[0][0])
 
 
-def test_truncation_keeps_evenly_spread_sightings() -> None:
+def test_truncation_keeps_the_most_frontal_sightings() -> None:
     seq = np.concatenate([np.arange(1, 151), [7, 3, 5]])
     point = np.concatenate([np.zeros(150, np.int64), [1, 1, 1]])
     xy = np.stack([seq * 1.0, seq * 2.0], axis=1)
-    obs, truncated = observation_tensor(2, point, seq, xy, 102)
+    angle = np.abs(seq - 60.0)  # point 0 faces photo 60 squarely
+    distance = np.zeros(len(seq))
+    distance[:150] = np.where(seq[:150] < 60, 1.0, 2.0)  # breaks ties: the closer side
+    obs, truncated = observation_tensor(2, point, seq, xy, 102, angle, distance)
     assert truncated == 1 and obs.shape == (102, 3, 2)
-    kept = obs[:, 0, 0]
-    assert kept[0] == 1 and kept[-1] == 150 and (np.diff(kept) > 0).all()
-    assert np.diff(kept).max() - np.diff(kept).min() <= 1  # evenly spread
-    np.testing.assert_array_equal(obs[:3, 0, 1], [3, 5, 7])
-    np.testing.assert_array_equal(obs[:3, 1, 1], [4, 6, 8])  # MATLAB pixels: x + 1
+    np.testing.assert_array_equal(obs[:, 0, 0], np.arange(9, 111))  # 60 +- 51, the near 9
+    np.testing.assert_array_equal(obs[:, 1, 0], np.arange(9, 111) + 1.0)  # MATLAB: x + 1
+    np.testing.assert_array_equal(obs[:3, 0, 1], [3, 5, 7])  # untruncated: picture order
+    np.testing.assert_array_equal(obs[:3, 1, 1], [4, 6, 8])
     assert not obs[3:, :, 1].any()
+    again, _ = observation_tensor(
+        2, point[::-1], seq[::-1], xy[::-1], 102, angle[::-1], distance[::-1]
+    )
+    np.testing.assert_array_equal(again, obs)  # independent of the input order
+
+
+def _shared(obs: np.ndarray, a: int, b: int) -> int:
+    """Points whose kept sightings include both pictures a and b."""
+    pic = obs[:, 0, :]
+    return int(((pic == a).any(axis=0) & (pic == b).any(axis=0)).sum())
+
+
+def test_truncation_keeps_neighbours_sharing_points() -> None:
+    """Photos on a circle 1 degree apart around a wall of points, each seen by 200 photos:
+    after the cap, consecutive photos share at least as many points as photos 2 apart."""
+    rng = np.random.default_rng(0)
+    n_photos, n_points, span = 360, 300, 200
+    az = np.radians(np.arange(n_photos))
+    centres = np.stack([45 * np.cos(az), 45 * np.sin(az), np.full(n_photos, 1.6)], axis=1)
+    facing = rng.integers(0, n_photos, n_points)  # the photo each point's face looks at
+    offsets = np.arange(-(span // 2), span - span // 2)
+    seq = ((facing[:, None] + offsets[None]) % n_photos + 1).ravel()
+    point = np.repeat(np.arange(n_points), span)
+    normals = np.stack([np.cos(az[facing]), np.sin(az[facing]), np.zeros(n_points)], axis=1)
+    xyz = rng.uniform(-5, 5, (n_points, 3)) * [1, 1, 0] + [0, 0, 5]
+    angle, distance = viewing_angles(xyz[point], normals[point], centres[seq - 1])
+    xy = rng.uniform(0, 640, (len(seq), 2))
+    obs, truncated = observation_tensor(n_points, point, seq, xy, 102, angle, distance)
+    assert truncated == n_points
+    assert (obs[:, 0, :] > 0).sum(axis=0).max() == 102
+    for i in range(1, n_photos - 2, 7):
+        assert _shared(obs, i, i + 1) >= _shared(obs, i, i + 2) > 0, i
 
 
 def test_surf_finds_hundreds_of_keypoints(small: Path) -> None:
