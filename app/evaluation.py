@@ -96,7 +96,8 @@ class Analysis:
     top: (Q, 4) int64 reference columns of the four best, best first; averages: (Q, 4, 3)
     float64 mean position of the top 1..4; avg_errors: (Q, 4) float64; best_average: (Q,)
     int64 in 1..4; errors: (Q,) float64 error of the best reference alone; neighbour_order:
-    (Q,) int64 (1 = N1, 0 = unknown).
+    (Q,) int64 (1 = N1, 0 = unknown); pose_rank: (Q,) int64, 1-based rank of the best
+    reference's camera among all references by distance to the query's camera (1 = nearest).
     """
 
     top: np.ndarray
@@ -105,6 +106,7 @@ class Analysis:
     best_average: np.ndarray
     errors: np.ndarray
     neighbour_order: np.ndarray
+    pose_rank: np.ndarray
 
 
 def _photos_of(ref_map: ReferenceMap, ids: np.ndarray) -> Photos:
@@ -184,7 +186,20 @@ def analyse(run: BackendRun, queries: Photos, refs: Photos) -> Analysis:
         best_average=(np.argmin(avg_errors, axis=1) + 1).astype(np.int64),
         errors=avg_errors[:, 0],
         neighbour_order=neighbour_orders(queries.sequences, refs.sequences, top[:, 0]),
+        pose_rank=pose_ranks(queries.positions, refs.positions, top[:, 0]),
     )
+
+
+def pose_ranks(query_xyz: np.ndarray, ref_xyz: np.ndarray, best: np.ndarray) -> np.ndarray:
+    """(Q,) int64 1-based rank of each query's best reference by camera distance.
+
+    The index rule of N1/N2 cannot see that a closed round wraps (the paper's first round
+    covers 364 degrees, so photo 1 sits beside photo 360); ranking by pose can. Ties count
+    in the query's favour (a reference as near as the nearest one has rank 1).
+    """
+    d = np.linalg.norm(query_xyz[:, None, :] - ref_xyz[None, :, :], axis=2)
+    d_best = d[np.arange(len(best)), best]
+    return (np.sum(d < d_best[:, None] - 1e-9, axis=1) + 1).astype(np.int64)
 
 
 def default_radii(queries: Photos, refs: Photos) -> list[float]:
@@ -208,6 +223,9 @@ def summarise(run: BackendRun, an: Analysis, radii: Sequence[float]) -> dict[str
         "n1_accuracy": n1 / n,
         "n1_n2_accuracy": n1_n2 / n,
         "best_average_counts": [int(c) for c in counts],
+        # By pose: the best reference is one of the 2 (N1) or 4 (N1+N2) nearest cameras.
+        "n1_by_pose": int(np.sum(an.pose_rank <= 2)),
+        "n1_n2_by_pose": int(np.sum(an.pose_rank <= 4)),
         "query_ms_mean": float(np.mean(ms)),
         "query_ms_median": float(np.median(ms)),
         "query_ms_p95": float(np.percentile(ms, 95)),

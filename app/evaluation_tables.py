@@ -266,6 +266,16 @@ def report_markdown(report: dict[str, Any]) -> str:
             lambda s: _pct(s["n1_n2"], s["n_queries"]),
             lambda p: _pct(p["n1_n2"], p["n_queries"]),
         ),
+        row(
+            "N1 by pose (best is one of the 2 nearest cameras)",
+            lambda s: _pct(s["n1_by_pose"], s["n_queries"]),
+            lambda p: "n/a",
+        ),
+        row(
+            "N1+N2 by pose (one of the 4 nearest)",
+            lambda s: _pct(s["n1_n2_by_pose"], s["n_queries"]),
+            lambda p: "n/a",
+        ),
     ]
     for r in report["radii"]:
         key = f"{r:g}"

@@ -172,3 +172,17 @@ def test_analyse_hand_checked() -> None:
     np.testing.assert_array_equal(an.best_average, [3, 2])  # 5 = mean of 6 and 4
     np.testing.assert_array_equal(an.neighbour_order, [3, 1])  # |8-3| = 5 is the third gap
     assert neighbour_orders(np.array([0]), refs.sequences, np.array([0]))[0] == 0
+
+
+def test_pose_rank_sees_a_closed_round_wrap() -> None:
+    from app.evaluation import pose_ranks
+
+    # references every 2 degrees on a unit circle, query at 1 degree: its nearest cameras are
+    # the references at 0 and 2 degrees; the one at 358 degrees is third, though by index it
+    # is the farthest of all. The references at 180 and 182 degrees are equally far (the
+    # antipode is 181): a tie counts in the query's favour, so both rank len - 1.
+    ang = np.deg2rad(np.arange(0, 360, 2.0))
+    refs = np.stack([np.cos(ang), np.sin(ang), np.zeros_like(ang)], axis=1)
+    q = np.array([[np.cos(np.deg2rad(1.0)), np.sin(np.deg2rad(1.0)), 0.0]] * 4)
+    best = np.array([0, 1, len(ang) - 1, 90])
+    np.testing.assert_array_equal(pose_ranks(q, refs, best), [1, 1, 3, len(ang) - 1])
