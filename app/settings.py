@@ -13,7 +13,9 @@ explicitly (tests and ``create_app(settings=...)`` do).
 | VPR_MIN_MATCHES       | 12      | ratio-test matches the best reference needs to localize    |
 | VPR_MIN_FEATURES      | 20      | SURF features a query needs to be localized                |
 | VPR_JOBS_DIR          | (none)  | where job files (comparison reports) go; none = a temp dir |
-| VPR_SEARCH_THREADS    | 1       | FAISS threads per search (requests already run in parallel)|
+| VPR_SEARCH_THREADS    | (none)  | FAISS threads per search; none = all cores when the request|
+|                       |         | runs alone, 1 while other localize requests are running    |
+| VPR_SURF_THREADS      | (none)  | SURF threads per request; none = as VPR_SEARCH_THREADS     |
 | VPR_LOG_LEVEL         | info    | log level of the JSON request log                          |
 """
 
@@ -39,7 +41,12 @@ class Settings(BaseSettings):
     min_matches: int = Field(default=12, ge=1, description="matches needed to localize")
     min_features: int = Field(default=20, ge=1, description="query features needed")
     jobs_dir: Path | None = Field(default=None, description="job files; none = temp dir")
-    search_threads: int = Field(default=1, ge=1, description="FAISS threads per search")
+    search_threads: int | None = Field(
+        default=None, ge=1, description="FAISS threads per search; none = adaptive"
+    )
+    surf_threads: int | None = Field(
+        default=None, ge=1, description="SURF threads per request; none = adaptive"
+    )
     log_level: str = Field(default="info", description="log level")
 
     @property

@@ -35,10 +35,10 @@ def create_app(settings: Settings | None = None, ref_map: ReferenceMap | None = 
 
     @asynccontextmanager
     async def lifespan(_: FastAPI) -> AsyncIterator[None]:
-        # One FAISS thread per search: concurrent requests already use the cores, and OpenMP
-        # threads spinning against them cost more than they gain (measured: 31 vs 62 ms per
-        # search on the 478-photo map with the machine busy).
-        faiss.omp_set_num_threads(settings.search_threads)
+        # FAISS threads for searches run on this thread (admin work); a localize request sets
+        # its own worker thread's count (app.api.routes.localize.threads_for), because
+        # OpenMP's count is per thread and the event loop's does not reach the thread pool.
+        faiss.omp_set_num_threads(settings.search_threads or 1)
         holder.start_loading()
         yield
 

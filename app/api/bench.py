@@ -2,8 +2,12 @@
 
 Starts a real server (``python -m app serve``) in a subprocess on a free loopback port unless
 ``--url`` is given, sends 640x480 JPEG frames from C concurrent keep-alive clients, and prints
-p50/p95/p99 latency, throughput and the error count; then times the same frames in process
+p50/p95/p99 latency, throughput and the error count, and times the same frames in process
 (SURF extraction alone, and the search) so the HTTP and search overhead shows as a ratio.
+On a shared machine the load drifts within seconds, so the run is split into ``--rounds``
+rounds, each timing the frames in process and then sending its share of the requests: the
+ratio compares figures taken side by side. The server's own ``timing_ms`` (features,
+search) are reported too.
 """
 
 from __future__ import annotations
@@ -22,6 +26,7 @@ import httpx
 import numpy as np
 
 FRAME_SIZE = (640, 480)
+_TIMINGS = ("decode", "features", "search", "total")
 
 
 def free_port() -> int:
@@ -70,9 +75,17 @@ def wait_ready(url: str, proc: subprocess.Popen[bytes] | None, timeout: float = 
 
 
 def load_test(
-    url: str, frames: list[bytes], concurrency: int, requests: int, duration: float | None
+    url: str,
+    frames: list[bytes],
+    concurrency: int,
+    requests: int,
+    duration: float | None,
+    server_ms: list[tuple[float, ...]] | None = None,
 ) -> tuple[list[float], int, float]:
-    """(latencies ms of successful requests, error count, wall seconds)."""
+    """(latencies ms of successful requests, error count, wall seconds).
+
+    ``server_ms`` collects each answer's ``timing_ms`` (decode, features, search, total).
+    """
     lock = threading.Lock()
     counter = {"next": 0}
     latencies: list[float] = []
@@ -102,9 +115,12 @@ def load_test(
                 except httpx.HTTPError:
                     ok = False
                 ms = (time.perf_counter() - t0) * 1e3
+                timing = r.json().get("timing_ms", {}) if ok else {}
                 with lock:
                     if ok:
                         latencies.append(ms)
+                        if server_ms is not None and timing:
+                            server_ms.append(tuple(float(timing[f]) for f in _TIMINGS))
                     else:
                         errors[0] += 1
 
@@ -117,28 +133,43 @@ def load_test(
     return latencies, errors[0], time.perf_counter() - t0
 
 
+class InProcess:
+    """The frames decoded, and the map opened, in this process; ``time_frames`` times one
+    pass of SURF extraction and of the search over all frames."""
+
+    def __init__(self, map_dir: Path, frames: list[bytes]) -> None:
+        import faiss
+
+        from app.api.uploads import decode_image
+        from app.localize import localize
+        from app.maps.store import open_map
+        from app.settings import Settings
+
+        # As the server does for a request that runs alone.
+        faiss.omp_set_num_threads(Settings().search_threads or os.cpu_count() or 1)
+        self.ref_map = open_map(map_dir)
+        self.grays = [decode_image(f, 10**9) for f in frames]
+        localize(self.ref_map, self.grays[0])  # warm-up (index pages, numba compile)
+        self.surf_ms: list[float] = []
+        self.search_ms: list[float] = []
+
+    def time_frames(self) -> None:
+        from app.features import detect_and_describe
+        from app.localize import localize
+
+        for g in self.grays:
+            t0 = time.perf_counter()
+            detect_and_describe(g, self.ref_map.config)
+            self.surf_ms.append((time.perf_counter() - t0) * 1e3)
+            self.search_ms.append(localize(self.ref_map, g).timings.search_ms)
+
+
 def in_process(map_dir: Path, frames: list[bytes], repeats: int = 3) -> tuple[float, float]:
     """(median SURF extraction ms, median search ms) of the frames, in this process."""
-    import faiss
-
-    from app.api.uploads import decode_image
-    from app.features import detect_and_describe
-    from app.localize import localize
-    from app.maps.store import open_map
-    from app.settings import Settings
-
-    faiss.omp_set_num_threads(Settings().search_threads)  # as the server does
-    ref_map = open_map(map_dir)
-    grays = [decode_image(f, 10**9) for f in frames]
-    localize(ref_map, grays[0])  # warm-up (index pages, numba compile)
-    surf_ms, search_ms = [], []
+    runner = InProcess(map_dir, frames)
     for _ in range(repeats):
-        for g in grays:
-            t0 = time.perf_counter()
-            detect_and_describe(g, ref_map.config)
-            surf_ms.append((time.perf_counter() - t0) * 1e3)
-            search_ms.append(localize(ref_map, g).timings.search_ms)
-    return float(np.median(surf_ms)), float(np.median(search_ms))
+        runner.time_frames()
+    return float(np.median(runner.surf_ms)), float(np.median(runner.search_ms))
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -149,6 +180,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--requests", type=int, default=100, help="requests in all")
     parser.add_argument("--duration", type=float, default=None, help="run S seconds instead")
     parser.add_argument("--n-frames", type=int, default=20, help="distinct frames to cycle")
+    parser.add_argument(
+        "--rounds", type=int, default=3, help="alternations of in-process timing and requests"
+    )
 
 
 def main(args: argparse.Namespace) -> int:
@@ -173,8 +207,18 @@ def main(args: argparse.Namespace) -> int:
     try:
         wait_ready(url, proc)
         load_test(url, frames, 1, min(4, len(frames)), None)  # warm-up
-        lat, errors, wall = load_test(url, frames, args.concurrency, args.requests, args.duration)
-        surf_ms, search_ms = in_process(map_dir, frames)
+        runner = InProcess(map_dir, frames)
+        rounds = max(1, args.rounds)
+        lat: list[float] = []
+        errors, wall = 0, 0.0
+        served: list[tuple[float, ...]] = []
+        for r in range(rounds):
+            runner.time_frames()
+            share = args.requests // rounds + (r < args.requests % rounds)
+            duration = args.duration / rounds if args.duration else None
+            got = load_test(url, frames, args.concurrency, share, duration, served)
+            lat, errors, wall = lat + got[0], errors + got[1], wall + got[2]
+        surf_ms, search_ms = float(np.median(runner.surf_ms)), float(np.median(runner.search_ms))
     finally:
         if proc is not None:
             proc.terminate()
@@ -185,5 +229,11 @@ def main(args: argparse.Namespace) -> int:
     print(f"requests {n}  errors {errors}  wall {wall:.1f} s  throughput {len(lat) / wall:.2f} /s")
     print(f"latency ms  p50 {pct[50]:.1f}  p95 {pct[95]:.1f}  p99 {pct[99]:.1f}")
     print(f"in-process  SURF {surf_ms:.1f} ms  search {search_ms:.1f} ms (medians)")
+    if served:
+        dec, feat, srch, tot = np.median(np.asarray(served), axis=0)
+        print(
+            f"server      decode {dec:.1f}  SURF {feat:.1f}  search {srch:.1f}  "
+            f"total {tot:.1f} ms (medians of timing_ms)"
+        )
     print(f"ratio p50 / in-process SURF = {pct[50] / surf_ms:.2f}")
     return 0 if errors == 0 else 1

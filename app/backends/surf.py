@@ -31,20 +31,31 @@ class SurfMatchConfig:
     """Parameters of the voting.
 
     ratio: Lowe's ratio on distances (0 < ratio < 1); knn: neighbours per query descriptor
-    (>= 2; larger lets more references see a genuine second hit, at a little search cost).
-    Defaults measured on the small scene (odd queries vs even references): ratio 0.7, knn 16
-    give every query its neighbour first with >= 80 votes, while unrelated pictures (blobs,
-    noise) get <= 3 votes against any reference; ratio 0.8 and knn 32 let those reach ~20.
+    (>= 2; larger lets more references see a genuine second hit, at a search cost);
+    max_query_descriptors: search only the query's strongest N descriptors (features come
+    strongest first; None searches all).
+    Ratio measured on the small scene (odd queries vs even references): ratio 0.7 gives every
+    query its neighbour first with >= 80 votes, while unrelated pictures (blobs, noise) get
+    <= 3 votes against any reference; ratio 0.8 and knn 32 let those reach ~20. knn and the
+    cap measured on the 478-photo paper map (239 odd queries vs 239 even references): the
+    best reference is a neighbour (i +- 1) for 99.2-99.6 % of queries for every knn in
+    {4, 8, 16} and cap in {300..1000} (HNSW efSearch 8-32 and IVF alike), with >= 85 votes
+    for the weakest query at knn 8, cap 500; searching 500 descriptors with 8 neighbours
+    instead of ~1000 with 16 cuts the HNSW search by ~2.2x (18 -> 8.5 ms, one thread).
     """
 
     ratio: float = 0.7
-    knn: int = 16
+    knn: int = 8
+    max_query_descriptors: int | None = 400
 
     def __post_init__(self) -> None:
         if not 0.0 < self.ratio < 1.0:
             raise ValueError(f"ratio must be in (0, 1), got {self.ratio}")
         if self.knn < 2:
             raise ValueError(f"knn must be >= 2, got {self.knn}")
+        cap = self.max_query_descriptors
+        if cap is not None and (isinstance(cap, bool) or not isinstance(cap, int) or cap < 1):
+            raise ValueError(f"max_query_descriptors must be None or an integer >= 1, got {cap!r}")
 
 
 def ratio_votes(dist: np.ndarray, owner: np.ndarray, n_refs: int, ratio: float) -> np.ndarray:
@@ -154,9 +165,15 @@ class SurfScorer:
         return dist, owner
 
     def score_features(self, features: Features) -> np.ndarray:
-        """(R,) float64 votes of a query's SURF features (aligned with ``reference_ids``)."""
+        """(R,) float64 votes of a query's SURF features (aligned with ``reference_ids``).
+
+        Only the first ``max_query_descriptors`` rows are searched: features are strongest
+        first (``app.features.detect_and_describe``, stored map features alike).
+        """
         n_refs = self.reference_ids.size
-        desc = np.ascontiguousarray(features.descriptors, dtype=np.float32)
+        desc = np.ascontiguousarray(
+            features.descriptors[: self.config.max_query_descriptors], dtype=np.float32
+        )
         if desc.shape[0] == 0 or n_refs == 0:
             return np.zeros(n_refs, dtype=np.float64)
         dist, owner = self._search(desc)

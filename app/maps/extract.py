@@ -140,6 +140,16 @@ def describe_file(path: Path, config: ExtractConfig) -> ImageFeatures:
     return describe_gray(read_gray(path), config)
 
 
+def _init_worker() -> None:
+    """One SURF thread per worker process: the pool already has one process per core, and
+    numba's parallel kernels in every worker would run cores x workers threads on the cores
+    (measured on the paper scene, 2 cores, 2 workers: 1 thread per worker extracts about
+    twice as fast as 2 threads per worker, which spin against each other)."""
+    from app.features._jit import set_threads
+
+    set_threads(1)
+
+
 def _worker(args: tuple[int, str, ExtractConfig]) -> tuple[int, ImageFeatures]:
     i, path, config = args
     return i, describe_file(Path(path), config)
@@ -187,7 +197,8 @@ def extract_all(
                 out[i] = feats
                 done(n)
         else:
-            with ProcessPoolExecutor(workers, mp_context=_pool_context()) as pool:
+            ctx = _pool_context()
+            with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_init_worker) as pool:
                 for n, (i, feats) in enumerate(pool.map(_worker, jobs, chunksize=1), 1):
                     out[i] = feats
                     done(n)

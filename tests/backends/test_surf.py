@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import cv2
@@ -39,7 +40,17 @@ def test_ratio_votes_empty() -> None:
     assert votes.shape == (5,) and votes.sum() == 0
 
 
-@pytest.mark.parametrize("kwargs", [{"ratio": 0.0}, {"ratio": 1.0}, {"knn": 1}])
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        {"ratio": 0.0},
+        {"ratio": 1.0},
+        {"knn": 1},
+        {"max_query_descriptors": 0},
+        {"max_query_descriptors": 2.5},
+        {"max_query_descriptors": True},
+    ],
+)
 def test_config_validation(kwargs: dict) -> None:
     with pytest.raises(ValueError):
         SurfMatchConfig(**kwargs)
@@ -109,3 +120,42 @@ def test_empty_query_scores_zero(small_map_dir: Path) -> None:
     scorer = SurfBackend().prepare(ref_map)
     flat = np.full((120, 160), 128, np.uint8)
     assert scorer.score_image(flat).sum() == 0
+
+
+def test_only_the_strongest_query_descriptors_are_searched(small_map_dir: Path) -> None:
+    """The cap searches the first N descriptors (strongest first): the votes equal those of
+    uncapped scoring of features truncated to N, and no more than N votes per reference."""
+    ref_map = open_map(small_map_dir)
+    features = ref_map.features(int(ref_map.image_ids[4]))
+    n = len(features.descriptors)
+    assert n > 60
+    capped = SurfBackend(SurfMatchConfig(max_query_descriptors=60)).prepare(ref_map)
+    uncapped = SurfBackend(SurfMatchConfig(max_query_descriptors=None)).prepare(ref_map)
+    truncated = dataclasses.replace(
+        features,
+        **{
+            f.name: getattr(features, f.name)[:60]
+            for f in dataclasses.fields(features)
+            if isinstance(getattr(features, f.name), np.ndarray)
+            and len(getattr(features, f.name)) == n
+        },
+    )
+    votes = capped.score_features(features)
+    np.testing.assert_array_equal(votes, uncapped.score_features(truncated))
+    assert votes.max() <= 60 < uncapped.score_features(features).max()
+    assert int(np.argmax(votes)) == 4
+
+
+def test_searched_query_rows_are_capped(small_map_dir: Path) -> None:
+    ref_map = open_map(small_map_dir)
+    scorer = SurfBackend(SurfMatchConfig(max_query_descriptors=25)).prepare(ref_map)
+    seen: list[int] = []
+    search = scorer._search
+
+    def counting(desc: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        seen.append(len(desc))
+        return search(desc)
+
+    scorer._search = counting  # type: ignore[method-assign]
+    scorer.score_map_image(int(ref_map.image_ids[2]))
+    assert seen == [25]

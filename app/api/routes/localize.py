@@ -2,9 +2,14 @@
 
 from __future__ import annotations
 
+import os
+import threading
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from typing import Annotated
 
+import faiss
 import numpy as np
 from fastapi import APIRouter, Query, Request
 from starlette.concurrency import run_in_threadpool
@@ -16,6 +21,7 @@ from app.api.schemas import ErrorResponse, LocalizeResponse
 from app.api.uploads import IMAGE_TYPES, check_image_content_type, decode_image
 from app.backends.base import backend_names
 from app.errors import InvalidImage
+from app.features._jit import max_threads, set_threads
 from app.localize import LocalizeResult, localize
 
 router = APIRouter(tags=["localize"])
@@ -45,6 +51,45 @@ _ERRORS = {
         503: "map not ready",
     }.items()
 }
+
+
+class InFlight:
+    """How many localize requests of this process are extracting and searching right now."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self.count = 0
+
+    @contextmanager
+    def running(self) -> Iterator[int]:
+        """Counts this request in; yields the number running, itself included."""
+        with self._lock:
+            self.count += 1
+            n = self.count
+        try:
+            yield n
+        finally:
+            with self._lock:
+                self.count -= 1
+
+
+_IN_FLIGHT = InFlight()
+_CORES = os.cpu_count() or 1
+
+
+def threads_for(configured: int | None, running: int, cores: int) -> int:
+    """Threads of one request's SURF or FAISS search: the configured count (at most
+    ``cores``), else all cores when the request runs alone and 1 while others run.
+
+    Both stages are parallel over all cores, so two requests at once would run twice as many
+    threads as cores, spinning against each other. Measured on the 478-photo map, 2 cores:
+    alone, FAISS search takes 5.5 ms with 2 threads vs 10.7 ms with 1; with 2 concurrent
+    requests, one thread each per stage is the faster choice (as for map extraction, where
+    one SURF thread per worker process is 1.4x faster than two).
+    """
+    if configured is not None:
+        return max(1, min(configured, cores))
+    return cores if running <= 1 else 1
 
 
 async def read_image_bytes(request: Request) -> bytes:
@@ -142,14 +187,19 @@ async def localize_photo(
         t0 = time.perf_counter()
         gray = decode_image(data, settings.max_pixels)
         decode_ms = (time.perf_counter() - t0) * 1e3
-        result = localize(
-            ref_map,
-            gray,
-            k=k,
-            backend=backend,
-            min_matches=settings.min_matches,
-            min_features=settings.min_features,
-        )
+        with _IN_FLIGHT.running() as running:
+            # numba's and OpenMP's thread counts are per Python thread: set them here, in the
+            # worker thread that runs SURF and the search.
+            set_threads(threads_for(settings.surf_threads, running, max_threads()))
+            faiss.omp_set_num_threads(threads_for(settings.search_threads, running, _CORES))
+            result = localize(
+                ref_map,
+                gray,
+                k=k,
+                backend=backend,
+                min_matches=settings.min_matches,
+                min_features=settings.min_features,
+            )
         return result, decode_ms
 
     result, decode_ms = await run_in_threadpool(work)
