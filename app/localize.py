@@ -156,7 +156,8 @@ def localize(
     gray = to_gray(gray)
     t0 = time.perf_counter()
     if hasattr(scorer, "score_features"):
-        features = detect_and_describe(gray, ref_map.config)
+        query_config = getattr(scorer, "query_surf_config", None)
+        features = detect_and_describe(gray, query_config() if query_config else ref_map.config)
         n_features = int(features.descriptors.shape[0])
         t1 = time.perf_counter()
         if n_features < min_features:

@@ -14,12 +14,12 @@ descriptor casts at most one vote per reference; a reference's score is its vote
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import faiss
 import numpy as np
 
-from app.features import Features, detect_and_describe, to_gray
+from app.features import Features, SurfConfig, detect_and_describe, to_gray
 from app.maps.model import ReferenceMap
 
 # Above this many descriptors a subset index is approximate (IVF), below it exact.
@@ -179,9 +179,22 @@ class SurfScorer:
         dist, owner = self._search(desc)
         return ratio_votes(dist, owner, n_refs, self.config.ratio).astype(np.float64)
 
+    def query_surf_config(self) -> SurfConfig:
+        """The map's SURF settings, keeping only as many keypoints as the search will use.
+
+        Detection keeps the strongest keypoints first, so describing only the first
+        ``max_query_descriptors`` gives exactly the rows ``score_features`` would search,
+        without computing descriptors that would be thrown away.
+        """
+        config = self.ref_map.config
+        cap = self.config.max_query_descriptors
+        if cap is None or (config.max_keypoints is not None and config.max_keypoints <= cap):
+            return config
+        return replace(config, max_keypoints=cap)
+
     def score_image(self, gray: np.ndarray) -> np.ndarray:
         """(R,) float64 votes of an uploaded photo, extracted with the map's SURF settings."""
-        features = detect_and_describe(to_gray(gray), self.ref_map.config)
+        features = detect_and_describe(to_gray(gray), self.query_surf_config())
         return self.score_features(features)
 
     def score_map_image(self, image_id: int) -> np.ndarray:

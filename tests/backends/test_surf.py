@@ -159,3 +159,23 @@ def test_searched_query_rows_are_capped(small_map_dir: Path) -> None:
     scorer._search = counting  # type: ignore[method-assign]
     scorer.score_map_image(int(ref_map.image_ids[2]))
     assert seen == [25]
+
+
+def test_query_extraction_describes_only_the_searched_keypoints(small_map_dir: Path) -> None:
+    """Extracting with the capped config gives exactly the first rows of a full extraction,
+    so the search sees the same descriptors and the votes are equal."""
+    ref_map = open_map(small_map_dir)
+    scorer = SurfBackend(SurfMatchConfig(max_query_descriptors=50)).prepare(ref_map)
+    config = scorer.query_surf_config()
+    assert config.max_keypoints == 50
+    rec = ref_map.image(int(ref_map.image_ids[9]))
+    gray = cv2.imread(str(small_map_dir / "images" / rec.name), cv2.IMREAD_GRAYSCALE)
+    assert gray is not None
+    full = detect_and_describe(gray, ref_map.config)
+    capped = detect_and_describe(gray, config)
+    assert len(full.descriptors) > 50 == len(capped.descriptors)
+    np.testing.assert_array_equal(capped.descriptors, full.descriptors[:50])
+    np.testing.assert_array_equal(capped.xy, full.xy[:50])
+    np.testing.assert_array_equal(scorer.score_features(full), scorer.score_image(gray))
+    loose = SurfBackend(SurfMatchConfig(max_query_descriptors=None)).prepare(ref_map)
+    assert loose.query_surf_config() == ref_map.config
