@@ -6,6 +6,8 @@ Exact search is ``IndexIDMap(IndexFlatL2)`` with the global descriptor ids as FA
 recall against exact search is measured by ``recall_at_k`` (``python -m app bench map``).
 On the 478-photo paper map (367k descriptors, 2 shared cores) HNSW M=16, efSearch=16 gave
 recall@2 0.99 in ~28 ms per 800-descriptor photo, IVF1024 nprobe=8 0.987 in ~90 ms.
+efSearch=8 (recall@2 0.976) is the default: localization votes over many descriptors and
+reached the same paper-protocol accuracy (238/239) with it, at about 60% of the search time.
 Distances are squared L2 throughout, the quantity SURF matching thresholds (Bay et al. 2008).
 """
 
@@ -25,7 +27,7 @@ ANN_THRESHOLD = 200_000  # descriptors; below it exact search is fast enough
 DEFAULT_NPROBE = 8
 HNSW_M = 16
 HNSW_EF_CONSTRUCTION = 40
-HNSW_EF_SEARCH = 16
+HNSW_EF_SEARCH = 8
 
 
 @dataclass(frozen=True)
