@@ -25,6 +25,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def configure_logging(level: str) -> None:
     """Plain message lines: the access log's messages are already one JSON object each."""
     logging.basicConfig(level=level.upper(), format="%(message)s")
+    # FAISS's loader logs every CPU-specific build it tries at INFO; only its outcome matters.
+    logging.getLogger("faiss.loader").setLevel(logging.WARNING)
 
 
 def main(args: argparse.Namespace) -> int:
