@@ -138,11 +138,14 @@ def split_photos(
         return q, _photos_of(ref_map, ids)
     if queries is None:
         seqs = np.array([ref_map.image(int(i)).sequence for i in ids], dtype=np.int64)
-        if np.any(seqs <= 0):
+        if not np.any(seqs > 0):
             raise InvalidSource(
-                f"map {ref_map.name!r} has photos without an acquisition number (sequence), so "
+                f"map {ref_map.name!r} has no photo with an acquisition number (sequence), so "
                 "the odd/even split is undefined; pass the queries explicitly (--queries)"
             )
+        # Photos added without a sequence (e.g. through the admin API) have no place in the
+        # odd/even protocol: they are left out of it (report.json counts them).
+        ids, seqs = ids[seqs > 0], seqs[seqs > 0]
         q_ids, r_ids = ids[seqs % 2 == 1], ids[seqs % 2 == 0]
     else:
         q_ids = np.asarray(queries, dtype=np.int64).reshape(-1)
@@ -330,6 +333,9 @@ def run_comparison(
         "protocol": "given queries" if queries is not None else "odd queries, even references",
         "n_queries": len(q),
         "n_references": len(refs),
+        "n_excluded_unsequenced": len(ref_map.image_ids) - len(q) - len(refs)
+        if not isinstance(queries, MapSource)
+        else 0,
         "radii": radii,
         "backends": {r.name: summarise(r, a, radii) for r, a in zip(runs, analyses, strict=True)},
         "paper": {name: PAPER[name] for name in backends if name in PAPER},

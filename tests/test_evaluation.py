@@ -186,3 +186,29 @@ def test_pose_rank_sees_a_closed_round_wrap() -> None:
     q = np.array([[np.cos(np.deg2rad(1.0)), np.sin(np.deg2rad(1.0)), 0.0]] * 4)
     best = np.array([0, 1, len(ang) - 1, 90])
     np.testing.assert_array_equal(pose_ranks(q, refs, best), [1, 1, 3, len(ang) - 1])
+
+
+def test_photos_without_sequence_are_left_out_of_the_split(
+    small_map: Any, scene: Path, tmp_path: Path
+) -> None:
+    """A reference added without an acquisition number (as the admin API does by default)
+    stays out of the odd/even protocol instead of making the comparison impossible."""
+    import shutil
+
+    from app.maps.writer import MapWriter
+
+    copy = tmp_path / "map"
+    shutil.copytree(small_map.path, copy)
+    photo = sorted((scene / "images").glob("*.png"))[3]
+    edited = MapWriter(copy).add(
+        photo, position=[1.0, 2.0, 1.6], label="added", sequence=0, name="added.png"
+    )
+    added = int(max(edited.image_ids))
+    q, refs = split_photos(edited)
+    q0, refs0 = split_photos(small_map)
+    assert added not in q.ids and added not in refs.ids
+    np.testing.assert_array_equal(q.ids, q0.ids)
+    np.testing.assert_array_equal(refs.ids, refs0.ids)
+    report = run_comparison(edited, ["emd"], tmp_path / "out")
+    assert report["n_excluded_unsequenced"] == 1
+    assert report["n_queries"] == len(q0.ids)

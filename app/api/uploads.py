@@ -37,7 +37,12 @@ def decode_image(data: bytes, max_pixels: int) -> np.ndarray:
     try:
         img = Image.open(io.BytesIO(data))  # lazy: reads the header only
     except Image.DecompressionBombError as exc:
-        raise ImageTooLarge(f"image declares too many pixels ({exc})") from exc
+        # The header already declares more than the decoder's own safety limit, which is far
+        # above any sensible VPR_MAX_PIXELS: answer with our limit, not the decoder's.
+        raise ImageTooLarge(
+            f"image declares more pixels than the limit of {max_pixels} (VPR_MAX_PIXELS); "
+            f"send a smaller image ({exc})"
+        ) from exc
     except Exception as exc:
         raise InvalidImage(
             f"not a readable image ({len(data)} bytes); send a JPEG or PNG file"

@@ -5,7 +5,9 @@ from __future__ import annotations
 import io
 import json
 import logging
+import struct
 import time
+import zlib
 from typing import Any
 
 import cv2
@@ -88,6 +90,18 @@ def _png(w: int, h: int) -> bytes:
     return buf.getvalue()
 
 
+def _png_header_only(w: int, h: int) -> bytes:
+    """A PNG that declares w x h in its header with next to no data behind it."""
+
+    def chunk(kind: bytes, data: bytes) -> bytes:
+        crc = zlib.crc32(kind + data) & 0xFFFFFFFF
+        return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", crc)
+
+    header = struct.pack(">IIBBBBB", w, h, 8, 0, 0, 0, 0)
+    return (b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", header)
+            + chunk(b"IDAT", zlib.compress(bytes(64))) + chunk(b"IEND", b""))  # fmt: skip
+
+
 def _truncated_jpeg(live: Any) -> bytes:
     data = live.jpeg(3)
     return data[: len(data) // 2]
@@ -100,6 +114,8 @@ BAD = {
     "truncated png": (lambda live: live.photo(3).read_bytes()[:5000],
                       "image/png", 400, "truncated"),
     "too many pixels": (lambda live: _png(3000, 2000), "image/png", 413, "VPR_MAX_PIXELS"),
+    "pixel bomb header": (lambda live: _png_header_only(30000, 30000),
+                          "image/png", 413, "VPR_MAX_PIXELS"),
     "wrong content type": (lambda live: b"{}", "application/json", 415, "content type"),
     "text content type": (lambda live: b"abc", "text/plain", 415, "content type"),
 }  # fmt: skip
