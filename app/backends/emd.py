@@ -17,6 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from app.errors import InvalidImage, MapError, NotFound
+from app.maps.extract import grey_histogram as map_histogram
 from app.maps.model import ReferenceMap
 
 N_BINS = 256
@@ -32,8 +33,8 @@ def grey_histogram(gray: np.ndarray) -> np.ndarray:
         raise InvalidImage(f"expected a non-empty (H, W) greyscale image, got shape {arr.shape}")
     if arr.dtype != np.uint8:
         raise InvalidImage(f"expected a uint8 greyscale image, got dtype {arr.dtype}")
-    counts = np.bincount(arr.ravel(), minlength=N_BINS).astype(np.float64)
-    return counts / counts.sum()
+    # The same histogram the map stores for its references (app.maps.extract).
+    return map_histogram(arr).astype(np.float64)
 
 
 def cumulative(histograms: np.ndarray) -> np.ndarray:

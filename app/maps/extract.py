@@ -29,6 +29,10 @@ ProgressFn = Callable[[int, int], None]
 DEFAULT_HESSIAN = 400.0
 DEFAULT_MAX_KEYPOINTS = 1000
 
+# The per-keypoint arrays of ``app.features.Features``, in its field order; ImageFeatures
+# carries them under the same names (plus the photo's histogram and size).
+KEYPOINT_FIELDS = ("xy", "size", "angle", "response", "octave", "laplacian", "descriptors")
+
 
 @dataclass(frozen=True)
 class ExtractConfig:
@@ -39,16 +43,14 @@ class ExtractConfig:
     extended: bool = False  # 128-D descriptors instead of 64-D
 
     def surf_config(self) -> Any:
-        """The ``app.features.SurfConfig`` with these values (fields it lacks are skipped)."""
+        """The ``app.features.SurfConfig`` with these values."""
         from app.features import SurfConfig
 
-        names = {f.name for f in dataclasses.fields(SurfConfig)}
-        wanted: dict[str, Any] = {
-            "hessian_threshold": self.hessian_threshold,
-            "max_keypoints": self.max_keypoints,
-            "extended": self.extended,
-        }
-        return SurfConfig(**{k: v for k, v in wanted.items() if k in names})
+        return SurfConfig(
+            hessian_threshold=self.hessian_threshold,
+            max_keypoints=self.max_keypoints,
+            extended=self.extended,
+        )
 
     def to_json(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -81,19 +83,7 @@ class ImageFeatures:
 
     def arrays(self) -> dict[str, np.ndarray]:
         """The arrays by name (what a feature file stores)."""
-        return {
-            f: getattr(self, f)
-            for f in (
-                "xy",
-                "size",
-                "angle",
-                "response",
-                "octave",
-                "laplacian",
-                "descriptors",
-                "histogram",
-            )
-        }
+        return {f: getattr(self, f) for f in (*KEYPOINT_FIELDS, "histogram")}
 
 
 def grey_histogram(gray: np.ndarray) -> np.ndarray:
@@ -120,16 +110,16 @@ def describe_gray(gray: np.ndarray, config: ExtractConfig) -> ImageFeatures:
         raise InvalidImage(
             f"expected a non-empty (H, W) uint8 image, got {gray.shape} {gray.dtype}"
         )
-    f = detect_and_describe(gray, config.surf_config())
-    n = min(len(f.xy), config.max_keypoints)
+    f = detect_and_describe(gray, config.surf_config())  # capped at max_keypoints
+    n = len(f.xy)
     return ImageFeatures(
-        xy=np.ascontiguousarray(f.xy[:n], np.float32).reshape(n, 2),
-        size=np.ascontiguousarray(f.size[:n], np.float32),
-        angle=np.ascontiguousarray(f.angle[:n], np.float32),
-        response=np.ascontiguousarray(f.response[:n], np.float32),
-        octave=np.ascontiguousarray(f.octave[:n], np.int32),
-        laplacian=np.ascontiguousarray(f.laplacian[:n], np.int8),
-        descriptors=np.ascontiguousarray(f.descriptors[:n], np.float32),
+        xy=np.ascontiguousarray(f.xy, np.float32).reshape(n, 2),
+        size=np.ascontiguousarray(f.size, np.float32),
+        angle=np.ascontiguousarray(f.angle, np.float32),
+        response=np.ascontiguousarray(f.response, np.float32),
+        octave=np.ascontiguousarray(f.octave, np.int32),
+        laplacian=np.ascontiguousarray(f.laplacian, np.int8),
+        descriptors=np.ascontiguousarray(f.descriptors, np.float32),
         histogram=grey_histogram(gray),
         width=int(gray.shape[1]),
         height=int(gray.shape[0]),

@@ -20,11 +20,9 @@ import numpy as np
 from app.errors import MapError, NotFound
 from app.maps import db
 from app.maps import index as fx
-from app.maps.extract import ExtractConfig, ImageFeatures
+from app.maps.extract import KEYPOINT_FIELDS, ExtractConfig, ImageFeatures
 from app.maps.generation import INDEX_FILE, file_digest, load_arrays, read_manifest, verify_files
 from app.maps.model import ImageRecord
-
-KP_FIELDS = ("xy", "size", "angle", "response", "octave", "laplacian", "descriptors")
 
 
 @dataclass(frozen=True)
@@ -46,7 +44,7 @@ def load_feature_file(map_dir: Path, image_id: int, expected_hash: str) -> Image
     with np.load(io.BytesIO(path.read_bytes()), allow_pickle=False) as z:
         a = {k: z[k] for k in z.files}
     return ImageFeatures(
-        **{k: a[k] for k in (*KP_FIELDS, "histogram")},
+        **{k: a[k] for k in (*KEYPOINT_FIELDS, "histogram")},
         width=int(a["shape"][1]),
         height=int(a["shape"][0]),
     )
@@ -209,7 +207,7 @@ class Map:
         from app.features import Features
 
         f = self.image_features(image_id)
-        return Features(**{k: getattr(f, k) for k in KP_FIELDS})
+        return Features(**{k: getattr(f, k) for k in KEYPOINT_FIELDS})
 
     def observed_points(self, image_id: int) -> np.ndarray:
         if int(image_id) not in self._rows:

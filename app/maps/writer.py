@@ -247,18 +247,16 @@ class MapWriter:
         pdesc = point_descriptors(len(points[0]), dim, dict(entries), *points[1:4])
         name = gen_name(generation)
         files = write_generation(self.path, name, entries, dim, spec, pdesc, points, reuse)
-        m = {
-            **snap.manifest,
-            "generation": generation,
-            "base": name,
-            "files": files,
-            "delta_images": [],
-            "removed_images": [],
-            "extract": config.to_json(),
-            "index": spec.to_json(),
-            "dim": dim,
-        }
-        write_manifest(self.path, m)
+        m = self._next_manifest(
+            snap,
+            base=name,
+            files=files,
+            delta_images=[],
+            removed_images=[],
+            extract=config.to_json(),
+            index=spec.to_json(),
+            dim=dim,
+        )
         cleanup(self.path, name)
         rows = list(snap._rows.values())
         return Map(self.path, m, rows, load_base(self.path, m, verify=False), [])

@@ -143,3 +143,13 @@ def test_snapshots_are_independent(map_copy: Path, small_scene: Path) -> None:
     )
     _, got = first.search(first.descriptors[:10], 5)
     assert got.max() < n_first
+
+
+def test_keypoint_fields_are_those_of_features() -> None:
+    """Feature files and Map.features() name the arrays after app.features.Features."""
+    import dataclasses
+
+    from app.features import Features
+    from app.maps.extract import KEYPOINT_FIELDS
+
+    assert tuple(f.name for f in dataclasses.fields(Features)) == KEYPOINT_FIELDS

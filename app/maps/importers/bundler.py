@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from app.errors import InvalidSource
-from app.maps.importers.common import number, quaternion_from_matrix
+from app.maps.importers.common import number, quaternion_from_matrix, sfm_source
 from app.maps.model import MapSource, SourceImage
 
 FLIP = np.diag([1.0, -1.0, -1.0])
@@ -105,11 +105,4 @@ def load(root: Path | str) -> MapSource:
             obs_xy.append([(w - 1) / 2 + x, (h - 1) / 2 - y])
     if not images:
         raise InvalidSource(f"{bundle}: no reconstructed cameras")
-    return MapSource(
-        images=tuple(images),
-        points3d=np.array(xyz, np.float64).reshape(-1, 3),
-        obs_point=np.array(obs_point, np.int64),
-        obs_image=np.array(obs_image, np.int64),
-        obs_xy=np.array(obs_xy, np.float32).reshape(-1, 2),
-        name=root.name,
-    )
+    return sfm_source(images, xyz, obs_point, obs_image, obs_xy, root.name)

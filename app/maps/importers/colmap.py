@@ -14,7 +14,12 @@ from pathlib import Path
 import numpy as np
 
 from app.errors import InvalidSource
-from app.maps.importers.common import matrix_from_quaternion, number, quaternion_from_matrix
+from app.maps.importers.common import (
+    matrix_from_quaternion,
+    number,
+    quaternion_from_matrix,
+    sfm_source,
+)
 from app.maps.model import MapSource, SourceImage
 
 FILES = ("cameras.txt", "images.txt", "points3D.txt")
@@ -132,11 +137,4 @@ def load(root: Path | str) -> MapSource:
             obs_point.append(p)
             obs_image.append(index_of[int(img)])
             obs_xy.append(pts[int(idx), :2] - 0.5)
-    return MapSource(
-        images=tuple(images),
-        points3d=np.array(xyz, np.float64).reshape(-1, 3),
-        obs_point=np.array(obs_point, np.int64),
-        obs_image=np.array(obs_image, np.int64),
-        obs_xy=np.array(obs_xy, np.float32).reshape(-1, 2),
-        name=root.name,
-    )
+    return sfm_source(images, xyz, obs_point, obs_image, obs_xy, root.name)

@@ -1,4 +1,5 @@
-"""Helpers shared by the importers: number parsing that names the bad cell, intrinsics files."""
+"""Helpers shared by the importers: number parsing that names the bad cell, intrinsics files,
+and the MapSource of an SfM model read into lists."""
 
 from __future__ import annotations
 
@@ -9,6 +10,7 @@ from typing import Any
 import numpy as np
 
 from app.errors import InvalidSource
+from app.maps.model import MapSource, SourceImage
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".ppm", ".pgm", ".webp")
 
@@ -61,3 +63,23 @@ def matrix_from_quaternion(q: np.ndarray) -> np.ndarray:
 
     w, x, y, z = np.asarray(q, np.float64)
     return Rotation.from_quat([x, y, z, w]).as_matrix()
+
+
+def sfm_source(
+    images: list[SourceImage],
+    xyz: list[Any],
+    obs_point: list[int],
+    obs_image: list[int],
+    obs_xy: list[Any],
+    name: str,
+) -> MapSource:
+    """MapSource of photos and 3D points read as lists (COLMAP, Bundler): points (P, 3)
+    float64, observations aligned (O,) int64, (O,) int64 and (O, 2) float32 OpenCV pixels."""
+    return MapSource(
+        images=tuple(images),
+        points3d=np.array(xyz, np.float64).reshape(-1, 3),
+        obs_point=np.array(obs_point, np.int64),
+        obs_image=np.array(obs_image, np.int64),
+        obs_xy=np.array(obs_xy, np.float32).reshape(-1, 2),
+        name=name,
+    )
