@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import shutil
 from pathlib import Path
 
 import pytest
@@ -21,7 +22,7 @@ def surf_reference() -> Path:
 @pytest.fixture(scope="session")
 def small_scene_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """The small synthetic scene (seed 0), rendered once per session."""
-    from app.maps.scene import render_scene
+    from app.scene import render_scene
 
     out = tmp_path_factory.mktemp("small-scene")
     render_scene(out, "small", seed=0)
@@ -30,10 +31,37 @@ def small_scene_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 @pytest.fixture(scope="session")
 def small_map_dir(small_scene_dir: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """A map of every photo of the small scene, built once per session (treat as read-only)."""
-    from app.maps.build import build_map
+    """A calibrated map of every photo of the small scene, built once per session (read-only)."""
+    from app.localize.prepare import prepare_map
     from app.maps.importers import load_source
 
     out = tmp_path_factory.mktemp("small-map") / "map"
-    build_map(load_source(small_scene_dir), out)
+    prepare_map(load_source(small_scene_dir), out)
     return out
+
+
+@pytest.fixture(scope="session")
+def small_scene(small_scene_dir: Path) -> Path:
+    """The small synthetic scene (the same render as ``small_scene_dir``)."""
+    return small_scene_dir
+
+
+@pytest.fixture(scope="session")
+def small_map(small_scene: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A map of the small scene (paper-mat import, storage only: no calibration); treat as
+    read-only, copy to modify."""
+    from app.maps.build import build_map
+    from app.maps.extract import ExtractConfig
+    from app.maps.importers import load_source
+
+    out = tmp_path_factory.mktemp("maps") / "small"
+    build_map(load_source(small_scene, "paper-mat"), out, ExtractConfig(), workers=2)
+    return out
+
+
+@pytest.fixture()
+def map_copy(small_map: Path, tmp_path: Path) -> Path:
+    """A private copy of the small map that a test may modify."""
+    dst = tmp_path / "map"
+    shutil.copytree(small_map, dst)
+    return dst

@@ -188,7 +188,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def main(args: argparse.Namespace) -> int:
     map_dir = args.map
     if map_dir is None:
-        from app.maps.default import ensure_default_map
+        from app.localize.prepare import ensure_default_map
 
         map_dir = Path(ensure_default_map())
     frames_dir = args.frames

@@ -51,7 +51,7 @@ class MapHolder:
             from app.maps.store import open_map
 
             if self.path is None:
-                from app.maps.default import ensure_default_map
+                from app.localize.prepare import ensure_default_map
 
                 self.path = Path(ensure_default_map())
             ref_map = open_map(self.path)
@@ -83,7 +83,7 @@ class MapHolder:
         self.get()  # refuse writes before the map is there
         with self._write_lock:
             if self._writer is None:
-                from app.maps.store import MapWriter
+                from app.maps.writer import MapWriter
 
                 assert self.path is not None
                 self._writer = MapWriter(self.path)

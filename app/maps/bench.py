@@ -116,7 +116,7 @@ def main(args: argparse.Namespace) -> int:
 
     fig: dict[str, Any] = {}
     if not (args.scene / "scene.json").is_file():
-        from app.maps.scene import render_scene
+        from app.scene import render_scene
 
         t0 = time.perf_counter()
         render_scene(args.scene, args.preset, 0, progress=True, workers=args.workers)

@@ -20,8 +20,8 @@ from app.maps.generation import write_manifest
 from app.maps.generation_write import point_descriptors, write_generation
 from app.maps.model import MapSource
 from app.maps.records import feature_bytes, gen_name, make_row, new_manifest
-from app.maps.store import Map
-from app.maps.writer import MapWriter, calibrate
+from app.maps.snapshot import Map
+from app.maps.store import open_map
 
 
 def _place_image(src: Path, dst: Path) -> None:
@@ -76,7 +76,10 @@ def build_map(
     overwrite: bool = False,
     name: str | None = None,
 ) -> Map:
-    """Extract every photo of ``source`` and write a map at ``out``; returns its snapshot."""
+    """Extract every photo of ``source`` and write a map at ``out``; returns its snapshot.
+
+    Storage only: the localizer's calibrations are made by ``app.localize.prepare.prepare_map``.
+    """
     out = Path(out)
     config = config or ExtractConfig()
     _check_source(source)
@@ -131,6 +134,4 @@ def build_map(
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
-    writer = MapWriter(out)
-    calibrate(writer)
-    return writer.snapshot
+    return open_map(out)

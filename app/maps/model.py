@@ -76,7 +76,7 @@ class ReferenceMap(Protocol):
     """A loaded, immutable snapshot of a map generation (what backends and the service read).
 
     Arrays indexed "by row" are aligned with ``image_ids`` (sorted by sequence, then id).
-    Implementations: ``app.maps.store.Map``.
+    Implementations: ``app.maps.snapshot.Map``.
     """
 
     # Read-only attributes (plain attributes or properties both satisfy them).

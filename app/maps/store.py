@@ -1,37 +1,26 @@
-"""A loaded map: an immutable snapshot implementing ``app.maps.model.ReferenceMap``.
+"""Loading a map directory into a snapshot (``app.maps.snapshot.Map``), checked and healed.
 
 ``open_map(path)`` validates the manifest, every generation file (size + CRC-32) and every
 SQLite image row (its own digest), then heals what a crash between steps may have left: images
 committed to SQLite after the persisted generation are appended from their feature files, and
-images of the generation no longer in SQLite are excluded from search. Global descriptor ids
-are the base generation's rows 0..Nb-1 followed by the added images' descriptors in order.
-Writes go through ``app.maps.writer.MapWriter`` (re-exported here), which returns new snapshots.
+images of the generation no longer in SQLite are excluded from search. Writes go through
+``app.maps.writer.MapWriter``, which returns new snapshots.
 """
 
 from __future__ import annotations
 
 import io
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from app.errors import MapError, NotFound
+from app.errors import MapError
 from app.maps import db
 from app.maps import index as fx
-from app.maps.extract import KEYPOINT_FIELDS, ExtractConfig, ImageFeatures
+from app.maps.extract import KEYPOINT_FIELDS, ImageFeatures
 from app.maps.generation import INDEX_FILE, file_digest, load_arrays, read_manifest, verify_files
-from app.maps.model import ImageRecord
-
-
-@dataclass(frozen=True)
-class Base:
-    """The persisted generation a snapshot starts from (shared, never mutated)."""
-
-    name: str
-    arrays: dict[str, np.ndarray]
-    index: Any  # faiss.Index
+from app.maps.snapshot import Base, Map
 
 
 def load_feature_file(map_dir: Path, image_id: int, expected_hash: str) -> ImageFeatures:
@@ -48,253 +37,6 @@ def load_feature_file(map_dir: Path, image_id: int, expected_hash: str) -> Image
         width=int(a["shape"][1]),
         height=int(a["shape"][0]),
     )
-
-
-def record_of(row: db.ImageRow, n_keypoints: int) -> ImageRecord:
-    q = None if row.qw is None else np.array([row.qw, row.qx, row.qy, row.qz], np.float64)
-    k = None if row.fx is None else np.array([row.fx, row.fy, row.cx, row.cy], np.float64)
-    return ImageRecord(
-        id=row.id,
-        name=row.name,
-        label=row.label,
-        position=np.array([row.x, row.y, row.z], np.float64),
-        orientation=q,
-        intrinsics=k,
-        sequence=row.sequence,
-        round=row.round,
-        n_keypoints=n_keypoints,
-        width=row.width,
-        height=row.height,
-    )
-
-
-class Map:
-    """Immutable snapshot of a map generation (``ReferenceMap``); cheap to share across threads.
-
-    Arrays indexed by row follow ``image_ids`` (sorted by sequence, then id). Descriptor arrays
-    (N = base + added descriptors, including rows of removed images, which search skips).
-    """
-
-    def __init__(
-        self,
-        path: Path,
-        manifest: dict[str, Any],
-        rows: list[db.ImageRow],
-        base: Base,
-        delta: list[tuple[int, ImageFeatures]],
-        parent: Map | None = None,
-    ) -> None:
-        self.path = Path(path)
-        self.manifest = manifest
-        self.name = str(manifest.get("name", self.path.name))
-        self.generation = int(manifest["generation"])
-        self.extract_config = ExtractConfig.from_json(manifest["extract"])
-        self.index_spec = fx.IndexSpec.from_json(manifest["index"])
-        self.meta: dict[str, Any] = dict(manifest.get("meta", {}))
-        self.dim = int(manifest["dim"])
-        self._base = base
-        self._delta = delta
-        ba = base.arrays
-        base_ids = np.asarray(ba["image_ids"], np.int64)
-        offsets = np.asarray(ba["offsets"], np.int64)
-        nb = int(offsets[-1])
-        # descriptor ranges: image id -> (start, count) in the global id space
-        ranges = {
-            int(i): (int(offsets[r]), int(offsets[r + 1] - offsets[r]))
-            for r, i in enumerate(base_ids)
-        }
-        start = nb
-        for image_id, f in delta:
-            ranges[image_id] = (start, len(f.xy))
-            start += len(f.xy)
-        self.n_descriptors = start
-        present = {r.id for r in rows}
-        missing = [r.id for r in rows if r.id not in ranges]
-        if missing:
-            raise MapError(f"{self.path}: images {missing[:5]} have no features; rebuild the map")
-        self._ranges = ranges
-        self._rows = {r.id: r for r in rows}
-        order = sorted(rows, key=lambda r: (r.sequence, r.id))
-        self.image_ids = np.array([r.id for r in order], np.int64)
-        self.positions = np.array([[r.x, r.y, r.z] for r in order], np.float64).reshape(-1, 3)
-        self._row_index = {int(i): n for n, i in enumerate(self.image_ids)}
-        hist_of = {int(i): r for r, i in enumerate(base_ids)}
-        self.histograms = np.zeros((len(order), 256), np.float32)
-        delta_hist = {i: f.histogram for i, f in delta}
-        for n, r in enumerate(order):
-            self.histograms[n] = (
-                delta_hist[r.id] if r.id in delta_hist else ba["histograms"][hist_of[r.id]]
-            )
-        gone = [i for i in ranges if i not in present]
-        self.removed_ids = np.array(sorted(gone), np.int64)
-        self._excluded = (
-            np.concatenate([np.arange(*self._span(i)) for i in gone])
-            if gone
-            else np.zeros(0, np.int64)
-        )
-        # per-descriptor arrays: image id and keypoint index of each global id
-        counts = np.diff(offsets)
-        di = [np.repeat(base_ids, counts)] + [np.full(len(f.xy), i, np.int64) for i, f in delta]
-        dk = [np.arange(nb, dtype=np.int64) - np.repeat(offsets[:-1], counts)]
-        dk += [np.arange(len(f.xy), dtype=np.int64) for _, f in delta]
-        self.desc_image = np.concatenate(di).astype(np.int64)
-        self.desc_keypoint = np.concatenate(dk).astype(np.int32)
-        dl = [np.asarray(ba["desc_laplacian"])] + [f.laplacian for _, f in delta]
-        self.desc_laplacian = np.concatenate(dl).astype(np.int8)
-        self._delta_index = None
-        if delta:
-            d_desc = np.concatenate([f.descriptors for _, f in delta]).reshape(-1, self.dim)
-            self._delta_index = fx.build_index(d_desc, np.arange(nb, start), fx.IndexSpec("flat"))
-        self.config = self.extract_config.surf_config()
-        self._grow = _grow_descriptors(ba["descriptors"], nb, delta, self.dim, parent)
-        self.descriptors: np.ndarray = (
-            ba["descriptors"] if self._grow is None else self._grow.buffer[: self.n_descriptors]
-        )
-        pts = np.asarray(ba["points3d"])
-        obs_point, obs_image, obs_xy = ba["obs_point"], ba["obs_image"], ba["obs_xy"]
-        self.points3d: np.ndarray | None = pts if len(pts) else None
-        pd = np.asarray(ba["point_descriptors"])
-        self.point_descriptors: np.ndarray | None = pd if self.points3d is not None else None
-        self._obs_point, self._obs_image, self._obs_xy = obs_point, obs_image, obs_xy
-
-    # -- ReferenceMap ---------------------------------------------------------------------
-    def _span(self, image_id: int) -> tuple[int, int]:
-        s, n = self._ranges[image_id]
-        return s, s + n
-
-    def image(self, image_id: int) -> ImageRecord:
-        row = self._rows.get(int(image_id))
-        if row is None:
-            raise NotFound(f"image {image_id} is not in map {self.name!r}")
-        return record_of(row, self._ranges[row.id][1])
-
-    def images(self) -> list[ImageRecord]:
-        """Every image record in row order."""
-        return [self.image(int(i)) for i in self.image_ids]
-
-    def row_of(self, image_ids: np.ndarray) -> np.ndarray:
-        ids = np.atleast_1d(np.asarray(image_ids, np.int64))
-        try:
-            return np.array([self._row_index[int(i)] for i in ids], np.int64)
-        except KeyError as exc:
-            raise NotFound(f"image {exc.args[0]} is not in map {self.name!r}") from None
-
-    def image_features(self, image_id: int) -> ImageFeatures:
-        """Stored keypoints/descriptors/histogram of one image (``ImageFeatures``)."""
-        if int(image_id) not in self._rows:
-            raise NotFound(f"image {image_id} is not in map {self.name!r}")
-        for i, f in self._delta:
-            if i == image_id:
-                return f
-        s, e = self._span(int(image_id))
-        a = self._base.arrays
-        row = self._rows[int(image_id)]
-        return ImageFeatures(
-            xy=np.asarray(a["kp_xy"][s:e]),
-            size=np.asarray(a["kp_size"][s:e]),
-            angle=np.asarray(a["kp_angle"][s:e]),
-            response=np.asarray(a["kp_response"][s:e]),
-            octave=np.asarray(a["kp_octave"][s:e]),
-            laplacian=np.asarray(a["desc_laplacian"][s:e]),
-            descriptors=np.asarray(a["descriptors"][s:e]),
-            histogram=self.histograms[self._row_index[int(image_id)]],
-            width=row.width,
-            height=row.height,
-        )
-
-    def features(self, image_id: int) -> Any:
-        """``app.features.Features`` of a stored image (strongest first, as extracted)."""
-        from app.features import Features
-
-        f = self.image_features(image_id)
-        return Features(**{k: getattr(f, k) for k in KEYPOINT_FIELDS})
-
-    def observed_points(self, image_id: int) -> np.ndarray:
-        if int(image_id) not in self._rows:
-            raise NotFound(f"image {image_id} is not in map {self.name!r}")
-        lo, hi = np.searchsorted(self._obs_image, [image_id, image_id + 1])
-        return np.asarray(self._obs_point[lo:hi], np.int64)
-
-    def observations(self, image_id: int) -> tuple[np.ndarray, np.ndarray]:
-        """(point indices (n,) int64, pixel xy (n, 2) float32) seen in one image."""
-        lo, hi = np.searchsorted(self._obs_image, [image_id, image_id + 1])
-        return np.asarray(self._obs_point[lo:hi], np.int64), self._obs_xy[lo:hi]
-
-    def search(self, descriptors: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
-        q = np.ascontiguousarray(descriptors, np.float32).reshape(-1, self.dim)
-        res = fx.search(self._base.index, q, k, self._excluded)
-        if self._delta_index is not None:
-            res = fx.merge_knn(res, fx.search(self._delta_index, q, k, self._excluded), k)
-        return res
-
-    def info(self) -> dict[str, Any]:
-        """Counts and settings (what ``map info`` prints)."""
-        return {
-            "name": self.name,
-            "path": str(self.path),
-            "generation": self.generation,
-            "base": self._base.name,
-            "images": len(self.image_ids),
-            "descriptors": int(self.n_descriptors - len(self._excluded)),
-            "added_since_base": len(self._delta),
-            "removed_since_base": len(self.removed_ids),
-            "points3d": 0 if self.points3d is None else len(self.points3d),
-            "observations": len(self._obs_point),
-            "dim": self.dim,
-            "extract": self.extract_config.to_json(),
-            "index": self.index_spec.to_json(),
-            "meta_keys": sorted(self.meta),
-        }
-
-    def with_changes(
-        self,
-        manifest: dict[str, Any],
-        rows: list[db.ImageRow],
-        delta: list[tuple[int, ImageFeatures]],
-    ) -> Map:
-        """A new snapshot sharing this one's base generation and points."""
-        return Map(self.path, manifest, rows, self._base, delta, parent=self)
-
-
-class _Buffer:
-    """Descriptor storage shared by successive snapshots: base rows then appended rows.
-
-    Snapshots view ``buffer[:n]``; a newer snapshot only writes past every older one's ``n``,
-    so older views never change. Capacity covers the delta allowed before compaction.
-    """
-
-    def __init__(self, buffer: np.ndarray, used: int) -> None:
-        self.buffer = buffer
-        self.used = used
-
-
-def _grow_descriptors(
-    base: np.ndarray,
-    nb: int,
-    delta: list[tuple[int, ImageFeatures]],
-    dim: int,
-    parent: Map | None,
-) -> _Buffer | None:
-    if not delta:
-        return None
-    extra = [f.descriptors for _, f in delta]
-    need = nb + sum(len(d) for d in extra)
-    g = parent._grow if parent is not None else None
-    if g is not None and parent is not None:
-        ids, pids = [i for i, _ in delta], [i for i, _ in parent._delta]
-        if ids == pids:
-            return g  # same rows (a removal of a base image, new meta)
-        if ids[:-1] == pids and g.used == parent.n_descriptors and need <= len(g.buffer):
-            g.buffer[g.used : need] = extra[-1]  # past every older snapshot's rows
-            g.used = need
-            return g
-    buf = np.empty((need + max(50_000, nb // 4) + 4096, dim), np.float32)
-    buf[:nb] = base
-    start = nb
-    for d in extra:
-        buf[start : start + len(d)] = d
-        start += len(d)
-    return _Buffer(buf, need)
 
 
 def load_base(map_dir: Path, manifest: dict[str, Any], verify: bool = True) -> Base:
@@ -342,15 +84,3 @@ def open_map(path: Path | str, verify: bool = True) -> Map:
         (i, load_feature_file(map_dir, i, by_id[i].features_hash)) for i in delta_ids if i in by_id
     ]
     return Map(map_dir, manifest, rows, base, delta)
-
-
-def __getattr__(name: str) -> Any:  # MapWriter lives in writer.py; keep `store.MapWriter` working
-    if name == "MapWriter":
-        from app.maps.writer import MapWriter
-
-        return MapWriter
-    if name == "build_map":
-        from app.maps.build import build_map
-
-        return build_map
-    raise AttributeError(name)

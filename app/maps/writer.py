@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import contextlib
 import fcntl
-import logging
 import threading
 from collections.abc import Iterator
 from pathlib import Path
@@ -30,26 +29,12 @@ from app.maps.generation import (
 )
 from app.maps.generation_write import point_descriptors, write_generation
 from app.maps.records import cleanup, feature_bytes, gen_name, image_input, make_row
-from app.maps.store import Map, load_base, open_map
+from app.maps.snapshot import Map
+from app.maps.store import load_base, open_map
 
-log = logging.getLogger(__name__)
 MIN_KEYPOINTS = 10
 COMPACT_FRACTION = 0.25  # compact when added + removed descriptors exceed this share of base
 COMPACT_MIN = 50_000
-
-
-def calibrate(writer: MapWriter) -> None:
-    """Store ``app.localize.calibrate_average_selection(map)`` in meta when available."""
-    try:
-        from app.localize import calibrate_average_selection
-    except ImportError:
-        return
-    try:
-        result = calibrate_average_selection(writer.snapshot)
-    except Exception as exc:  # noqa: BLE001 - calibration is optional, the map is still valid
-        log.warning("average-selection calibration failed: %s", exc)
-        return
-    writer.set_meta("average_selection", result)
 
 
 class MapWriter:
@@ -205,7 +190,11 @@ class MapWriter:
         bar: bool = False,
         index_kind: str = "auto",
     ) -> Map:
-        """Re-extract every image (e.g. with new SURF parameters) into a new generation."""
+        """Re-extract every image (e.g. with new SURF parameters) into a new generation.
+
+        The map's calibrations (``meta``) are kept as they were: whoever rebuilds calibrates
+        again (``app.localize.prepare.rebuild_map``).
+        """
         from app.maps.extract import extract_all
 
         snap = self._snap
@@ -213,9 +202,7 @@ class MapWriter:
         ids = [int(i) for i in snap.image_ids]
         paths = [self.path / snap._rows[i].image_file for i in ids]
         feats = extract_all(paths, config, workers, progress, bar)
-        self.compact(config, list(zip(ids, feats, strict=True)), index_kind)
-        calibrate(self)
-        return self._snap
+        return self.compact(config, list(zip(ids, feats, strict=True)), index_kind)
 
     def _write_base(
         self,

@@ -51,7 +51,7 @@ def free_port() -> int:
 @pytest.fixture(scope="session")
 def api_map_dir(small_scene_dir: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
     """The small scene's map without the HELD_OUT photos (so they can be queried or added)."""
-    from app.maps.build import build_map
+    from app.localize.prepare import prepare_map
     from app.maps.importers import load_source
     from app.maps.model import MapSource
 
@@ -59,7 +59,7 @@ def api_map_dir(small_scene_dir: Path, tmp_path_factory: pytest.TempPathFactory)
     kept = tuple(im for im in src.images if im.sequence not in HELD_OUT)
     assert len(kept) == len(src.images) - len(HELD_OUT)
     out = tmp_path_factory.mktemp("api-map") / "map"
-    build_map(MapSource(images=kept, name="api-small"), out)
+    prepare_map(MapSource(images=kept, name="api-small"), out)
     return out
 
 

@@ -27,6 +27,7 @@ from app.api.uploads import decode_image
 from app.backends.base import backend_names, get_backend
 from app.errors import NotFound
 from app.jobs import Job
+from app.localize.prepare import rebuild_map
 from app.maps.model import ImageRecord, ReferenceMap
 
 router = APIRouter(prefix="/admin", tags=["admin"])
@@ -168,7 +169,7 @@ def rebuild_index(_: AdminDep, holder: HolderDep, jobs: JobsDep, ref_map: MapDep
             progress(done / total if total else 1.0)
 
         def operation(writer: Any) -> tuple[None, ReferenceMap]:
-            return None, writer.rebuild(progress=on_progress)
+            return None, rebuild_map(writer, progress=on_progress)
 
         holder.write(operation)
         new_map = holder.get()

@@ -16,7 +16,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 if TYPE_CHECKING:
-    from app.evaluation import BackendRun, Photos
+    from app.evaluation.analysis import BackendRun, Photos
 
 
 def scaled_by_mean(scores: np.ndarray) -> np.ndarray:

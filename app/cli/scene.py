@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from app.maps.scene import PRESETS, render_scene
+from app.scene import PRESETS, render_scene
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

@@ -159,7 +159,7 @@ def test_default_map_is_built_once_even_when_raced(tmp_path: Path) -> None:
         stderr=subprocess.DEVNULL,
         text=True,
     )
-    from app.maps.default import ensure_default_map
+    from app.localize.prepare import ensure_default_map
 
     path = ensure_default_map(tmp_path)
     mine = (path / "manifest.json").stat().st_ino

@@ -79,17 +79,17 @@ def add_build_arguments(p: argparse.ArgumentParser) -> None:
 def cmd_build(args: argparse.Namespace) -> int:
     import time
 
-    from app.maps.build import build_map
+    from app.localize.prepare import prepare_map
     from app.maps.extract import ExtractConfig
     from app.maps.importers import load_source
 
     t0 = time.perf_counter()
     source = load_source(args.source, args.format)
-    snap = build_map(
+    snap = prepare_map(
         source,
         args.out,
-        _config(args, ExtractConfig()),
-        args.workers,
+        config=_config(args, ExtractConfig()),
+        workers=args.workers,
         bar=not args.quiet,
         index_kind=args.index,
         overwrite=args.overwrite,
@@ -157,11 +157,14 @@ def add_rebuild_arguments(p: argparse.ArgumentParser) -> None:
 
 @_friendly
 def cmd_rebuild(args: argparse.Namespace) -> int:
+    from app.localize.prepare import rebuild_map
     from app.maps.writer import MapWriter
 
     writer = MapWriter(args.map)
     config = _config(args, writer.snapshot.extract_config)
-    snap = writer.rebuild(config, args.workers, bar=not args.quiet, index_kind=args.index)
+    snap = rebuild_map(
+        writer, config=config, workers=args.workers, bar=not args.quiet, index_kind=args.index
+    )
     _print(snap.info())
     return 0
 
@@ -200,7 +203,7 @@ def add_default_arguments(p: argparse.ArgumentParser) -> None:
 
 @_friendly
 def cmd_default(args: argparse.Namespace) -> int:
-    from app.maps.default import ensure_default_map
+    from app.localize.prepare import ensure_default_map
     from app.maps.store import open_map
 
     path = ensure_default_map(args.index_dir, bar=True)

@@ -15,8 +15,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from app.maps.scene_geometry import Face, project
-from app.maps.scene_texture import face_texture, value_noise
+from app.scene.geometry import Face, project
+from app.scene.texture import face_texture, value_noise
 
 SUN = np.array([0.45, -0.55, 0.70]) / np.linalg.norm([0.45, -0.55, 0.70])
 _HORIZON = np.array([232, 222, 212], np.float32)  # BGR

@@ -12,10 +12,10 @@ import pytest
 import scipy.io
 
 from app.cli import main as cli_main
-from app.maps.scene import PRESETS, get_preset, render_scene, scene_cameras
-from app.maps.scene_geometry import church_faces, intrinsics, look_at
-from app.maps.scene_render import build_world, render_view, visible_points
-from app.maps.scene_write import observation_tensor, viewing_angles
+from app.scene import PRESETS, get_preset, render_scene, scene_cameras
+from app.scene.geometry import church_faces, intrinsics, look_at
+from app.scene.render import build_world, render_view, visible_points
+from app.scene.write import observation_tensor, viewing_angles
 
 
 @pytest.fixture(scope="module")
@@ -287,7 +287,7 @@ def test_importers_read_the_scene(small: Path) -> None:
 
 
 def test_an_earlier_scene_is_replaced_not_mixed(tmp_path: Path) -> None:
-    from app.maps.scene import _prepare_out
+    from app.scene.driver import _prepare_out
 
     (tmp_path / "images").mkdir()
     (tmp_path / "images" / "0999.png").write_bytes(b"old")

@@ -14,8 +14,8 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from app.maps.scene_geometry import Face
-from app.maps.scene_ornament import WORDS, door, lancet, plaque, wheel
+from app.scene.geometry import Face
+from app.scene.ornament import WORDS, door, lancet, plaque, wheel
 
 _STONE = {  # BGR base colours per block
     "nave": (150, 178, 196),

@@ -28,11 +28,11 @@ import cv2
 import numpy as np
 import scipy.io
 
-from app.maps.scene_geometry import intrinsics
+from app.scene.config import SceneCamera, SceneConfig
+from app.scene.geometry import intrinsics
 
 if TYPE_CHECKING:
-    from app.maps.scene import SceneCamera, SceneConfig
-    from app.maps.scene_render import World
+    from app.scene.render import World
 
 FORMAT_VERSION = 1
 TRUNCATION_RULE = (

@@ -12,12 +12,12 @@ import pytest
 from app.backends.base import get_backend
 from app.errors import BackendUnavailable
 from app.evaluation import run_comparison, split_photos
-from app.evaluation_tables import V2_HEADER, read_csv, v1_header
+from app.evaluation.tables import V2_HEADER, read_csv, v1_header
 from app.maps.build import build_map
 from app.maps.importers import load_source
 from app.maps.model import MapSource
-from app.maps.scene import render_scene
 from app.maps.store import open_map
+from app.scene import render_scene
 
 BACKENDS = ["surf", "icp_bp", "emd"]
 
@@ -151,7 +151,7 @@ def test_icp_bp_needs_3d_points(scene: Path, tmp_path: Path) -> None:
 
 
 def test_analyse_hand_checked() -> None:
-    from app.evaluation import BackendRun, Photos, analyse, neighbour_orders
+    from app.evaluation.analysis import BackendRun, Photos, analyse, neighbour_orders
 
     def photos(seqs: list[int], xs: list[float]) -> Photos:
         return Photos(
@@ -175,7 +175,7 @@ def test_analyse_hand_checked() -> None:
 
 
 def test_pose_rank_sees_a_closed_round_wrap() -> None:
-    from app.evaluation import pose_ranks
+    from app.evaluation.analysis import pose_ranks
 
     # references every 2 degrees on a unit circle, query at 1 degree: its nearest cameras are
     # the references at 0 and 2 degrees; the one at 358 degrees is third, though by index it

@@ -4,8 +4,8 @@ The pipeline of Yasin et al.: extract SURF features of the query, score every re
 (for SURF, the number of ratio-test matches), keep the k best, and estimate the robot's
 position from the camera positions of the best references. The paper reports, for each query,
 which average of the 1st..4th best reference positions lands closest to the true position
-(its Table 6); ``calibrate_average_selection`` computes that count on the map's own photos
-when the map is built, and ``localize`` answers with the average that won there.
+(its Table 6); ``app.localize.calibration`` computes that count on the map's own photos when
+the map is built, and ``localize`` answers with the average that won there.
 
 A query is refused (``localized=False`` with a reason, never an invented position) when it has
 fewer than ``min_features`` SURF features or when no reference reaches ``min_matches``
@@ -18,7 +18,6 @@ from __future__ import annotations
 import threading
 import time
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 
@@ -212,48 +211,3 @@ def _refused(
 ) -> LocalizeResult:
     timings = Timings((t1 - t0) * 1e3, (t2 - t1) * 1e3)
     return LocalizeResult(False, reason, matches, (), None, timings, n_features, backend)
-
-
-def calibrate_average_selection(ref_map: ReferenceMap, max_queries: int = 120) -> dict[str, Any]:
-    """The paper's Table 6 on the map's own photos, and the average it selects.
-
-    Protocol: when the photos carry acquisition numbers and both odd and even ones exist,
-    odd-numbered photos are queries and even-numbered ones references (the paper's split);
-    otherwise leave-one-out (each photo against all others). For each query, the SURF votes
-    rank the references, the mean positions of the top 1..4 are compared with the query's
-    own camera position, and the n whose average is closest gets the count. The selected n
-    is the most counted (the smaller n on a tie). At most ``max_queries`` queries, evenly
-    spread, keep this fast on large maps.
-
-    Returns {"backend", "protocol", "n_queries", "counts": [4 ints], "n"}.
-    """
-    ids = np.asarray(ref_map.image_ids, dtype=np.int64)
-    seq = np.array([ref_map.image(int(i)).sequence for i in ids], dtype=np.int64)
-    odd, even = ids[(seq > 0) & (seq % 2 == 1)], ids[(seq > 0) & (seq % 2 == 0)]
-    if odd.size and even.size >= 2:
-        protocol, queries, refs = "odd-even", odd, even
-    else:
-        protocol, queries, refs = "leave-one-out", ids, ids
-    counts = [0] * MAX_AVERAGE
-    if queries.size and refs.size >= 2:
-        if queries.size > max_queries:
-            queries = queries[np.linspace(0, queries.size - 1, max_queries).astype(np.int64)]
-        scorer = get_backend("surf").prepare(ref_map, refs)
-        ref_rows = ref_map.row_of(scorer.reference_ids)
-        ref_pos = np.asarray(ref_map.positions, dtype=np.float64)[ref_rows]
-        for q in queries:
-            scores = scorer.score_map_image(int(q))
-            if protocol == "leave-one-out":
-                scores[scorer.reference_ids == q] = -np.inf
-            top = rank(scores, True, MAX_AVERAGE)
-            truth = np.asarray(ref_map.image(int(q)).position, dtype=np.float64)
-            cum = np.cumsum(ref_pos[top], axis=0) / np.arange(1, top.size + 1)[:, None]
-            counts[int(np.argmin(np.linalg.norm(cum - truth, axis=1)))] += 1
-    n = int(np.argmax(counts)) + 1 if any(counts) else 1
-    return {
-        "backend": "surf",
-        "protocol": protocol,
-        "n_queries": int(sum(counts)),
-        "counts": counts,
-        "n": n,
-    }

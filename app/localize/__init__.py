@@ -1,0 +1,41 @@
+"""Localization: one photo against a reference map (``localize``), and the map's calibration.
+
+``pipeline`` answers a query (features, scores, top-k, averages, the selected estimate),
+``calibration`` computes the paper's Table 6 selection on a map's own photos, ``prepare``
+builds and rebuilds maps with that calibration (and the embedded default map).
+"""
+
+from app.localize.calibration import calibrate_average_selection, calibrate_map
+from app.localize.pipeline import (
+    DEFAULT_MIN_FEATURES,
+    DEFAULT_MIN_MATCHES,
+    MAX_AVERAGE,
+    Average,
+    Estimate,
+    LocalizeResult,
+    Match,
+    Timings,
+    average_method,
+    localize,
+    rank,
+    selected_average,
+    top_averages,
+)
+
+__all__ = [
+    "DEFAULT_MIN_FEATURES",
+    "DEFAULT_MIN_MATCHES",
+    "MAX_AVERAGE",
+    "Average",
+    "Estimate",
+    "LocalizeResult",
+    "Match",
+    "Timings",
+    "average_method",
+    "calibrate_average_selection",
+    "calibrate_map",
+    "localize",
+    "rank",
+    "selected_average",
+    "top_averages",
+]
