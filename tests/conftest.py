@@ -1,4 +1,4 @@
-"""Shared fixtures: paths to the reference data beside the project."""
+"""Shared fixtures: the vendored reference data, the small synthetic scene and its maps."""
 
 from __future__ import annotations
 
@@ -7,15 +7,13 @@ from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
-SHARED = ROOT.parent / "shared"
-SURF_REFERENCE = SHARED / "surf-reference"
+SURF_REFERENCE = Path(__file__).resolve().parent / "data" / "surf-reference"
 
 
 @pytest.fixture(scope="session")
 def surf_reference() -> Path:
-    if not SURF_REFERENCE.is_dir():
-        pytest.skip(f"reference data not found at {SURF_REFERENCE}")
+    """OpenCV's own SURF outputs on a few images (tests/data/surf-reference/README.md)."""
+    assert SURF_REFERENCE.is_dir(), f"vendored reference data missing at {SURF_REFERENCE}"
     return SURF_REFERENCE
 
 

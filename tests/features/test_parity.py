@@ -1,4 +1,4 @@
-"""Parity with OpenCV 4.10's SURF on its own outputs in ../shared/surf-reference.
+"""Parity with OpenCV 4.10's SURF on its own outputs in tests/data/surf-reference.
 
 Thresholds are those of issue 2: counts within 10%; 90% of OpenCV's keypoints have one of
 ours within 1.5 px and 20% in size, 85% the other way round; of those pairs 90% agree in
@@ -33,7 +33,9 @@ def _ours(gray_bytes: bytes, shape: tuple[int, int], threshold: float) -> Featur
 
 def _load(reference: Path, threshold: int, name: str) -> tuple[dict, Features]:
     ref = dict(np.load(reference / f"opencv_h{threshold}" / f"{name}.surf.npz"))
-    gray = ref["gray"]
+    ref["desc"] = ref["desc"].astype(np.float32)  # stored as float16 (tests/data README)
+    gray = cv2.imread(str(reference / "images" / f"{name}.png"), cv2.IMREAD_GRAYSCALE)
+    assert gray is not None, f"cannot read reference image {name}.png"
     return ref, _ours(gray.tobytes(), gray.shape, float(threshold))
 
 
