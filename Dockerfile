@@ -1,8 +1,9 @@
 # Visual localization service for an onboard computer.
 #
 # The steps below are the same as the README's quick start and .ci/run: install the project
-# with pip from pyproject.toml, build the embedded default map with `python -m app map default`,
-# serve with `python -m app serve`. Keep them identical when either changes.
+# with pip from pyproject.toml (versions pinned by constraints.txt), build the embedded default
+# map with `python -m app map default`, serve with `python -m app serve`. Keep them identical
+# when either changes.
 FROM python:3.11-slim
 
 ENV PYTHONDONTWRITEBYTECODE=1 \
@@ -17,14 +18,16 @@ RUN useradd --create-home --uid 1000 vpr
 WORKDIR /srv/vpr
 
 # Dependencies first, in their own layer: it stays cached while only the code changes.
-COPY pyproject.toml ./
+# The exact versions come from constraints.txt, so a rebuild later installs the same code.
+COPY pyproject.toml constraints.txt ./
 RUN python -c "import tomllib; deps = tomllib.load(open('pyproject.toml', 'rb'))['project']['dependencies']; open('/tmp/requirements.txt', 'w').write('\n'.join(deps))" \
-    && pip install -r /tmp/requirements.txt
+    && pip install -c constraints.txt -r /tmp/requirements.txt
 
 COPY README.md ./
 COPY app ./app
 COPY index ./index
-RUN pip install --no-deps -e . && chown -R vpr:vpr /srv/vpr
+# PIP_CONSTRAINT also reaches the isolated environment that builds the editable wheel.
+RUN PIP_CONSTRAINT=/srv/vpr/constraints.txt pip install --no-deps -e . && chown -R vpr:vpr /srv/vpr
 
 USER vpr
 # Render the default scene and build its map now, so the container serves at once.
