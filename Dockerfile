@@ -19,22 +19,49 @@ WORKDIR /srv/vpr
 
 # Dependencies first, in their own layer: it stays cached while only the code changes.
 # The exact versions come from constraints.txt, so a rebuild later installs the same code.
+# No bytecode is compiled here (about 110 MB for every module of every package); the modules
+# the service really imports get theirs in the map step below. The packages' own test suites
+# are not needed to run them.
 COPY pyproject.toml constraints.txt ./
 RUN python -c "import tomllib; deps = tomllib.load(open('pyproject.toml', 'rb'))['project']['dependencies']; open('/tmp/requirements.txt', 'w').write('\n'.join(deps))" \
-    && pip install -c constraints.txt -r /tmp/requirements.txt
+    && pip install --no-compile -c constraints.txt -r /tmp/requirements.txt \
+    && pip check \
+    && site=$(python -c "import sysconfig; print(sysconfig.get_path('purelib'))") \
+    && for pkg in numpy scipy numba llvmlite matplotlib mpl_toolkits; do \
+         find "$site/$pkg" -depth -type d -name tests -exec rm -rf {} +; \
+       done \
+    && rm /tmp/requirements.txt
 
 COPY README.md ./
 COPY app ./app
 COPY index ./index
 # PIP_CONSTRAINT also reaches the isolated environment that builds the editable wheel.
-RUN PIP_CONSTRAINT=/srv/vpr/constraints.txt pip install --no-deps -e . && chown -R vpr:vpr /srv/vpr
+RUN PIP_CONSTRAINT=/srv/vpr/constraints.txt pip install --no-deps -e .
+
+# Render the default scene and build its map now, so the container serves at once; then load
+# it and localize one photo the way the server does, so the kernels a query needs are compiled
+# into the numba cache and the modules it imports have their bytecode: the first request after
+# /ready is then as fast as the others. The service user owns only what it writes: the maps
+# and the kernel cache.
+RUN python -m app map default \
+    && PYTHONDONTWRITEBYTECODE= python -c "\
+import time; \
+from fastapi.testclient import TestClient; \
+from app.api.app import create_app; \
+from app.settings import Settings; \
+client = TestClient(create_app(Settings())).__enter__(); \
+states = (client.get('/ready').json()['status'] for _ in range(600)); \
+state = next((s for s in states if s != 'loading' or time.sleep(0.5)), 'loading'); \
+assert state == 'ready', f'map {state}'; \
+image = open('index/default/images/0101.png', 'rb').read(); \
+client.post('/localize', files={'image': ('0101.png', image, 'image/png')}).raise_for_status(); \
+client.__exit__(None, None, None)" \
+    && chown -R vpr:vpr /srv/vpr/index /home/vpr/.cache
 
 USER vpr
-# Render the default scene and build its map now, so the container serves at once.
-RUN python -m app map default
-
 EXPOSE 8000
+# Healthy means ready to localize: /ready answers 503 while the map loads or when it failed.
 HEALTHCHECK --interval=30s --timeout=5s --start-period=60s --retries=3 \
-    CMD python -c "import urllib.request; urllib.request.urlopen('http://127.0.0.1:8000/health', timeout=4)" || exit 1
+    CMD python -c "import os, urllib.request as u; u.urlopen('http://127.0.0.1:' + os.environ.get('VPR_PORT', '8000') + '/ready', timeout=4)" || exit 1
 
-CMD ["python", "-m", "app", "serve", "--host", "0.0.0.0", "--port", "8000"]
+CMD ["sh", "-c", "exec python -m app serve --host \"$VPR_HOST\" --port \"$VPR_PORT\""]
