@@ -3,8 +3,11 @@
 The command tree lives here; each leaf command names a target that owns its own flags:
 ``"pkg.module"`` means that module's ``add_arguments(parser)`` and ``main(args) -> int``;
 ``"pkg.module:name"`` means ``add_name_arguments(parser)`` and ``cmd_name(args) -> int`` in it,
-so several commands can share one module. Modules are imported only when their command runs
-(or for that command's ``--help``), so ``python -m app --help`` stays fast.
+so several commands can share one module. A top-level command may also be a group: then
+``python -m app NAME ...`` runs the command itself and ``python -m app NAME SUB ...`` its
+subcommand (``evaluate`` is the paper's comparison, ``evaluate places`` another evaluation).
+Modules are imported only when their command runs (or for that command's ``--help``), so
+``python -m app --help`` stays fast.
 """
 
 from __future__ import annotations
@@ -46,7 +49,8 @@ def _wants_help_for(argv: Sequence[str], group: str | None, name: str) -> bool:
     """True when argv selects this command, so its module must be imported to add its flags."""
     words = [a for a in argv if not a.startswith("-")]
     if group is None:
-        return bool(words) and words[0] == name
+        subcommands = {n for g, n in COMMANDS if g == name}
+        return bool(words) and words[0] == name and (len(words) < 2 or words[1] not in subcommands)
     return len(words) >= 2 and words[0] == group and words[1] == name
 
 
@@ -58,14 +62,20 @@ def build_parser(argv: Sequence[str] = ()) -> argparse.ArgumentParser:
     top = parser.add_subparsers(dest="command", metavar="COMMAND")
     top.required = True
     groups: dict[str, argparse._SubParsersAction] = {}
+    leaves: dict[str, argparse.ArgumentParser] = {}
     for (group, name), (module, help_) in COMMANDS.items():
         if group is None:
-            sub = top.add_parser(name, help=help_, description=help_)
+            sub = leaves[name] = top.add_parser(name, help=help_, description=help_)
         else:
             if group not in groups:
-                gp = top.add_parser(group, help=GROUP_HELP[group], description=GROUP_HELP[group])
+                if group in leaves:  # a command that also has subcommands
+                    gp = leaves[group]
+                else:
+                    gp = top.add_parser(
+                        group, help=GROUP_HELP[group], description=GROUP_HELP[group]
+                    )
                 groups[group] = gp.add_subparsers(dest="subcommand", metavar="SUBCOMMAND")
-                groups[group].required = True
+                groups[group].required = group not in leaves
             sub = groups[group].add_parser(name, help=help_, description=help_)
         sub.set_defaults(_target=module)
         if _wants_help_for(argv, group, name):
