@@ -47,3 +47,19 @@ class BackendUnavailable(VprError):
 
 class BackendNotImplemented(BackendUnavailable):
     """A backend name is known but its implementation is not available in this build."""
+
+
+class Overloaded(VprError):
+    """The service is at capacity; the client should retry after ``retry_after`` seconds."""
+
+    def __init__(self, message: str, retry_after: int = 1) -> None:
+        super().__init__(message)
+        self.retry_after = int(retry_after)
+
+
+class Conflict(VprError):
+    """The operation collides with one already running (``job_id`` names it, when a job)."""
+
+    def __init__(self, message: str, job_id: str | None = None) -> None:
+        super().__init__(message)
+        self.job_id = job_id

@@ -98,19 +98,20 @@ def connect(map_dir: Path, create: bool = False) -> sqlite3.Connection:
 
 
 def read_images(conn: sqlite3.Connection) -> list[ImageRow]:
-    try:
-        rows = conn.execute(f"SELECT {IMAGE_COLUMNS} FROM images ORDER BY id").fetchall()
-    except sqlite3.DatabaseError as exc:
-        raise MapError(f"map database unreadable: {exc}") from exc
+    """Every images row (sqlite3.Error when the database is unreadable)."""
+    rows = conn.execute(f"SELECT {IMAGE_COLUMNS} FROM images ORDER BY id").fetchall()
     return [ImageRow(*r) for r in rows]
 
 
-def verify_row(row: ImageRow) -> None:
+def verify_row(row: ImageRow, path: Path | str = DB_NAME) -> None:
     """Raise MapError when a row's content does not hash to its stored ``row_hash``."""
-    found = row_digest(row)
+    try:
+        found = row_digest(row)
+    except (TypeError, ValueError):
+        found = "(unreadable fields)"
     if found != row.row_hash:
         raise MapError(
-            f"{DB_NAME}: images row id={row.id} ({row.name!r}) was modified outside the map "
+            f"{path}: images row id={row.id} ({row.name!r}) was modified outside the map "
             f"tools (stored row_hash {row.row_hash}, contents hash to {found}); restore the "
             "map from a backup or build it again from its source"
         )
@@ -130,6 +131,17 @@ def insert_image(conn: sqlite3.Connection, row: ImageRow) -> ImageRow:
     sets = ", ".join(f"{f} = ?" for f in ImageRow.__dataclass_fields__ if f != "id")
     conn.execute(f"UPDATE images SET {sets} WHERE id = ?", (*values[1:], new_id))
     return stored
+
+
+def set_features_hash(conn: sqlite3.Connection, row: ImageRow, features_hash: str) -> ImageRow:
+    """Store a new ``features_hash`` for a row (and its new ``row_hash``); the stored row."""
+    fresh = ImageRow(**{**row.__dict__, "features_hash": features_hash, "row_hash": ""})
+    fresh = ImageRow(**{**fresh.__dict__, "row_hash": row_digest(fresh)})
+    conn.execute(
+        "UPDATE images SET features_hash = ?, row_hash = ? WHERE id = ?",
+        (fresh.features_hash, fresh.row_hash, fresh.id),
+    )
+    return fresh
 
 
 def delete_image(conn: sqlite3.Connection, image_id: int) -> bool:

@@ -1,7 +1,8 @@
 """Loading a map directory into a snapshot (``app.maps.snapshot.Map``), checked and healed.
 
-``open_map(path)`` validates the manifest, every generation file (size + CRC-32) and every
-SQLite image row (its own digest), then heals what a crash between steps may have left: images
+``open_map(path)`` validates the manifest, every generation file (size + CRC-32, shapes,
+counts, dims: ``app.maps.generation_check``), the SQLite file (quick_check) and every image
+row (its own digest), then heals what a crash between steps may have left: images
 committed to SQLite after the persisted generation are appended from their feature files, and
 images of the generation no longer in SQLite are excluded from search. Writes go through
 ``app.maps.writer.MapWriter``, which returns new snapshots.
@@ -10,6 +11,7 @@ images of the generation no longer in SQLite are excluded from search. Writes go
 from __future__ import annotations
 
 import io
+import sqlite3
 from pathlib import Path
 from typing import Any
 
@@ -20,6 +22,7 @@ from app.maps import db
 from app.maps import index as fx
 from app.maps.extract import KEYPOINT_FIELDS, ImageFeatures
 from app.maps.generation import INDEX_FILE, file_digest, load_arrays, read_manifest, verify_files
+from app.maps.generation_check import check_file_table, check_generation
 from app.maps.snapshot import Base, Map
 
 
@@ -40,18 +43,43 @@ def load_feature_file(map_dir: Path, image_id: int, expected_hash: str) -> Image
 
 
 def load_base(map_dir: Path, manifest: dict[str, Any], verify: bool = True) -> Base:
+    """The base generation, its checksums verified (unless ``verify`` is False: a writer
+    that has just written it) and its shapes and counts checked against the manifest."""
+    check_file_table(map_dir, manifest)
     if verify:
         verify_files(map_dir, manifest["files"])
     name = manifest["base"]
     arrays = load_arrays(map_dir, name)
     index = fx.read_index(map_dir / name / INDEX_FILE, fx.IndexSpec.from_json(manifest["index"]))
-    n = int(arrays["offsets"][-1])
-    if index.ntotal != n or len(arrays["descriptors"]) != n:
-        raise MapError(
-            f"{map_dir / name}: FAISS index holds {index.ntotal} vectors, descriptors.npy "
-            f"{len(arrays['descriptors'])}, offsets say {n}; rebuild the map"
-        )
+    check_generation(map_dir, manifest, arrays, index)
     return Base(name, arrays, index)
+
+
+def read_database(map_dir: Path) -> tuple[list[db.ImageRow], list[int]]:
+    """(image rows, points fingerprint) of ``map.sqlite``, checked by SQLite's quick_check;
+    MapError naming the file when it is missing, not a database or damaged."""
+    path = Path(map_dir) / db.DB_NAME
+    try:
+        conn = db.connect(map_dir)
+        try:
+            problems = [r[0] for r in conn.execute("PRAGMA quick_check").fetchall()]
+            if problems != ["ok"]:
+                raise MapError(
+                    f"{path}: damaged ({'; '.join(problems[:3])}); restore it from a backup "
+                    "or build the map again"
+                )
+            rows = db.read_images(conn)
+            fingerprint = db.points_fingerprint(conn)
+        finally:
+            conn.close()
+    except sqlite3.Error as exc:
+        raise MapError(
+            f"{path}: not a readable map database ({exc}); restore it from a backup or "
+            "build the map again"
+        ) from exc
+    for r in rows:
+        db.verify_row(r, path)
+    return rows, fingerprint
 
 
 def open_map(path: Path | str, verify: bool = True) -> Map:
@@ -59,14 +87,7 @@ def open_map(path: Path | str, verify: bool = True) -> Map:
     map_dir = Path(path)
     manifest = read_manifest(map_dir)
     base = load_base(map_dir, manifest, verify)
-    conn = db.connect(map_dir)
-    try:
-        rows = db.read_images(conn)
-        fingerprint = db.points_fingerprint(conn)
-    finally:
-        conn.close()
-    for r in rows:
-        db.verify_row(r)
+    rows, fingerprint = read_database(map_dir)
     a = base.arrays
     if fingerprint != db.fingerprint_arrays(
         a["points3d"], a["obs_point"], a["obs_image"], a["obs_xy"]

@@ -5,6 +5,12 @@ and its SQLite row committed; the manifest then lists it. A crash between those 
 healed on load (``open_map``). A new base generation (build, rebuild, compaction) is written
 beside the old one and swapped in by the manifest's ``os.replace``. One ``MapWriter`` per
 process serialises writes with a thread lock; an ``flock`` on the map keeps other processes out.
+
+A rebuild extracts every photo and writes its generation (under a ``.building-`` name)
+without holding the write lock, so adds and removes made meanwhile answer at once: they apply
+to the live map and are carried into the new generation when it is swapped in (added images
+as its delta, removed ones left out). Only one rebuild runs per map at a time (``Conflict``
+otherwise, also across processes: an ``flock`` on ``.rebuild.lock``).
 """
 
 from __future__ import annotations
@@ -18,17 +24,22 @@ from typing import Any
 
 import numpy as np
 
-from app.errors import InvalidSource, NoFeaturesError, NotFound
+from app.errors import Conflict, InvalidSource, NoFeaturesError, NotFound
 from app.maps import db
 from app.maps import index as fx
 from app.maps.extract import ExtractConfig, ImageFeatures, ProgressFn, describe_gray
-from app.maps.generation import (
-    atomic_write_bytes,
-    read_manifest,
-    write_manifest,
-)
+from app.maps.generation import atomic_write_bytes, read_manifest, write_manifest
+from app.maps.generation_swap import rebuild_lock, stage_generation, swap_in
 from app.maps.generation_write import point_descriptors, write_generation
-from app.maps.records import cleanup, feature_bytes, gen_name, image_input, make_row
+from app.maps.records import (
+    cleanup,
+    feature_bytes,
+    gen_name,
+    image_input,
+    make_row,
+    name_clash,
+    unit_quaternion,
+)
 from app.maps.snapshot import Map
 from app.maps.store import load_base, open_map
 
@@ -44,6 +55,8 @@ class MapWriter:
         self.path = Path(path)
         self._lock = threading.Lock()
         self._snap = open_map(self.path)
+        self._rebuilding = False
+        self._deferred_unlinks: list[Path] = []  # photos removed while a rebuild reads them
 
     @property
     def snapshot(self) -> Map:
@@ -77,14 +90,36 @@ class MapWriter:
         name: str | None = None,
     ) -> Map:
         """Extract one photo's features and append it; returns the new snapshot."""
+        args = (label, orientation, intrinsics, sequence, round, name)
+        return self.add_reference(image, position, *args)[1]
+
+    def add_reference(
+        self,
+        image: Path | str | bytes | np.ndarray,
+        position: Any,
+        label: str = "",
+        orientation: Any = None,
+        intrinsics: Any = None,
+        sequence: int = 0,
+        round: int = 0,
+        name: str | None = None,
+    ) -> tuple[int, Map]:
+        """``add``, also returning the new image's id.
+
+        Names are normalised (``app.maps.records.normalise_name``); a name that would share
+        a file or folder with one already in the map (whatever './', '/' or case it is
+        spelled with) is refused with InvalidSource.
+        """
         data, gray, name = image_input(image, name)
         pos = np.asarray(position, np.float64).reshape(-1)
         if pos.shape != (3,) or not np.all(np.isfinite(pos)):
             raise InvalidSource(
                 f"image {name!r}: position must be 3 finite numbers, got {position}"
             )
-        q = None if orientation is None else np.asarray(orientation, np.float64).reshape(4)
+        q = unit_quaternion(orientation, name)
         k = None if intrinsics is None else np.asarray(intrinsics, np.float64).reshape(4)
+        if not 0 <= int(sequence) < 2**63 or not 0 <= int(round) < 2**63:
+            raise InvalidSource(f"image {name!r}: sequence and round must be in 0..2^63-1")
         feats = describe_gray(gray, self._snap.extract_config)
         if len(feats.xy) < MIN_KEYPOINTS:
             raise NoFeaturesError(
@@ -93,8 +128,12 @@ class MapWriter:
             )
         fbytes = feature_bytes(feats)
         with self._locked() as snap:
-            if any(r.name == name for r in snap._rows.values()):
-                raise InvalidSource(f"image {name!r} is already in map {snap.name!r}")
+            clash = name_clash(name, (r.name for r in snap._rows.values()))
+            if clash is not None:
+                raise InvalidSource(
+                    f"image {name!r} would share its file with {clash!r}, already in map "
+                    f"{snap.name!r}; choose another name"
+                )
             conn = db.connect(self.path)
             try:
                 conn.execute("BEGIN IMMEDIATE")
@@ -117,7 +156,7 @@ class MapWriter:
             m = self._next_manifest(snap, delta_images=[i for i, _ in delta])
             self._snap = snap.with_changes(m, [*snap._rows.values(), row], delta)
         self._maybe_compact()
-        return self._snap
+        return row.id, self._snap
 
     def remove(self, image_id: int) -> Map:
         """Delete one image (SQLite first, then the manifest); returns the new snapshot."""
@@ -140,8 +179,13 @@ class MapWriter:
                 snap, delta_images=[i for i, _ in delta], removed_images=removed
             )
             self._snap = snap.with_changes(m, rows, delta)
-            for p in (self.path / "features" / f"{image_id:08d}.npz", self.path / row.image_file):
-                p.unlink(missing_ok=True)
+            (self.path / "features" / f"{image_id:08d}.npz").unlink(missing_ok=True)
+            if self._rebuilding:  # the rebuild may be reading it right now
+                self._deferred_unlinks.append(self.path / row.image_file)
+            else:
+                (self.path / row.image_file).unlink(missing_ok=True)
+        if self._rebuilding:
+            return self._snap  # the rebuild's new generation leaves it out
         if self._snap.index_spec.kind == "flat" and len(self._snap._excluded):
             # exact search with an id filter loses BLAS speed; a flat base is cheap to rewrite
             return self.compact()
@@ -159,6 +203,8 @@ class MapWriter:
         return self._snap
 
     def _maybe_compact(self) -> None:
+        if self._rebuilding:
+            return  # the rebuild's generation replaces the base soon
         s = self._snap
         nb = int(s._base.arrays["offsets"][-1])
         pending = s.n_descriptors - nb + len(s._excluded)
@@ -182,6 +228,27 @@ class MapWriter:
             self._snap = self._write_base(snap, entries, config, index_kind)
         return self._snap
 
+    @property
+    def rebuilding(self) -> bool:
+        return self._rebuilding
+
+    @contextlib.contextmanager
+    def _rebuild_guard(self) -> Iterator[None]:
+        """One rebuild per map: this process's flag, and ``.rebuild.lock`` for the others."""
+        with self._lock:
+            if self._rebuilding:
+                raise Conflict(f"a rebuild of map {self._snap.name!r} is already running")
+            self._rebuilding = True
+        try:
+            with rebuild_lock(self.path, self._snap.name):
+                yield
+        finally:
+            with self._lock:
+                self._rebuilding = False
+                unlinks, self._deferred_unlinks = self._deferred_unlinks, []
+            for p in unlinks:
+                p.unlink(missing_ok=True)
+
     def rebuild(
         self,
         config: ExtractConfig | None = None,
@@ -192,17 +259,30 @@ class MapWriter:
     ) -> Map:
         """Re-extract every image (e.g. with new SURF parameters) into a new generation.
 
+        Extraction and the new generation's files are made without the write lock: adds and
+        removes meanwhile apply to the live map and are carried into the new generation.
         The map's calibrations (``meta``) are kept as they were: whoever rebuilds calibrates
         again (``app.localize.prepare.rebuild_map``).
         """
         from app.maps.extract import extract_all
 
-        snap = self._snap
-        config = config or snap.extract_config
-        ids = [int(i) for i in snap.image_ids]
-        paths = [self.path / snap._rows[i].image_file for i in ids]
-        feats = extract_all(paths, config, workers, progress, bar)
-        return self.compact(config, list(zip(ids, feats, strict=True)), index_kind)
+        with self._rebuild_guard():
+            with self._locked() as snap:  # the current state on disk
+                pass
+            config = config or snap.extract_config
+            ids = [int(i) for i in snap.image_ids]
+            paths = [self.path / snap._rows[i].image_file for i in ids]
+            feats = extract_all(paths, config, workers, progress, bar)
+            entries = list(zip(ids, feats, strict=True))
+            staged = stage_generation(self.path, snap, entries, config, index_kind)
+            try:
+                with self._locked() as live:
+                    m, rows, delta = swap_in(self.path, live, staged, ids, self._next_manifest)
+                    base = load_base(self.path, m, verify=False)
+                    self._snap = Map(self.path, m, rows, base, delta)
+            finally:
+                staged.discard()
+        return self._snap
 
     def _write_base(
         self,
