@@ -17,10 +17,16 @@ explicitly (tests and ``create_app(settings=...)`` do).
 |                       |         | runs alone, 1 while other localize requests are running    |
 | VPR_SURF_THREADS      | (none)  | SURF threads per request; none = as VPR_SEARCH_THREADS     |
 | VPR_LOG_LEVEL         | info    | log level of the JSON request log                          |
+| VPR_MAX_SIDE          | 1600    | working size: longer side a photo is reduced to before SURF|
+| VPR_MAX_INFLIGHT      | cores   | localize requests decoding/extracting/searching at once    |
+| VPR_MAX_QUEUE         | 4       | localize requests waiting for a turn; beyond: 503          |
+| VPR_READ_TIMEOUT_S    | 30      | deadline for a request's headers, and again for its body   |
+| VPR_MAX_COORDINATE    | 1e6     | largest accepted absolute x, y, z of an added reference    |
 """
 
 from __future__ import annotations
 
+import os
 from functools import lru_cache
 from pathlib import Path
 
@@ -48,10 +54,33 @@ class Settings(BaseSettings):
         default=None, ge=1, description="SURF threads per request; none = adaptive"
     )
     log_level: str = Field(default="info", description="log level")
+    max_side: int = Field(
+        default=1600, ge=64, description="longer side of the working size (pixels)"
+    )
+    max_inflight: int | None = Field(
+        default=None, ge=1, description="localize requests at work at once; none = cores"
+    )
+    max_queue: int = Field(default=4, ge=0, description="localize requests waiting; then 503")
+    read_timeout_s: float = Field(
+        default=30.0, gt=0, description="deadline for headers, then for the body (seconds)"
+    )
+    max_coordinate: float = Field(
+        default=1e6, gt=0, description="largest absolute reference coordinate (map units)"
+    )
 
     @property
     def max_upload_bytes(self) -> int:
         return int(self.max_upload_mb * 1024 * 1024)
+
+    @property
+    def inflight_limit(self) -> int:
+        """VPR_MAX_INFLIGHT, or the number of cores this process may run on."""
+        if self.max_inflight is not None:
+            return self.max_inflight
+        try:
+            return max(1, len(os.sched_getaffinity(0)))
+        except AttributeError:  # not Linux
+            return max(1, os.cpu_count() or 1)
 
     @property
     def admin_enabled(self) -> bool:

@@ -4,16 +4,20 @@ from __future__ import annotations
 
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
+from typing import Any
 
 import faiss
 from fastapi import FastAPI
 
 import app as package
+from app.api.admission import Admission
 from app.api.errors import install_error_handlers
 from app.api.holder import MapHolder
 from app.api.metrics import Metrics, RequestLogMiddleware
+from app.api.protocol import STATE_CALLBACK, STATE_TIMEOUT
 from app.api.routes import admin, localize, ops
 from app.api.uploads import BodyLimitMiddleware
+from app.api.workers import Workers
 from app.jobs import JobRunner
 from app.maps.model import ReferenceMap
 from app.settings import Settings, get_settings
@@ -31,16 +35,23 @@ def create_app(settings: Settings | None = None, ref_map: ReferenceMap | None = 
     ``settings.map`` (or the embedded default map) in the background, answering /ready 503
     meanwhile."""
     settings = settings or get_settings()
-    holder = MapHolder(settings.map, ref_map)
+    holder = MapHolder(settings.map, ref_map, max_side=settings.max_side)
+    metrics = Metrics()
+    workers = Workers(settings.inflight_limit)
+
+    def on_read_timeout(phase: str) -> None:
+        metrics.read_timeouts.labels(phase).inc()
 
     @asynccontextmanager
-    async def lifespan(_: FastAPI) -> AsyncIterator[None]:
+    async def lifespan(_: FastAPI) -> AsyncIterator[dict[str, Any]]:
         # FAISS threads for searches run on this thread (admin work); a localize request sets
         # its own worker thread's count (app.api.routes.localize.threads_for), because
         # OpenMP's count is per thread and the event loop's does not reach the thread pool.
         faiss.omp_set_num_threads(settings.search_threads or 1)
         holder.start_loading()
-        yield
+        # read by app.api.protocol.DeadlineH11Protocol, on each connection of this worker
+        yield {STATE_TIMEOUT: settings.read_timeout_s, STATE_CALLBACK: on_read_timeout}
+        workers.shutdown()
 
     api = FastAPI(
         title="VPR localization service",
@@ -51,11 +62,13 @@ def create_app(settings: Settings | None = None, ref_map: ReferenceMap | None = 
     api.state.settings = settings
     api.state.holder = holder
     api.state.jobs = JobRunner(settings.jobs_dir)
-    api.state.metrics = Metrics()
+    api.state.metrics = metrics
+    api.state.admission = Admission(settings.inflight_limit, settings.max_queue)
+    api.state.workers = workers
     install_error_handlers(api)
     api.include_router(localize.router)
     api.include_router(admin.router)
     api.include_router(ops.router)
     api.add_middleware(BodyLimitMiddleware, limit=settings.max_upload_bytes)
-    api.add_middleware(RequestLogMiddleware, metrics=api.state.metrics)
+    api.add_middleware(RequestLogMiddleware, metrics=metrics)
     return api

@@ -13,9 +13,14 @@ validation errors add ``errors`` with FastAPI's per-field list.
 | request validation (k, pose fields...)  | 422    |
 | BackendNotImplemented                   | 501    |
 | MapNotReady                             | 503    |
+| Overloaded (VPR_MAX_INFLIGHT + QUEUE)   | 503    |
+| Conflict (a rebuild is running)         | 409    |
 | MapError (map on disk damaged)          | 503    |
 | NoFeaturesError                         | 422    |
 | ValueError from the core (bad argument) | 422    |
+| client went away before its request was in | 499 (logged, never sent) |
+
+Every 503 carries Retry-After; a 409 about a running job carries its ``job_id``.
 """
 
 from __future__ import annotations
@@ -25,22 +30,27 @@ from typing import Any
 
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
-from fastapi.responses import JSONResponse
+from fastapi.responses import JSONResponse, Response
 from starlette.exceptions import HTTPException
+from starlette.requests import ClientDisconnect
 
 from app.errors import (
     BackendNotImplemented,
     BackendUnavailable,
+    Conflict,
     ImageTooLarge,
     InvalidImage,
     MapError,
     MapNotReady,
     NoFeaturesError,
     NotFound,
+    Overloaded,
     VprError,
 )
 
 log = logging.getLogger("app.api")
+
+CLIENT_GONE = 499  # nginx's "client closed request": recorded, never sent
 
 
 class UnsupportedMediaType(InvalidImage):
@@ -67,7 +77,9 @@ STATUS: tuple[tuple[type[Exception], int], ...] = (
     (BackendNotImplemented, 501),
     (BackendUnavailable, 422),
     (NoFeaturesError, 422),
+    (Conflict, 409),
     (MapNotReady, 503),
+    (Overloaded, 503),
     (MapError, 503),
     (ValueError, 422),
 )
@@ -94,8 +106,18 @@ def install_error_handlers(app: FastAPI) -> None:
         if status is None:  # not ours: a bug, logged, answered without internals
             log.exception("unhandled error on %s %s", request.method, request.url.path)
             return _json(500, "internal error; see the server log")
-        headers = {"Retry-After": "5"} if status == 503 else None
-        return _json(status, str(exc) or type(exc).__name__, headers)
+        headers = None
+        if status == 503:
+            headers = {"Retry-After": str(getattr(exc, "retry_after", 5))}
+        extra = {}
+        if isinstance(exc, Conflict) and exc.job_id is not None:
+            extra["job_id"] = exc.job_id
+        return _json(status, str(exc) or type(exc).__name__, headers, **extra)
+
+    async def on_client_gone(request: Request, exc: Exception) -> Response:
+        # Nobody is left to read an answer; the request log records it (499, or 408 when the
+        # body missed its read deadline). No traceback: this is the client's doing.
+        return Response(status_code=CLIENT_GONE)
 
     async def on_http_error(request: Request, exc: HTTPException) -> JSONResponse:
         detail = exc.detail if isinstance(exc.detail, str) else str(exc.detail)
@@ -113,6 +135,7 @@ def install_error_handlers(app: FastAPI) -> None:
         ]
         return _json(422, "invalid request: " + "; ".join(parts), errors=clean)
 
+    app.add_exception_handler(ClientDisconnect, on_client_gone)
     app.add_exception_handler(HTTPException, on_http_error)  # type: ignore[arg-type]
     app.add_exception_handler(RequestValidationError, on_validation_error)  # type: ignore[arg-type]
     app.add_exception_handler(VprError, on_domain_error)

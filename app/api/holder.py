@@ -1,36 +1,94 @@
-"""The served map: one consistent snapshot for readers, serialised writers that swap it.
+"""The served map: one consistent snapshot for readers, writers that swap in new ones.
 
 Readers take ``holder.get()`` once per request and use that snapshot to the end, so a write
-or rebuild running meanwhile never shows them a half-updated map. Writers run one at a time
-(a lock here, and the map writer's own lock on disk); each write returns the new snapshot,
-which replaces the old one only once it is complete.
+or rebuild running meanwhile never shows them a half-updated map. Writes go through the map's
+one ``MapWriter`` (which serialises them, and keeps other processes out with an ``flock``);
+after each, the writer's newest snapshot replaces the served one. A rebuild holds the write
+lock only to swap its new generation in, so adds and removes made during it answer at once;
+one rebuild at a time (``begin_rebuild`` raises Conflict with the running job's id).
+
+Loading, in the background: leftovers of a crash (orphan generation folders) are removed,
+the map is opened and checked (``app.maps.store.open_map``), and ``warm_up`` runs one real
+localize of one of its photos; only then does the state turn ``ready``.
 """
 
 from __future__ import annotations
 
 import logging
 import threading
+import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any, TypeVar
 
-from app.errors import MapError, MapNotReady
+import numpy as np
+
+from app.errors import Conflict, MapError, MapNotReady
 from app.maps.model import ReferenceMap
 
 log = logging.getLogger("app.api")
 T = TypeVar("T")
 
+WARM_UP_PHOTOS = 3  # map photos tried, in map order, before a synthetic picture
+
+
+def warm_up(ref_map: ReferenceMap, max_side: int | None = None) -> dict[str, Any]:
+    """Localize one of the map's own photos against it, as a request would (decoded from its
+    file at working size), so that a map that loads but cannot answer is never served.
+
+    Falls back to a seeded synthetic picture when no photo file of the map can be read (the
+    pipeline still runs end to end). Returns {"photo", "localized", "ms"}; raises MapError
+    naming the map and the photo when the localize fails.
+    """
+    from app.api.uploads import decode_image
+    from app.localize import localize
+
+    gray, photo = None, "(synthetic picture)"
+    for image_id in np.asarray(ref_map.image_ids)[:WARM_UP_PHOTOS]:
+        rec = ref_map.image(int(image_id))
+        path = Path(ref_map.path) / "images" / rec.name
+        try:
+            gray = decode_image(path.read_bytes(), 1 << 62, max_side)
+        except (OSError, ValueError) as exc:
+            log.warning("warm-up: map photo %s unreadable (%s)", path, exc)
+            continue
+        photo = rec.name
+        break
+    if gray is None:
+        rng = np.random.default_rng(0)
+        gray = (rng.random((480, 640)) * 255).astype(np.uint8)
+    t0 = time.perf_counter()
+    try:
+        result = localize(ref_map, gray, k=1)
+    except Exception as exc:
+        raise MapError(
+            f"{ref_map.path}: the map loaded but localizing its photo {photo} failed: {exc}"
+        ) from exc
+    ms = (time.perf_counter() - t0) * 1e3
+    if not result.localized and photo != "(synthetic picture)":
+        log.warning("warm-up: map photo %s did not localize on its own map (%s)", photo,
+                    result.reason)  # fmt: skip
+    return {"photo": photo, "localized": bool(result.localized), "ms": round(ms, 1)}
+
 
 class MapHolder:
     """Holds the current map snapshot; ``state`` is loading | ready | failed."""
 
-    def __init__(self, path: Path | None = None, ref_map: ReferenceMap | None = None) -> None:
+    def __init__(
+        self,
+        path: Path | None = None,
+        ref_map: ReferenceMap | None = None,
+        max_side: int | None = None,
+    ) -> None:
         self._map = ref_map
         self.path = Path(ref_map.path) if ref_map is not None else path
         self.state = "ready" if ref_map is not None else "loading"
         self.error: str | None = None
-        self._write_lock = threading.Lock()
+        self.max_side = max_side
+        self.warm_up_result: dict[str, Any] | None = None
+        self._lock = threading.Lock()  # the writer's creation, the rebuild claim
         self._writer: Any = None
+        self._rebuild_job: str | None = None
         self._thread: threading.Thread | None = None
 
     # -- loading -----------------------------------------------------------------------
@@ -48,19 +106,24 @@ class MapHolder:
 
     def _load(self) -> None:
         try:
+            from app.maps.generation_swap import remove_orphans
             from app.maps.store import open_map
 
             if self.path is None:
                 from app.localize.prepare import ensure_default_map
 
                 self.path = Path(ensure_default_map())
+            if (self.path / "manifest.json").is_file():
+                remove_orphans(self.path)
             ref_map = open_map(self.path)
+            self.warm_up_result = warm_up(ref_map, self.max_side)
         except Exception as exc:
             self.state, self.error = "failed", str(exc)
             log.error("map could not be loaded: %s", exc)
             return
         self._map, self.state = ref_map, "ready"
-        log.info("map %s loaded (generation %s)", ref_map.name, ref_map.generation)
+        log.info("map %s loaded (generation %s); warm-up %s", ref_map.name, ref_map.generation,
+                 self.warm_up_result)  # fmt: skip
 
     # -- reading -----------------------------------------------------------------------
     def get(self) -> ReferenceMap:
@@ -73,20 +136,46 @@ class MapHolder:
         raise MapNotReady("the map is still loading; retry in a few seconds (see GET /ready)")
 
     @property
-    def busy(self) -> bool:
-        """True while a write or rebuild runs."""
-        return self._write_lock.locked()
+    def rebuild_job(self) -> str | None:
+        """The id of the rebuild job running now, if any."""
+        return self._rebuild_job
 
     # -- writing -----------------------------------------------------------------------
-    def write(self, operation: Callable[[Any], tuple[T, ReferenceMap]]) -> T:
-        """Run ``operation(writer) -> (answer, new_map)`` alone, then swap the new map in."""
+    def writer(self) -> Any:
+        """The map's ``MapWriter`` (made on first use)."""
         self.get()  # refuse writes before the map is there
-        with self._write_lock:
+        with self._lock:
             if self._writer is None:
                 from app.maps.writer import MapWriter
 
                 assert self.path is not None
                 self._writer = MapWriter(self.path)
-            answer, new_map = operation(self._writer)
-            self._map = new_map
-            return answer
+            return self._writer
+
+    def write(self, operation: Callable[[Any], T]) -> T:
+        """Run ``operation(writer)``, then serve the writer's newest snapshot."""
+        writer = self.writer()
+        try:
+            return operation(writer)
+        finally:
+            self._map = writer.snapshot  # the newest, whichever write finished last
+
+    def begin_rebuild(self, submit: Callable[[], Any]) -> Any:
+        """Claim the one rebuild slot and start its job (``submit() -> job``); Conflict with
+        the running job's id when a rebuild is already running."""
+        with self._lock:
+            if self._rebuild_job is not None:
+                raise Conflict(
+                    f"a rebuild is already running (job {self._rebuild_job}); wait for it: "
+                    f"GET /admin/jobs/{self._rebuild_job}",
+                    job_id=self._rebuild_job,
+                )
+            job = submit()
+            self._rebuild_job = job.id
+            return job
+
+    def end_rebuild(self) -> None:
+        """Release the rebuild slot (the rebuild job calls it when it ends; it waits for
+        ``begin_rebuild`` to have recorded the job's id)."""
+        with self._lock:
+            self._rebuild_job = None

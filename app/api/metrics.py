@@ -9,6 +9,8 @@ import time
 from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram, generate_latest
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
+from app.api.protocol import SCOPE_FLAG
+
 access_log = logging.getLogger("app.api.access")
 
 LATENCY_BUCKETS = (0.005, 0.01, 0.025, 0.05, 0.1, 0.15, 0.2, 0.3, 0.5, 0.75, 1.0, 2.0, 5.0, 10.0)
@@ -37,13 +39,38 @@ class Metrics:
             "vpr_map_descriptors", "reference descriptors", registry=self.registry
         )
         self.map_generation = Gauge("vpr_map_generation", "map generation", registry=self.registry)
+        self.inflight = Gauge(
+            "vpr_localize_inflight", "localize requests at work", registry=self.registry
+        )
+        self.queued = Gauge(
+            "vpr_localize_queued", "localize requests waiting for a turn", registry=self.registry
+        )
+        self.rejected = Counter(
+            "vpr_localize_rejected", "localize requests turned away (503)", registry=self.registry
+        )
+        self.read_timeouts = Counter(
+            "vpr_read_timeouts",
+            "requests whose headers or body missed VPR_READ_TIMEOUT_S",
+            ["phase"],
+            registry=self.registry,
+        )
+        self.clients_gone = Counter(
+            "vpr_clients_gone",
+            "requests whose client went away before the request was complete",
+            registry=self.registry,
+        )
 
     def render(self) -> bytes:
         return generate_latest(self.registry)
 
 
 class RequestLogMiddleware:
-    """One JSON log line and one metrics sample per HTTP request (no headers, no tokens)."""
+    """One JSON log line and one metrics sample per HTTP request (no headers, no tokens).
+
+    A client that goes away before its request is complete is recorded as 499 (nginx's
+    "client closed request") and one that missed the body's read deadline as 408, whatever
+    the app answered into the closed connection.
+    """
 
     def __init__(self, app: ASGIApp, metrics: Metrics) -> None:
         self.app = app
@@ -55,6 +82,14 @@ class RequestLogMiddleware:
             return
         start = time.perf_counter()
         status = 500
+        gone = False
+
+        async def tracking_receive() -> Message:
+            nonlocal gone
+            message = await receive()
+            if message["type"] == "http.disconnect":
+                gone = True
+            return message
 
         async def tracking_send(message: Message) -> None:
             nonlocal status
@@ -63,17 +98,27 @@ class RequestLogMiddleware:
             await send(message)
 
         try:
-            await self.app(scope, receive, tracking_send)
+            await self.app(scope, tracking_receive, tracking_send)
         finally:
             seconds = time.perf_counter() - start
+            timed_out = scope.get(SCOPE_FLAG)
+            if timed_out:
+                status = 408
+            elif gone and status in (400, 499, 500):
+                status = 499  # the body parser's error about a body that stopped coming
+                self.metrics.clients_gone.inc()
             route = getattr(scope.get("route"), "path", None) or "unmatched"
             method = scope.get("method", "")
             self.metrics.requests.labels(method, route, str(status)).inc()
             self.metrics.latency.labels(method, route).observe(seconds)
-            line = {
+            line: dict[str, object] = {
                 "method": method,
                 "path": scope.get("path", ""),
                 "status": status,
                 "ms": round(seconds * 1e3, 2),
             }
+            if timed_out:
+                line["event"] = f"{timed_out} not complete within VPR_READ_TIMEOUT_S"
+            elif status == 499:
+                line["event"] = "client went away before the request was complete"
             access_log.info(json.dumps(line))

@@ -52,6 +52,15 @@ class MapRef(BaseModel):
     generation: int
 
 
+class ImageOut(BaseModel):
+    """The photo as sent and the working size it was localized at (VPR_MAX_SIDE)."""
+
+    width: int
+    height: int
+    working_width: int
+    working_height: int
+
+
 class LocalizeResponse(BaseModel):
     """Where the photo was taken, or why that cannot be said."""
 
@@ -81,6 +90,12 @@ class LocalizeResponse(BaseModel):
                 },
                 "timing_ms": {"decode": 2.1, "features": 118.0, "search": 9.5, "total": 131.0},
                 "map": {"name": "default", "generation": 3},
+                "image": {
+                    "width": 4032,
+                    "height": 3024,
+                    "working_width": 1600,
+                    "working_height": 1200,
+                },
             }
         }
     )
@@ -93,6 +108,7 @@ class LocalizeResponse(BaseModel):
     estimate: EstimateOut | None
     timing_ms: TimingOut
     map: MapRef
+    image: ImageOut | None = Field(default=None, description="sent and working size")
 
 
 class ErrorResponse(BaseModel):

@@ -29,6 +29,14 @@ def configure_logging(level: str) -> None:
     logging.getLogger("faiss.loader").setLevel(logging.WARNING)
 
 
+def uvicorn_options() -> dict[str, Any]:
+    """What every server of this app runs with, the tests' included: the h11 protocol with
+    read deadlines (VPR_READ_TIMEOUT_S, ``app.api.protocol``)."""
+    from app.api.protocol import DeadlineH11Protocol
+
+    return {"http": DeadlineH11Protocol, "timeout_keep_alive": 5}
+
+
 def main(args: argparse.Namespace) -> int:
     import uvicorn
 
@@ -53,6 +61,7 @@ def main(args: argparse.Namespace) -> int:
         workers=workers,
         log_level=level.lower(),
         access_log=False,  # our middleware writes one JSON line per request
+        **uvicorn_options(),
     )
     return 0
 

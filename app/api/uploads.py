@@ -1,16 +1,29 @@
-"""Uploaded images: body size limit while streaming, content types, safe decoding.
+"""Uploaded images: body size limit while streaming, content types, bounded decoding.
 
 Order of checks for an image, cheapest first: empty body; the header (PIL opens lazily and
 reads only the header) gives format and declared size, refused above VPR_MAX_PIXELS before
-any pixel is decoded; then a full decode that fails on truncated JPEG/PNG data instead of
+any pixel is decoded; then a decode that fails on truncated JPEG/PNG data instead of
 returning a half-grey picture.
+
+Working size: a photo whose longer side is above VPR_MAX_SIDE is reduced to that side before
+feature extraction, and decoding materialises no more than it needs. JPEG (and MPO, the
+multi-picture JPEG phone cameras write) is decoded in the DCT domain at 1/2, 1/4 or 1/8 scale
+(libjpeg's scaled decoding, PIL's draft mode), greyscale only, at the smallest scale that is
+still at least the working size, then reduced by pixel area. No other format's codec decodes
+reduced: PNG, WebP, TIFF, BMP, GIF and PPM are decoded whole at 8 bits per pixel in their own
+mode (VPR_MAX_PIXELS bounds that: 25 MP is at most ~100 MB for RGBA, 25 MB for grey or 1-bit),
+converted to grey and reduced at once, inside the request's turn (VPR_MAX_INFLIGHT), so at most
+that many such decodes run at any time. Multi-frame files (MPO, animated GIF/WebP,
+multi-page TIFF) are localized on their first frame.
 """
 
 from __future__ import annotations
 
 import io
 import json
+from dataclasses import dataclass
 
+import cv2
 import numpy as np
 from PIL import Image
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
@@ -22,16 +35,66 @@ from app.features import to_gray
 # PIL's default ImageFile.LOAD_TRUNCATED_IMAGES = False makes a truncated file an error on
 # load(), never a partially grey picture; the tests check that it stays so.
 
-FORMATS = {"JPEG", "PNG", "BMP", "TIFF", "WEBP", "PPM", "GIF"}
+FORMATS = {"JPEG", "MPO", "PNG", "BMP", "TIFF", "WEBP", "PPM", "GIF"}
+DCT_FORMATS = {"JPEG", "MPO"}  # decoded reduced (1/2, 1/4, 1/8) by libjpeg
+# A progressive JPEG is decoded once per scan: camera files have 1 (baseline) to ~10 per
+# picture, and a crafted one thousands, each a pass over the whole coefficient buffer.
+MAX_JPEG_SCANS = 64
 IMAGE_TYPES = ("image/jpeg", "image/png", "image/bmp", "image/tiff", "image/webp")
+_PIL_GREY_MODES = ("L", "RGB", "RGBA", "P", "PA", "LA", "CMYK", "YCbCr", "1", "RGBX")
 
 
-def decode_image(data: bytes, max_pixels: int) -> np.ndarray:
-    """(H, W) uint8 greyscale of an encoded image (ITU-R 601 luma, as cv2's BGR2GRAY).
+@dataclass(frozen=True)
+class ImageHeader:
+    """What an image's header declares: format and size in pixels (nothing decoded)."""
 
-    Raises InvalidImage (empty, not an image, truncated, unsupported format) and
-    ImageTooLarge (declared width x height above ``max_pixels``; nothing decoded).
+    format: str
+    width: int
+    height: int
+
+
+@dataclass(frozen=True)
+class Photo:
+    """A decoded upload at working size.
+
+    gray: (h, w) uint8 greyscale (ITU-R 601 luma); width, height: the size as sent;
+    scale: (sx, sy) working pixels per sent pixel along x and y (1.0 when not reduced);
+    format: the header's format name (JPEG, MPO, PNG...).
     """
+
+    gray: np.ndarray
+    width: int
+    height: int
+    scale: tuple[float, float]
+    format: str
+
+    @property
+    def reduced(self) -> bool:
+        return self.scale != (1.0, 1.0)
+
+
+def working_size(width: int, height: int, max_side: int | None) -> tuple[int, int]:
+    """(w, h) a width x height photo is reduced to: longer side at most ``max_side``."""
+    if max_side is None or max(width, height) <= max_side:
+        return width, height
+    s = max_side / max(width, height)
+    return max(1, round(width * s)), max(1, round(height * s))
+
+
+def scale_intrinsics(
+    fx: float, fy: float, cx: float, cy: float, scale: tuple[float, float]
+) -> tuple[float, float, float, float]:
+    """Pinhole intrinsics of the sent photo expressed for its working-size image.
+
+    ``scale`` is ``Photo.scale``. Reduction by pixel area maps a sent pixel coordinate u to
+    (u + 0.5) * s - 0.5 in OpenCV's convention (pixel centres at integers), so focal lengths
+    scale by s and the principal point moves with the same map.
+    """
+    sx, sy = scale
+    return fx * sx, fy * sy, (cx + 0.5) * sx - 0.5, (cy + 0.5) * sy - 0.5
+
+
+def _open(data: bytes, max_pixels: int) -> tuple[Image.Image, ImageHeader]:
     if not data:
         raise InvalidImage("empty image: the request carried no image bytes")
     try:
@@ -54,16 +117,70 @@ def decode_image(data: bytes, max_pixels: int) -> np.ndarray:
             f"{max_pixels} (VPR_MAX_PIXELS); send a smaller image"
         )
     if img.format not in FORMATS:
-        raise InvalidImage(f"unsupported image format {img.format}; send JPEG or PNG")
+        raise InvalidImage(
+            f"unsupported image format {img.format}; send JPEG, PNG, WebP, TIFF or BMP"
+        )
     if width == 0 or height == 0:
         raise InvalidImage(f"image has no pixels ({width}x{height})")
+    if img.format in DCT_FORMATS:
+        # entropy-coded data stuffs every 0xFF with 0x00, so 0xFFDA is always a start of scan
+        scans = data.count(b"\xff\xda")
+        if scans > MAX_JPEG_SCANS:
+            raise InvalidImage(
+                f"JPEG has {scans} scans, more than the {MAX_JPEG_SCANS} accepted; save it "
+                "as a baseline or ordinary progressive JPEG"
+            )
+    return img, ImageHeader(str(img.format), int(width), int(height))
+
+
+def read_header(data: bytes, max_pixels: int) -> ImageHeader:
+    """The format and declared size of an encoded image, checked; nothing is decoded.
+
+    Raises InvalidImage and ImageTooLarge as ``decode_photo`` does before decoding.
+    """
+    return _open(data, max_pixels)[1]
+
+
+def decode_cost(header: ImageHeader, max_side: int | None) -> int:
+    """Pixels a decode at working size touches: the working size plus, for formats decoded
+    whole, the full image (the unit the localize queue orders requests by)."""
+    w, h = working_size(header.width, header.height, max_side)
+    if header.format in DCT_FORMATS:
+        return w * h
+    return w * h + header.width * header.height // 4
+
+
+def decode_photo(data: bytes, max_pixels: int, max_side: int | None = None) -> Photo:
+    """The photo at working size (longer side at most ``max_side``; None = as sent).
+
+    Raises InvalidImage (empty, not an image, truncated, unsupported format) and
+    ImageTooLarge (declared width x height above ``max_pixels``; nothing decoded).
+    """
+    img, header = _open(data, max_pixels)
+    width, height = header.width, header.height
+    tw, th = working_size(width, height, max_side)
+    if header.format in DCT_FORMATS and (tw, th) != (width, height):
+        # the smallest DCT scale whose output is still >= the working size, grey only
+        img.draft("L", (tw, th))
     try:
-        img.load()
+        img.load()  # the first frame of a multi-frame file
     except Exception as exc:
-        raise InvalidImage(f"{img.format} image is truncated or corrupt ({exc})") from exc
-    if img.mode in ("L", "RGB", "RGBA", "P", "LA", "CMYK", "YCbCr", "1"):
-        return np.asarray(img.convert("L"), dtype=np.uint8)
-    return to_gray(np.asarray(img))  # 16-bit or float images: the features' dtype rule
+        raise InvalidImage(f"{header.format} image is truncated or corrupt ({exc})") from exc
+    gray: np.ndarray
+    if img.mode in _PIL_GREY_MODES:
+        gray = np.asarray(img if img.mode == "L" else img.convert("L"), dtype=np.uint8)
+    else:
+        gray = to_gray(np.asarray(img))  # 16-bit or float images: the features' dtype rule
+    img.close()
+    if gray.shape != (th, tw):
+        gray = cv2.resize(gray, (tw, th), interpolation=cv2.INTER_AREA)
+    scale = (tw / width, th / height)
+    return Photo(np.ascontiguousarray(gray), width, height, scale, header.format)
+
+
+def decode_image(data: bytes, max_pixels: int, max_side: int | None = None) -> np.ndarray:
+    """(H, W) uint8 greyscale of an encoded image (``decode_photo(...).gray``)."""
+    return decode_photo(data, max_pixels, max_side).gray
 
 
 def check_image_content_type(content_type: str | None) -> None:

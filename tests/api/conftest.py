@@ -6,6 +6,7 @@ import socket
 import threading
 import time
 from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -16,6 +17,7 @@ import uvicorn
 from pydantic import SecretStr
 
 from app.api.app import create_app
+from app.api.serve import uvicorn_options
 from app.settings import Settings
 
 TOKEN = "test-admin-token-1234"
@@ -73,6 +75,41 @@ def jpeg_of(path: Path, quality: int = 92) -> bytes:
     return buf.tobytes()
 
 
+@contextmanager
+def serve(settings: Settings, wait_ready: bool = True) -> Iterator[str]:
+    """A real uvicorn server of ``create_app(settings)`` on a free loopback port; its URL."""
+    port = free_port()
+    config = uvicorn.Config(
+        create_app(settings),
+        host="127.0.0.1",
+        port=port,
+        log_level="warning",
+        lifespan="on",
+        **uvicorn_options(),
+    )
+    server = uvicorn.Server(config)
+    thread = threading.Thread(target=server.run, name="test-server", daemon=True)
+    thread.start()
+    url = f"http://127.0.0.1:{port}"
+    deadline = time.time() + 120
+    while time.time() < deadline:
+        try:
+            r = httpx.get(f"{url}/ready", timeout=2)
+            if r.status_code == 200 or (not wait_ready and r.status_code == 503):
+                break
+        except httpx.HTTPError:
+            pass
+        time.sleep(0.05)
+    else:
+        server.should_exit = True
+        pytest.fail("test server did not become ready")
+    try:
+        yield url
+    finally:
+        server.should_exit = True
+        thread.join(timeout=30)
+
+
 @pytest.fixture(scope="session")
 def live(
     api_map_dir: Path, small_scene_dir: Path, tmp_path_factory: pytest.TempPathFactory
@@ -84,28 +121,8 @@ def live(
         max_pixels=MAX_PIXELS,
         jobs_dir=tmp_path_factory.mktemp("jobs"),
     )
-    port = free_port()
-    config = uvicorn.Config(
-        create_app(settings), host="127.0.0.1", port=port, log_level="warning", lifespan="on"
-    )
-    server = uvicorn.Server(config)
-    thread = threading.Thread(target=server.run, name="test-server", daemon=True)
-    thread.start()
-    url = f"http://127.0.0.1:{port}"
-    deadline = time.time() + 120
-    while time.time() < deadline:
-        try:
-            if httpx.get(f"{url}/ready", timeout=2).status_code == 200:
-                break
-        except httpx.HTTPError:
-            pass
-        time.sleep(0.1)
-    else:
-        server.should_exit = True
-        pytest.fail("test server did not become ready")
-    yield Live(url, api_map_dir, small_scene_dir, settings)
-    server.should_exit = True
-    thread.join(timeout=30)
+    with serve(settings) as url:
+        yield Live(url, api_map_dir, small_scene_dir, settings)
 
 
 @pytest.fixture()
@@ -119,3 +136,38 @@ def admin(live: Live) -> Iterator[httpx.Client]:
     headers = {"Authorization": f"Bearer {TOKEN}"}
     with httpx.Client(base_url=live.url, timeout=60, headers=headers) as c:
         yield c
+
+
+TIGHT_SIDE = 320  # the small scene's photos are 320x240: untouched at this working size
+
+
+@pytest.fixture(scope="session")
+def tight(
+    api_map_dir: Path, small_scene_dir: Path, tmp_path_factory: pytest.TempPathFactory
+) -> Iterator[Live]:
+    """A server with small limits: one localize at work and one waiting, 1 s read
+    deadlines, a 320 px working size, 25 MP images and 4 MiB bodies accepted."""
+    settings = Settings(
+        map=api_map_dir,
+        max_upload_mb=4,
+        max_pixels=25_000_000,
+        max_inflight=1,
+        max_queue=1,
+        read_timeout_s=1.0,
+        max_side=TIGHT_SIDE,
+        jobs_dir=tmp_path_factory.mktemp("tight-jobs"),
+    )
+    with serve(settings) as url:
+        yield Live(url, api_map_dir, small_scene_dir, settings)
+
+
+@pytest.fixture()
+def private(api_map_dir: Path, small_scene_dir: Path, tmp_path: Path) -> Iterator[Live]:
+    """A server with admin on a private copy of the API map (for tests that rebuild it)."""
+    import shutil
+
+    map_dir = tmp_path / "map"
+    shutil.copytree(api_map_dir, map_dir)
+    settings = Settings(map=map_dir, admin_token=SecretStr(TOKEN), jobs_dir=tmp_path / "jobs")
+    with serve(settings) as url:
+        yield Live(url, map_dir, small_scene_dir, settings)

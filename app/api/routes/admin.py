@@ -3,17 +3,17 @@
 from __future__ import annotations
 
 import importlib
-import math
 import uuid
 from pathlib import Path
 from typing import Annotated, Any
 
 import numpy as np
-from fastapi import APIRouter, File, Form, HTTPException, Query, UploadFile
+from fastapi import APIRouter, File, Form, HTTPException, Query, Request, UploadFile
+from fastapi import Path as PathParam
 from fastapi.responses import FileResponse
 from pydantic import BaseModel, Field
-from starlette.concurrency import run_in_threadpool
 
+from app.api.admission import Admission
 from app.api.deps import AdminDep, HolderDep, JobsDep, MapDep, SettingsDep
 from app.api.schemas import (
     Deleted,
@@ -23,12 +23,13 @@ from app.api.schemas import (
     ReferenceCreated,
     ReferencePage,
 )
-from app.api.uploads import decode_image
+from app.api.uploads import decode_cost, decode_photo, read_header
 from app.backends.base import backend_names, get_backend
-from app.errors import NotFound
+from app.errors import InvalidSource, NotFound
 from app.jobs import Job
 from app.localize.prepare import rebuild_map
 from app.maps.model import ImageRecord, ReferenceMap
+from app.maps.records import normalise_name, unit_quaternion
 
 router = APIRouter(prefix="/admin", tags=["admin"])
 
@@ -37,6 +38,8 @@ _AUTH = {
     403: {"model": ErrorResponse, "description": "admin disabled (set VPR_ADMIN_TOKEN)"},
 }
 _FLOAT = {"allow_inf_nan": False}
+MAX_INT64 = 2**63 - 1  # SQLite's INTEGER
+STORED_AS_SENT = {"JPEG", "PNG", "BMP", "TIFF", "WEBP", "PPM"}  # read back by OpenCV as is
 
 
 def reference_out(rec: ImageRecord) -> dict[str, Any]:
@@ -63,12 +66,50 @@ def reference_out(rec: ImageRecord) -> dict[str, Any]:
 def list_references(
     _: AdminDep,
     ref_map: MapDep,
-    offset: Annotated[int, Query(ge=0)] = 0,
+    offset: Annotated[int, Query(ge=0, le=MAX_INT64)] = 0,
     limit: Annotated[int, Query(ge=1, le=1000)] = 100,
 ) -> dict[str, Any]:
     ids = np.asarray(ref_map.image_ids)[offset : offset + limit]
     items = [reference_out(ref_map.image(int(i))) for i in ids]
     return {"items": items, "total": int(len(ref_map.image_ids)), "offset": offset, "limit": limit}
+
+
+def checked_pose(
+    x: float,
+    y: float,
+    z: float,
+    quat: list[float | None],
+    max_coordinate: float,
+) -> tuple[np.ndarray, np.ndarray | None]:
+    """(position (3,), unit quaternion (4,) or None) of an added reference's form fields.
+
+    Raises ValueError (422) naming the field: a coordinate beyond ``max_coordinate``
+    (VPR_MAX_COORDINATE) in absolute value, a quaternion given in part, or all zero.
+    """
+    for field_name, value in (("x", x), ("y", y), ("z", z)):
+        if not abs(value) <= max_coordinate:
+            raise ValueError(
+                f"{field_name} = {value:g} is outside [-{max_coordinate:g}, {max_coordinate:g}] "
+                "(VPR_MAX_COORDINATE); give the position in map units"
+            )
+    if all(v is None for v in quat):
+        return np.array([x, y, z], np.float64), None
+    if any(v is None for v in quat):
+        raise ValueError("orientation needs all four of qw, qx, qy, qz (or none)")
+    try:
+        q = unit_quaternion(quat, "upload")
+    except InvalidSource as exc:
+        raise ValueError(
+            "orientation quaternion qw, qx, qy, qz must be finite and not all zero"
+        ) from exc
+    return np.array([x, y, z], np.float64), q
+
+
+def upload_name(filename: str | None) -> str:
+    """A unique stored name for an upload given no ``name`` (upload names repeat)."""
+    base = Path(filename or "").name
+    safe = "".join(c if c.isalnum() or c in "-_." else "_" for c in base)[-80:].lstrip(".")
+    return f"{uuid.uuid4().hex[:8]}-{safe or 'upload.jpg'}"
 
 
 @router.post(
@@ -80,6 +121,7 @@ def list_references(
 )
 async def add_reference(
     _: AdminDep,
+    request: Request,
     holder: HolderDep,
     settings: SettingsDep,
     image: Annotated[UploadFile, File(description="the reference photo")],
@@ -92,45 +134,45 @@ async def add_reference(
     qx: Annotated[float | None, Form(**_FLOAT)] = None,
     qy: Annotated[float | None, Form(**_FLOAT)] = None,
     qz: Annotated[float | None, Form(**_FLOAT)] = None,
-    sequence: Annotated[int, Form(ge=0, description="acquisition number; 0 = unknown")] = 0,
+    sequence: Annotated[
+        int, Form(ge=0, le=MAX_INT64, description="acquisition number; 0 = unknown")
+    ] = 0,
 ) -> dict[str, Any]:
-    """Add a photo with its camera position; answers once the addition is durable."""
-    quat = [qw, qx, qy, qz]
-    if any(v is not None for v in quat):
-        if any(v is None for v in quat):
-            raise ValueError("orientation needs all four of qw, qx, qy, qz (or none)")
-        norm = math.sqrt(sum(v * v for v in quat))  # type: ignore[operator,misc]
-        if norm < 1e-9:
-            raise ValueError("orientation quaternion qw, qx, qy, qz must not be zero")
-        orientation = np.array(quat, dtype=np.float64) / norm
-    else:
-        orientation = None
+    """Add a photo with its camera position; answers once the addition is durable.
+
+    Names are normalised (``./a.png``, ``a.png/`` and ``A.PNG`` are all ``a.png``'s file);
+    one that would share a file with a reference already in the map is refused (422). A
+    photo larger than the working size (VPR_MAX_SIDE) is stored at working size, as grey PNG.
+    During a rebuild the addition applies to the live map and is carried into the new one.
+    """
+    position, orientation = checked_pose(x, y, z, [qw, qx, qy, qz], settings.max_coordinate)
     data = await image.read()
-    if name is None:  # upload file names repeat ("image.jpg"): make the stored name unique
-        name = f"{uuid.uuid4().hex[:8]}-{Path(image.filename or 'upload.jpg').name}"
+    stored_name = normalise_name(name) if name is not None else upload_name(image.filename)
 
     def work() -> tuple[ImageRecord, ReferenceMap]:
-        decode_image(data, settings.max_pixels)  # validates (size, truncation) before storing
-        position = np.array([x, y, z], dtype=np.float64)
+        photo = decode_photo(data, settings.max_pixels, settings.max_side)  # validates
+        stored: bytes | np.ndarray = data
+        if photo.reduced or photo.format not in STORED_AS_SENT:
+            stored = photo.gray  # saved as PNG: rebuilds then read it at working size
 
         def operation(writer: Any) -> tuple[int, ReferenceMap]:
-            before = set(writer.snapshot.image_ids.tolist())
-            new_map = writer.add(
-                data,
+            return writer.add_reference(
+                stored,
                 position=position,
                 label=label,
                 orientation=orientation,
-                name=name,
+                name=stored_name,
                 sequence=sequence,
             )
-            added = [int(i) for i in new_map.image_ids if int(i) not in before]
-            return added[0], new_map
 
-        image_id = holder.write(operation)
-        new_map = holder.get()
+        image_id, new_map = holder.write(operation)
         return new_map.image(image_id), new_map
 
-    rec, new_map = await run_in_threadpool(work)
+    header = read_header(data, settings.max_pixels)
+    admission: Admission = request.app.state.admission  # decoding and SURF take a turn too
+    cost = decode_cost(header, settings.max_side)
+    async with admission.turn(cost):
+        rec, new_map = await request.app.state.workers.run(work, cost > admission.light_cost)
     return {
         "id": int(rec.id),
         "generation": int(new_map.generation),
@@ -144,14 +186,13 @@ async def add_reference(
     operation_id="delete_reference",
     responses={**_AUTH, 404: {"model": ErrorResponse}},  # type: ignore[dict-item]
 )
-def delete_reference(_: AdminDep, holder: HolderDep, image_id: int) -> dict[str, int]:
+def delete_reference(
+    _: AdminDep, holder: HolderDep, image_id: Annotated[int, PathParam(ge=0, le=MAX_INT64)]
+) -> dict[str, int]:
+    """Delete a reference (during a rebuild too: the new map leaves it out)."""
     holder.get().image(image_id)  # NotFound -> 404 before taking the write lock
-
-    def operation(writer: Any) -> tuple[None, ReferenceMap]:
-        return None, writer.remove(image_id)
-
-    holder.write(operation)
-    return {"id": image_id, "generation": int(holder.get().generation)}
+    new_map = holder.write(lambda writer: writer.remove(image_id))
+    return {"id": image_id, "generation": int(new_map.generation)}
 
 
 @router.post(
@@ -159,23 +200,23 @@ def delete_reference(_: AdminDep, holder: HolderDep, image_id: int) -> dict[str,
     status_code=202,
     response_model=JobAccepted,
     operation_id="rebuild_index",
-    responses=_AUTH,  # type: ignore[arg-type]
+    responses={**_AUTH, 409: {"model": ErrorResponse, "description": "a rebuild is running"}},  # type: ignore[dict-item]
 )
 def rebuild_index(_: AdminDep, holder: HolderDep, jobs: JobsDep, ref_map: MapDep) -> dict[str, str]:
-    """Re-extract every reference in the background; localize keeps serving the old map."""
+    """Re-extract every reference in the background; localize keeps serving the old map,
+    and adds and deletes meanwhile answer at once. 409 (with its ``job_id``) while one runs."""
 
     def run(progress: Any, files: Path) -> dict[str, Any]:
         def on_progress(done: int, total: int) -> None:
             progress(done / total if total else 1.0)
 
-        def operation(writer: Any) -> tuple[None, ReferenceMap]:
-            return None, rebuild_map(writer, progress=on_progress)
-
-        holder.write(operation)
-        new_map = holder.get()
+        try:
+            new_map = holder.write(lambda writer: rebuild_map(writer, progress=on_progress))
+        finally:
+            holder.end_rebuild()
         return {"generation": int(new_map.generation), "images": int(len(new_map.image_ids))}
 
-    job = jobs.submit("rebuild", run)
+    job = holder.begin_rebuild(lambda: jobs.submit("rebuild", run))
     return {"job_id": job.id, "url": f"/admin/jobs/{job.id}"}
 
 

@@ -5,22 +5,30 @@ from __future__ import annotations
 import os
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from typing import Annotated
 
 import faiss
 import numpy as np
 from fastapi import APIRouter, Query, Request
-from starlette.concurrency import run_in_threadpool
 from starlette.datastructures import UploadFile
+from starlette.requests import ClientDisconnect
 
+from app.api.admission import Admission
 from app.api.deps import MapDep, MetricsDep, SettingsDep
 from app.api.errors import UnsupportedMediaType
 from app.api.schemas import ErrorResponse, LocalizeResponse
-from app.api.uploads import IMAGE_TYPES, check_image_content_type, decode_image
+from app.api.uploads import (
+    IMAGE_TYPES,
+    Photo,
+    check_image_content_type,
+    decode_cost,
+    decode_photo,
+    read_header,
+)
 from app.backends.base import backend_names
-from app.errors import InvalidImage
+from app.errors import ImageTooLarge, InvalidImage, Overloaded
 from app.features._jit import max_threads, set_threads
 from app.localize import LocalizeResult, localize
 
@@ -48,29 +56,35 @@ _ERRORS = {
         415: "wrong content type",
         422: "invalid parameter",
         501: "backend not built yet",
-        503: "map not ready",
+        503: "map not ready, or the server is busy (see Retry-After)",
     }.items()
 }
 
 
 class InFlight:
-    """How many localize requests of this process are extracting and searching right now."""
+    """How many localize requests of this process are extracting and searching right now,
+    in all and at normal priority (``light``; see ``app.api.workers``)."""
 
     def __init__(self) -> None:
         self._lock = threading.Lock()
         self.count = 0
+        self.light = 0
 
     @contextmanager
-    def running(self) -> Iterator[int]:
-        """Counts this request in; yields the number running, itself included."""
+    def running(self, light: bool = True) -> Iterator[int]:
+        """Counts this request in; yields the number it shares the cores with, itself
+        included: every request for a heavy one, the light ones for a light one (heavy
+        requests run at lower priority and yield the cores to it)."""
         with self._lock:
             self.count += 1
-            n = self.count
+            self.light += light
+            n = self.light if light else self.count
         try:
             yield n
         finally:
             with self._lock:
                 self.count -= 1
+                self.light -= light
 
 
 _IN_FLIGHT = InFlight()
@@ -92,8 +106,18 @@ def threads_for(configured: int | None, running: int, cores: int) -> int:
     return cores if running <= 1 else 1
 
 
-async def read_image_bytes(request: Request) -> bytes:
-    """The image bytes of a multipart field ``image`` or of a raw image/* body."""
+EARLY_BYTES = 64 * 1024  # enough of a raw body for the image header (JPEG: after its EXIF)
+
+
+async def read_image_bytes(
+    request: Request, check_header: Callable[[bytes], None] | None = None
+) -> bytes:
+    """The image bytes of a multipart field ``image`` or of a raw image/* body.
+
+    ``check_header(first_bytes)`` runs once the first EARLY_BYTES of a raw body are in, so
+    that a request can be refused (too many pixels, no turn for it) before the rest of its
+    body is read; the server then discards the rest without keeping it.
+    """
     content_type = request.headers.get("content-type", "")
     if content_type.lower().startswith("multipart/form-data"):
         form = await request.form(max_files=2, max_fields=10)
@@ -109,11 +133,20 @@ async def read_image_bytes(request: Request) -> bytes:
             "with an image/* content type"
         )
     check_image_content_type(content_type)
-    chunks = [chunk async for chunk in request.stream()]
+    chunks: list[bytes] = []
+    size = 0
+    async for chunk in request.stream():
+        chunks.append(chunk)
+        size += len(chunk)
+        if check_header is not None and size >= EARLY_BYTES:
+            check_header(b"".join(chunks))
+            check_header = None
     return b"".join(chunks)
 
 
-def to_response(result: LocalizeResult, ref_map: object, decode_ms: float, total_ms: float) -> dict:
+def to_response(
+    result: LocalizeResult, ref_map: object, photo: Photo, decode_ms: float, total_ms: float
+) -> dict:
     def pos(p: np.ndarray) -> dict[str, float]:
         return {"x": float(p[0]), "y": float(p[1]), "z": float(p[2])}
 
@@ -154,6 +187,12 @@ def to_response(result: LocalizeResult, ref_map: object, decode_ms: float, total
             "total": round(total_ms, 3),
         },
         "map": {"name": ref_map.name, "generation": int(ref_map.generation)},  # type: ignore[attr-defined]
+        "image": {
+            "width": photo.width,
+            "height": photo.height,
+            "working_width": int(photo.gray.shape[1]),
+            "working_height": int(photo.gray.shape[0]),
+        },
     }
 
 
@@ -181,27 +220,51 @@ async def localize_photo(
         raise ValueError(
             f"unknown backend {backend!r}; valid backends: {', '.join(backend_names())}"
         )
-    data = await read_image_bytes(request)
+    admission: Admission = request.app.state.admission
 
-    def work() -> tuple[LocalizeResult, float]:
+    def early(first: bytes) -> None:
+        try:
+            head = read_header(first, settings.max_pixels)
+        except ImageTooLarge:
+            raise
+        except InvalidImage:
+            return  # header not within the first bytes: decided once the body is in
+        if not admission.would_admit(decode_cost(head, settings.max_side)):
+            metrics.rejected.inc()
+            raise admission.refuse()
+
+    data = await read_image_bytes(request, early)
+    header = read_header(data, settings.max_pixels)  # 400/413 before taking a turn
+    cost = decode_cost(header, settings.max_side)
+    heavy = cost > admission.light_cost
+
+    def work() -> tuple[LocalizeResult, Photo, float]:
         t0 = time.perf_counter()
-        gray = decode_image(data, settings.max_pixels)
+        photo = decode_photo(data, settings.max_pixels, settings.max_side)
         decode_ms = (time.perf_counter() - t0) * 1e3
-        with _IN_FLIGHT.running() as running:
+        with _IN_FLIGHT.running(light=not heavy) as running:
             # numba's and OpenMP's thread counts are per Python thread: set them here, in the
             # worker thread that runs SURF and the search.
             set_threads(threads_for(settings.surf_threads, running, max_threads()))
             faiss.omp_set_num_threads(threads_for(settings.search_threads, running, _CORES))
             result = localize(
                 ref_map,
-                gray,
+                photo.gray,
                 k=k,
                 backend=backend,
                 min_matches=settings.min_matches,
                 min_features=settings.min_features,
             )
-        return result, decode_ms
+        return result, photo, decode_ms
 
-    result, decode_ms = await run_in_threadpool(work)
+    try:
+        async with admission.turn(cost):
+            if await request.is_disconnected():  # gave up while waiting: no work for nobody
+                raise ClientDisconnect()
+            result, photo, decode_ms = await request.app.state.workers.run(work, heavy)
+    except Overloaded:
+        metrics.rejected.inc()
+        raise
     metrics.localize.labels("localized" if result.localized else "not_localized").inc()
-    return to_response(result, ref_map, decode_ms, (time.perf_counter() - start) * 1e3)
+    total_ms = (time.perf_counter() - start) * 1e3
+    return to_response(result, ref_map, photo, decode_ms, total_ms)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from fastapi import APIRouter, Response
+from fastapi import APIRouter, Request, Response
 from fastapi.responses import JSONResponse
 from prometheus_client import CONTENT_TYPE_LATEST
 
@@ -48,8 +48,12 @@ def ready(holder: HolderDep) -> Any:
     operation_id="metrics",
     responses={200: {"content": {"text/plain": {}}, "description": "Prometheus text format"}},
 )
-def metrics(holder: HolderDep, m: MetricsDep) -> Response:
-    """Request counts and latency histograms per route, map size, localize outcomes."""
+def metrics(request: Request, holder: HolderDep, m: MetricsDep) -> Response:
+    """Request counts and latency histograms per route, map size, localize outcomes,
+    localize requests at work and waiting, refusals, read timeouts, clients gone."""
+    admission = request.app.state.admission
+    m.inflight.set(admission.running)
+    m.queued.set(admission.queued)
     try:
         ref_map = holder.get()
     except Exception:
