@@ -30,6 +30,14 @@ COMMANDS: dict[tuple[str | None, str], tuple[str, str]] = {
     ("bench", "surf"): ("app.features.bench", "time our SURF against OpenCV's figures"),
     ("bench", "map"): ("app.maps.bench", "time render, build, add, load; ANN recall"),
     ("bench", "http"): ("app.api.bench", "end-to-end latency and throughput over loopback"),
+    ("bench", "overload"): (
+        "app.api.bench_overload",
+        "peak RSS, 503s and latencies under N clients of big photos, beside a robot",
+    ),
+    ("bench", "working-size"): (
+        "app.api.bench_working_size",
+        "cost and localization quality of big photos per VPR_MAX_SIDE",
+    ),
     ("client", "localize"): ("app.client:localize", "send one image to a server"),
     ("client", "replay"): ("app.client:replay", "play a folder of frames like a robot"),
 }
