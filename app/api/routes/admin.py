@@ -24,6 +24,7 @@ from app.api.schemas import (
     ReferencePage,
 )
 from app.api.uploads import decode_cost, decode_photo, read_header
+from app.api.workers import lower_priority
 from app.backends.base import backend_names, get_backend
 from app.errors import InvalidSource, NotFound
 from app.jobs import Job
@@ -210,6 +211,9 @@ def rebuild_index(_: AdminDep, holder: HolderDep, jobs: JobsDep, ref_map: MapDep
         def on_progress(done: int, total: int) -> None:
             progress(done / total if total else 1.0)
 
+        # Background work: this job's thread, and the extraction processes it starts, yield
+        # the cores to requests (the thread ends with the job, so it may stay niced).
+        lower_priority()
         try:
             new_map = holder.write(lambda writer: rebuild_map(writer, progress=on_progress))
         finally:
