@@ -64,9 +64,11 @@ def read_database(map_dir: Path) -> tuple[list[db.ImageRow], list[int]]:
         try:
             problems = [r[0] for r in conn.execute("PRAGMA quick_check").fetchall()]
             if problems != ["ok"]:
+                lines = "\n".join(problems).splitlines()
+                more = f"; and {len(lines) - 3} more" if len(lines) > 3 else ""
                 raise MapError(
-                    f"{path}: damaged ({'; '.join(problems[:3])}); restore it from a backup "
-                    "or build the map again"
+                    f"{path}: damaged ({'; '.join(lines[:3])}{more}); restore it from a "
+                    "backup or build the map again"
                 )
             rows = db.read_images(conn)
             fingerprint = db.points_fingerprint(conn)
