@@ -197,6 +197,7 @@ def _frames(live: Any, sequence: int) -> tuple[Image.Image, Image.Image]:
     return photo, flat
 
 
+@pytest.mark.filterwarnings("ignore:Corrupt EXIF data")  # PIL reading its own 2-page TIFF
 @pytest.mark.parametrize(("fmt", "ctype"), [("MPO", "image/jpeg"), ("GIF", "image/gif"),
                                             ("TIFF", "image/tiff")])  # fmt: skip
 def test_multi_frame_image_localizes_on_its_first_frame(
