@@ -21,9 +21,11 @@ def _run(scenario: Callable[[Admission], Awaitable[list[str]]], **kw: int) -> li
     return asyncio.run(scenario(Admission(**kw)))
 
 
-async def _request(gate: Admission, name: str, cost: int, log: list[str], hold: asyncio.Event):
+async def _request(
+    gate: Admission, name: str, cost: int, log: list[str], hold: asyncio.Event, client: str = ""
+) -> None:
     try:
-        async with gate.turn(cost):
+        async with gate.turn(cost, client or name):
             log.append(f"start {name}")
             await hold.wait()
     except Overloaded as exc:
@@ -82,6 +84,32 @@ def test_one_turn_is_kept_for_light_requests() -> None:
     assert log[:2] == ["start h1", "start robot"] and log[2] == "start h2"
 
 
+def test_a_client_turned_away_ranks_first_among_equals() -> None:
+    """Greedy clients cannot keep every place: a refused robot takes one at its next frame."""
+
+    async def scenario(gate: Admission) -> list[str]:
+        log: list[str] = []
+        hold = asyncio.Event()
+        tasks = []
+        for name, client in (("a", "greedy-1"), ("b", "greedy-2"), ("r1", "robot")):
+            tasks.append(asyncio.create_task(_request(gate, name, LIGHT, log, hold, client)))
+            await asyncio.sleep(0)
+        assert log[-1].startswith("503 r1")  # equal cost, nobody refused yet: arrival order
+        tasks.append(asyncio.create_task(_request(gate, "r2", LIGHT, log, hold, "robot")))
+        await asyncio.sleep(0)
+        await asyncio.sleep(0)  # b's task hears it
+        assert log[-1].startswith("503 b")  # the robot, refused once, takes b's place
+        tasks.append(asyncio.create_task(_request(gate, "c", LIGHT, log, hold, "greedy-3")))
+        await asyncio.sleep(0)
+        assert log[-1].startswith("503 c")
+        hold.set()
+        await asyncio.gather(*tasks)
+        return log
+
+    log = _run(scenario, max_inflight=1, max_queue=1)
+    assert [e for e in log if e.startswith("start")] == ["start a", "start r2"]
+
+
 def test_retry_after_grows_with_the_backlog() -> None:
     gate = Admission(max_inflight=2, max_queue=0)
     empty = gate.retry_after()
@@ -104,6 +132,25 @@ def test_a_cancelled_waiter_leaves_the_queue() -> None:
         hold.set()
         await first
         assert gate.running == 0
+        return log
+
+    assert _run(scenario, max_inflight=1, max_queue=1) == ["start a"]
+
+
+def test_a_waiter_cancelled_just_before_its_turn_is_skipped() -> None:
+    async def scenario(gate: Admission) -> list[str]:
+        log: list[str] = []
+        hold = asyncio.Event()
+        first = asyncio.create_task(_request(gate, "a", LIGHT, log, hold))
+        await asyncio.sleep(0)
+        waiting = asyncio.create_task(_request(gate, "b", LIGHT, log, hold))
+        await asyncio.sleep(0)
+        hold.set()  # a leaves first, while b's future is already cancelled
+        waiting.cancel()
+        await first
+        with pytest.raises(asyncio.CancelledError):
+            await waiting
+        assert (gate.running, gate.queued) == (0, 0)
         return log
 
     assert _run(scenario, max_inflight=1, max_queue=1) == ["start a"]

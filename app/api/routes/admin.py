@@ -172,7 +172,7 @@ async def add_reference(
     header = read_header(data, settings.max_pixels)
     admission: Admission = request.app.state.admission  # decoding and SURF take a turn too
     cost = decode_cost(header, settings.max_side)
-    async with admission.turn(cost):
+    async with admission.turn(cost, request.client):
         rec, new_map = await request.app.state.workers.run(work, cost > admission.light_cost)
     return {
         "id": int(rec.id),

@@ -221,6 +221,7 @@ async def localize_photo(
             f"unknown backend {backend!r}; valid backends: {', '.join(backend_names())}"
         )
     admission: Admission = request.app.state.admission
+    client = request.client  # (host, port): one keep-alive connection, e.g. one robot
 
     def early(first: bytes) -> None:
         try:
@@ -229,9 +230,9 @@ async def localize_photo(
             raise
         except InvalidImage:
             return  # header not within the first bytes: decided once the body is in
-        if not admission.would_admit(decode_cost(head, settings.max_side)):
+        if not admission.would_admit(decode_cost(head, settings.max_side), client):
             metrics.rejected.inc()
-            raise admission.refuse()
+            raise admission.refuse(client)
 
     data = await read_image_bytes(request, early)
     header = read_header(data, settings.max_pixels)  # 400/413 before taking a turn
@@ -258,7 +259,7 @@ async def localize_photo(
         return result, photo, decode_ms
 
     try:
-        async with admission.turn(cost):
+        async with admission.turn(cost, client):
             if await request.is_disconnected():  # gave up while waiting: no work for nobody
                 raise ClientDisconnect()
             result, photo, decode_ms = await request.app.state.workers.run(work, heavy)
