@@ -44,6 +44,27 @@ def _read_all(sock: socket.socket, timeout: float) -> tuple[bytes, float]:
     return out, time.perf_counter() - t0
 
 
+def _read_response(sock: socket.socket, timeout: float) -> bytes:
+    """One HTTP response (status line, headers and a Content-Length body), however it is cut
+    into segments, without waiting for the connection to close."""
+    sock.settimeout(timeout)
+    out = b""
+    while b"\r\n\r\n" not in out:
+        chunk = sock.recv(65536)
+        if not chunk:
+            return out
+        out += chunk
+    head, _, body = out.partition(b"\r\n\r\n")
+    length = next(
+        (int(line.split(b":")[1]) for line in head.split(b"\r\n")
+         if line.lower().startswith(b"content-length:")),
+        0,
+    )  # fmt: skip
+    while len(body) < length and (chunk := sock.recv(65536)):
+        body += chunk
+    return head + b"\r\n\r\n" + body
+
+
 def _metric(url: str, prefix: str) -> float:
     text = httpx.get(f"{url}/metrics").text
     return sum(float(line.split()[-1]) for line in text.splitlines() if line.startswith(prefix))
@@ -266,8 +287,7 @@ def test_pixel_bomb_is_refused_before_its_body_is_read(tight: Any) -> None:
     head = HEAD.replace(b"image/jpeg", b"image/png") % 3_000_000
     with socket.create_connection(_host_port(tight.url)) as sock:
         sock.sendall(head + first)  # 70 KB of 3 MB: the rest never comes
-        sock.settimeout(5)
-        answer = sock.recv(65536)
+        answer = _read_response(sock, timeout=5)
     assert answer.startswith(b"HTTP/1.1 413 ") and b"VPR_MAX_PIXELS" in answer
 
 
@@ -285,8 +305,7 @@ def test_a_photo_without_a_turn_is_refused_before_its_body_is_read(tight: Any) -
         head = HEAD.replace(b"image/jpeg", b"image/png") % len(slow)
         with socket.create_connection(_host_port(tight.url)) as sock:
             sock.sendall(head + slow[:100_000])  # the rest is not sent yet
-            sock.settimeout(10)
-            answer = sock.recv(65536)
+            answer = _read_response(sock, timeout=10)
             assert answer.startswith(b"HTTP/1.1 503 ") and b"retry-after: " in answer.lower()
             sock.sendall(slow[100_000:])
             sock.sendall(b"GET /health HTTP/1.1\r\nHost: test\r\n\r\n")
