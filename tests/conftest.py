@@ -28,6 +28,17 @@ def small_scene_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 @pytest.fixture(scope="session")
+def small_scene_flat_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The small scene (seed 0) rendered with the photometric jitter off: the same views,
+    noise and blur as ``small_scene_dir``, only the tone of each photo differs."""
+    from app.scene import render_scene
+
+    out = tmp_path_factory.mktemp("small-scene-flat")
+    render_scene(out, "small", seed=0, photometric={"exposure": 0, "gamma": 0, "white_balance": 0})
+    return out
+
+
+@pytest.fixture(scope="session")
 def small_map_dir(small_scene_dir: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A calibrated map of every photo of the small scene, built once per session (read-only)."""
     from app.localize.prepare import prepare_map

@@ -38,7 +38,11 @@ class SceneConfig:
 
     tex_res: facade texture resolution (px per metre, level 0 of the mip pyramid);
     point_density: random 3D points per square metre of face (plus texture corners);
-    exposure, noise, blur: per-photo jitter ranges (see ``app.scene.render.develop``);
+    exposure, gamma, white_balance: the per-photo photometric jitter (``app.scene.render
+    .develop``): gain 1 +- exposure, tone curve exponent 1 +- gamma, per-channel gain
+    1 +- white_balance, each drawn uniformly; 0 turns one off (the draws still happen, so
+    noise and blur stay the same photo for photo);
+    noise, blur: the sensor noise and lens blur ranges;
     max_observations: rows per point in ``observations.mat`` (the paper's 102); a point seen
     more often keeps its most frontal sightings (``app.scene.write.observation_tensor``).
     """
@@ -52,13 +56,26 @@ class SceneConfig:
     tex_res: float = 32.0
     point_density: float = 1.0
     exposure: float = 0.15
+    gamma: float = 0.08
+    white_balance: float = 0.03
     noise: tuple[float, float] = (1.0, 3.0)
     blur: tuple[float, float] = (0.3, 0.8)
     max_observations: int = 102
 
+    def __post_init__(self) -> None:
+        for name in ("exposure", "gamma", "white_balance"):
+            value = getattr(self, name)
+            if not 0.0 <= value < 1.0:
+                raise ValueError(f"{name} jitter must be in [0, 1), got {value}")
+
     @property
     def n_images(self) -> int:
         return sum(r.n_photos for r in self.rounds)
+
+    @property
+    def photometric(self) -> dict[str, float]:
+        """The photometric jitter: {"exposure", "gamma", "white_balance"} half-ranges."""
+        return {"exposure": self.exposure, "gamma": self.gamma, "white_balance": self.white_balance}
 
 
 PRESETS: dict[str, SceneConfig] = {

@@ -9,8 +9,9 @@ from __future__ import annotations
 import multiprocessing as mp
 import os
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -59,7 +60,7 @@ def _render_one(cam: SceneCamera) -> tuple[int, np.ndarray, np.ndarray]:
     K = intrinsics(cfg.width, cfg.height, cfg.fov_deg)
     img, fid = render_view(job.world, K, cam.R_cw, cam.position, cfg.width, cfg.height)
     rng = np.random.default_rng([job.seed, 3, cam.sequence])  # one stream per photo
-    photo = develop(img, rng, cfg.exposure, cfg.noise, cfg.blur)
+    photo = develop(img, rng, cfg.exposure, cfg.noise, cfg.blur, cfg.gamma, cfg.white_balance)
     path = os.path.join(job.image_dir, cam.name)
     if not cv2.imwrite(path, photo):
         raise OSError(f"could not write {path}; check the disk and the folder's permissions")
@@ -101,15 +102,23 @@ def render_scene(
     seed: int = 0,
     progress: bool = False,
     workers: int | None = None,
+    photometric: dict[str, float] | None = None,
 ) -> SceneSummary:
     """Render a preset into ``out`` (images, poses, intrinsics, 3D points, observations).
 
     Photos are rendered in parallel by a process pool of ``workers`` (default: every core;
     1 renders in this process). The output is the same for the same preset and seed, whatever
     the number of workers. ``scene.json`` is written last, so its presence marks a complete
-    scene; an earlier scene in ``out`` is replaced.
+    scene; an earlier scene in ``out`` is replaced. ``photometric`` overrides the preset's
+    jitter (keys ``exposure``, ``gamma``, ``white_balance``; 0 turns one off).
     """
     config = get_preset(preset)
+    if photometric:
+        unknown = sorted(set(photometric) - set(config.photometric))
+        if unknown:
+            raise ValueError(f"unknown photometric jitter {unknown}; valid: {config.photometric}")
+        values: dict[str, Any] = {k: float(v) for k, v in photometric.items()}
+        config = replace(config, **values)
     if not isinstance(seed, int) or seed < 0:
         raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
     t0 = time.perf_counter()

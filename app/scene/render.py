@@ -251,17 +251,22 @@ def develop(
     exposure: float,
     noise: tuple[float, float],
     blur: tuple[float, float],
+    gamma: float = 0.08,
+    white_balance: float = 0.03,
 ) -> np.ndarray:
     """(H, W, 3) uint8 photo from a clean render: exposure, white balance, blur, sensor noise.
 
-    exposure: max relative gain change; noise: (min, max) sigma in grey levels; blur: (min,
-    max) Gaussian sigma in pixels. Every draw comes from ``rng`` (one stream per photo).
+    exposure, gamma, white_balance: half-ranges of the gain, of the tone curve's exponent and
+    of the per-channel gains around 1 (0 = off); noise: (min, max) sigma in grey levels; blur:
+    (min, max) Gaussian sigma in pixels. Every draw comes from ``rng`` (one stream per photo),
+    in the same order whatever the ranges, so a photo rendered with the jitter off differs
+    from its jittered twin only by its tone curve.
     """
     gain = 1 + rng.uniform(-exposure, exposure)
-    wb = 1 + rng.uniform(-0.03, 0.03, 3)
-    gamma = rng.uniform(0.92, 1.08)
+    wb = 1 + rng.uniform(-white_balance, white_balance, 3)
+    g = rng.uniform(1 - gamma, 1 + gamma)
     levels = np.arange(256, dtype=np.float64)[:, None]
-    lut = 255.0 * np.clip(levels * (gain * wb) / 255.0, 0, 1) ** gamma  # (256, 3) tone curves
+    lut = 255.0 * np.clip(levels * (gain * wb) / 255.0, 0, 1) ** g  # (256, 3) tone curves
     clean = np.clip(np.round(img), 0, 255).astype(np.uint8)
     toned = cv2.LUT(clean, np.round(lut).astype(np.uint8).reshape(256, 1, 3)).astype(np.float32)
     blurred = np.asarray(cv2.GaussianBlur(toned, (0, 0), rng.uniform(*blur)), np.float32)

@@ -227,6 +227,7 @@ def write_scene_json(
         "seed": seed,
         "n_images": config.n_images,
         "images_per_round": [r.n_photos for r in config.rounds],
+        "photometric": config.photometric,
         **stats,
         "observations_note": (
             f"{stats['n_truncated']} points were seen in more than {config.max_observations} "
