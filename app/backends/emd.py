@@ -8,19 +8,46 @@ Equation 1):
     D(A, B) = sum_{i=1}^{T-1} | sum_{j<=i} (H_j(A) - H_j(B)) |
 
 with T = 256 grey levels and each histogram normalised to sum to one. Lower is better.
+
+It refuses (``RULES``, bounds calibrated on the map, ``app.backends.refusal``) when the closest
+reference histogram is farther than the map's own photos are from their neighbours' (``best``)
+or when it is not clearly closer than the others (``contrast`` = best / median distance): a
+flat grey photo, or one of another place, is about equally far from every reference. On the
+478-photo paper map the map's own photos reach best <= 5.8 and contrast <= 0.30, unrelated
+pictures best >= 8.5 and contrast >= 0.40; the bounds (slack 1.25 on the calibrated
+quantile) leave room for a photo taken between references or in other light.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
+from app.backends.refusal import Judged, Rule, contrast, judge, read_limits
 from app.errors import InvalidImage, MapError, NotFound
 from app.maps.extract import grey_histogram as map_histogram
 from app.maps.model import ReferenceMap
 
 N_BINS = 256
+
+RULES = (
+    Rule(
+        "best",
+        upper=True,
+        slack=1.25,
+        message="no reference photo has a grey-level histogram this close to the map's "
+        "photos (best distance {value:.3g} > {limit:.3g}); the photo may show a place the "
+        "map does not cover",
+    ),
+    Rule(
+        "contrast",
+        upper=True,
+        slack=1.25,
+        message="the best histogram distance is not clearly below the others (best / median "
+        "= {value:.3f} > {limit:.3f}); EMD cannot tell where this photo was taken",
+    ),
+)
 
 
 def grey_histogram(gray: np.ndarray) -> np.ndarray:
@@ -59,6 +86,7 @@ class EmdScorer:
     reference_cdf: (R, 255) float64 cumulative histograms of those references.
     query_hists: (M, 256) float64 histograms of every map photo (for map queries), by map row.
     row_of_id: image id -> map row.
+    limits: the refusal bounds calibrated on the map (None: not calibrated, never refuses).
     """
 
     reference_ids: np.ndarray
@@ -66,6 +94,8 @@ class EmdScorer:
     query_hists: np.ndarray
     row_of_id: dict[int, int]
     higher_is_better: bool = False
+    limits: dict[str, float] | None = field(default=None)
+    rules: tuple[Rule, ...] = RULES
 
     def _score_hist(self, hist: np.ndarray) -> np.ndarray:
         q = cumulative(hist)
@@ -81,6 +111,22 @@ class EmdScorer:
         if row is None:
             raise NotFound(f"image {image_id} is not in this map")
         return self._score_hist(self.query_hists[row])
+
+    def _judged(self, scores: np.ndarray, exclude: int | None = None) -> Judged:
+        if exclude is not None:
+            scores = np.where(self.reference_ids == int(exclude), np.inf, scores)
+        kept = scores[np.isfinite(scores)]
+        evidence = {"best": float(kept.min()), "contrast": contrast(kept)}
+        return Judged(scores, judge(evidence, RULES, self.limits))
+
+    def judge_image(self, gray: np.ndarray) -> Judged:
+        """Scores of an uploaded photo and the verdict of ``RULES`` on them."""
+        return self._judged(self.score_image(gray))
+
+    def judge_map_image(self, image_id: int, exclude: int | None = None) -> Judged:
+        """The same for a photo of the map (as an upload of it would be judged); the
+        reference ``exclude`` (leave-one-out) scores +inf and is left out of the evidence."""
+        return self._judged(self.score_map_image(image_id), exclude)
 
 
 class EmdBackend:
@@ -109,4 +155,5 @@ class EmdBackend:
             reference_cdf=cumulative(hists[ref_rows]),
             query_hists=hists,
             row_of_id={int(i): r for r, i in enumerate(ids)},
+            limits=read_limits(getattr(ref_map, "meta", None), self.name),
         )

@@ -1,10 +1,15 @@
-"""Salient 3D points: thin a point cloud so that no two kept points lie closer than a spacing.
+"""Salient 3D points: the seed paper's Algorithm 1, and a minimum-spacing thinning.
 
 The seed paper's Algorithm 1 (Yasin et al.) selects salient points by comparing point norms
-pairwise against a 0.6 threshold, O(N^2) over its 100,532 points. Comparing norms (distances
-to the origin) is not a distance between the points themselves, so two far-apart points on the
-same sphere around the origin count as "close". We implement the algorithm's intent instead:
-a greedy minimum-spacing thinning in which no two kept points lie closer than ``spacing``
+pairwise against a 0.6 threshold, O(N^2) over its 100,532 points: a point is kept when the
+difference between its norm and the norm of every point kept before it is at least 0.6
+(``algorithm1``, in O(N log K) with the kept norms sorted). Comparing norms (distances to the
+origin) is not a distance between the points themselves: two far-apart points on the same
+sphere around the origin count as "close", so the whole map keeps at most one point per 0.6 of
+norm range (a few dozen on a building 30 units across), wherever the origin of the map lies.
+
+``thin_points`` implements the algorithm's evident intent instead, the default of ICP-BP: a
+greedy minimum-spacing thinning in which no two kept points lie closer than ``spacing``
 (default 0.6 map units), in O(N log N):
 
 1. bucket the points into a grid of cells of side spacing / sqrt(3) (any two points in one
@@ -22,10 +27,43 @@ only see those few points, and points of a round are >= spacing from those kept 
 
 from __future__ import annotations
 
+import bisect
+
 import numpy as np
 from scipy.spatial import cKDTree
 
 DEFAULT_SPACING = 0.6  # map units, the paper's Algorithm 1 threshold
+
+
+def algorithm1(
+    points: np.ndarray, threshold: float = DEFAULT_SPACING, order: np.ndarray | None = None
+) -> np.ndarray:
+    """(K,) int64 sorted indices kept by the paper's Algorithm 1 (module docstring).
+
+    points: (N, 3) float64, visited in ``order`` (default: their own order, the database's);
+    point i is kept when | ||p_i|| - ||p_j|| | >= threshold for every point j kept before it.
+    """
+    pts = np.asarray(points, dtype=np.float64)
+    if pts.ndim != 2 or pts.shape[1] != 3:
+        raise ValueError(f"points must be an (N, 3) array, got shape {pts.shape}")
+    if not threshold > 0:
+        raise ValueError(f"threshold must be > 0 map units, got {threshold}")
+    if not np.isfinite(pts).all():
+        raise ValueError("points contain NaN or infinite coordinates; drop them first")
+    norms = np.linalg.norm(pts, axis=1)
+    visit = np.arange(len(pts)) if order is None else np.asarray(order, dtype=np.int64)
+    kept_norms: list[float] = []  # sorted
+    kept: list[int] = []
+    for i in visit:
+        n = float(norms[i])
+        at = bisect.bisect_left(kept_norms, n)
+        if at < len(kept_norms) and kept_norms[at] - n < threshold:
+            continue
+        if at > 0 and n - kept_norms[at - 1] < threshold:
+            continue
+        kept_norms.insert(at, n)
+        kept.append(int(i))
+    return np.sort(np.asarray(kept, dtype=np.int64))
 
 
 def thin_points(

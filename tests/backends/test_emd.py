@@ -94,3 +94,40 @@ def test_backend_scores_map_and_uploaded_images_alike() -> None:
     # darker photos are closer to the darkest one.
     assert np.all(np.diff(from_map) > 0)
     assert scorer.score_map_image(12)[1] == pytest.approx(0.0, abs=1e-6)
+
+
+def test_refuses_a_histogram_unlike_every_reference() -> None:
+    """With the map's bounds in its meta, a photo whose histogram is close to one reference
+    and far from the rest is accepted; a flat grey frame (as far from all) is refused."""
+    rng = np.random.default_rng(6)
+    grays = [rng.integers(lo, lo + 60, size=(30, 30), dtype=np.uint8) for lo in range(0, 200, 20)]
+    hist_map = _HistMap(np.stack([grey_histogram(g) for g in grays]))
+    hist_map.meta = {"calibration": {"backends": {"emd": {"refusal": {"limits": {
+        "best": 5.0, "contrast": 0.3}}}}}}  # fmt: skip
+    scorer = EmdBackend().prepare(hist_map)
+    assert scorer.limits == {"best": 5.0, "contrast": 0.3}
+    near = np.clip(grays[4].astype(int) + 2, 0, 255).astype(np.uint8)
+    judged = scorer.judge_image(near)
+    assert judged.verdict.ok, judged.verdict
+    assert judged.verdict.evidence["best"] == pytest.approx(judged.scores.min())
+    assert judged.verdict.evidence["best"] == pytest.approx(2.0, abs=0.1)  # a 2-level shift
+    flat = scorer.judge_image(np.full((30, 30), 250, np.uint8))
+    assert not flat.verdict.ok and "no reference photo" in flat.verdict.reason
+    assert flat.verdict.evidence["best"] > 5.0
+    # between two references: close enough in distance, but not clearly closer than the rest
+    loose = EmdBackend().prepare(hist_map)
+    object.__setattr__(loose, "limits", {"best": 100.0, "contrast": 0.05})
+    between = loose.judge_image(np.clip(grays[4].astype(int) + 10, 0, 255).astype(np.uint8))
+    assert not between.verdict.ok and "not clearly below" in between.verdict.reason
+    # without calibration EMD has no floor: it never refuses
+    hist_map.meta = {}
+    assert EmdBackend().prepare(hist_map).judge_image(np.full((30, 30), 250, np.uint8)).verdict.ok
+
+
+def test_leave_one_out_judging_ignores_the_photo_itself() -> None:
+    rng = np.random.default_rng(7)
+    grays = [rng.integers(lo, lo + 60, size=(30, 30), dtype=np.uint8) for lo in (0, 30, 60)]
+    scorer = EmdBackend().prepare(_HistMap(np.stack([grey_histogram(g) for g in grays])))
+    judged = scorer.judge_map_image(11, exclude=11)
+    assert judged.scores[1] == np.inf and np.argmin(judged.scores) != 1
+    assert judged.verdict.evidence["best"] > 0  # not its own zero distance

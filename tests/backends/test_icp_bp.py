@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from app.backends.icp_bp import IcpBpBackend, IcpBpConfig
+from app.backends.icp_bp import IcpBpBackend, IcpBpConfig, uncomparable_score
+from app.backends.salient import algorithm1
 from app.errors import BackendUnavailable, NotFound
 
 
@@ -98,3 +99,54 @@ def test_config_validation() -> None:
         IcpBpConfig(max_points=2)
     with pytest.raises(ValueError, match="spacing"):
         IcpBpConfig(spacing=-1)
+
+
+def test_a_set_too_small_to_align_never_wins(ring: RingMap) -> None:
+    """A reference observing fewer than 3 points used to score tau * n (its deletions), which
+    beat real references; now it scores worse than any real comparison."""
+
+    class Sparse(RingMap):
+        def observed_points(self, image_id: int) -> np.ndarray:
+            if image_id == 111:
+                return np.zeros(0, np.int64)
+            return super().observed_points(image_id)
+
+    sparse = Sparse()
+    scorer = IcpBpBackend().prepare(sparse)
+    scores = scorer.score_map_image(110)
+    tau = scorer.config.deletion_cost
+    n = len(scorer.query_set(sparse.observed_points(110))[0])
+    worst = uncomparable_score(n, scorer.ref_sets, tau)
+    assert scores[11] == worst
+    assert worst > tau * (n + scorer.ref_sets.largest)  # above any real distance
+    assert np.all(np.delete(scores, 11) < worst)
+    # and a query with no salient point compares with nothing: every score is that bound
+    empty = scorer.score_map_image(111)
+    assert np.all(empty == empty[0])
+
+
+def test_algorithm1_variant_uses_the_norm_rule(ring: RingMap) -> None:
+    cfg = IcpBpConfig(salient="algorithm1")
+    scorer = IcpBpBackend(cfg).prepare(ring)
+    np.testing.assert_array_equal(np.flatnonzero(scorer.salient), algorithm1(ring.points3d, 0.6))
+    # the ring's points have norms in [8, 12.8]: at most 9 salient points in the whole map
+    assert scorer.salient.sum() <= 9
+    thin = IcpBpBackend().prepare(ring)
+    assert thin.salient.sum() > 20 * scorer.salient.sum()
+
+
+def test_uncapped_sets(ring: RingMap) -> None:
+    capped = IcpBpBackend(IcpBpConfig(spacing=0.8, max_points=30)).prepare(ring)
+    free = IcpBpBackend(IcpBpConfig(spacing=0.8, max_points=None)).prepare(ring)
+    sizes = [len(p) for p in free.ref_sets.points]
+    assert max(sizes) > 30 and [len(f) for f in free.ref_sets.full] == sizes
+    assert max(len(p) for p in capped.ref_sets.points) == 30
+
+
+def test_variant_config_validation() -> None:
+    with pytest.raises(ValueError, match="salient"):
+        IcpBpConfig(salient="random")
+    with pytest.raises(ValueError, match="min_points"):
+        IcpBpConfig(min_points=2)
+    with pytest.raises(ValueError, match="max_points"):
+        IcpBpConfig(max_points=4, min_points=5)

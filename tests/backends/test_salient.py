@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
-from app.backends.salient import thin_points
+from app.backends.salient import algorithm1, thin_points
 
 
 @pytest.mark.parametrize("spacing", [0.3, 0.6, 1.5])
@@ -40,3 +40,36 @@ def test_empty_and_invalid() -> None:
         thin_points(np.zeros((2, 3)), 0.0)
     with pytest.raises(ValueError, match=r"\(N, 3\)"):
         thin_points(np.zeros((2, 2)))
+
+
+def test_algorithm1_hand_checked() -> None:
+    # norms 1.0, 1.3, 2.0, 2.5, 0.3 in database order: 1.3 is within 0.6 of 1.0, 2.5 of 2.0.
+    pts = np.array([[1.0, 0, 0], [0, 1.3, 0], [0, 0, 2.0], [2.5, 0, 0], [0, 0.3, 0]])
+    np.testing.assert_array_equal(algorithm1(pts, 0.6), [0, 2, 4])
+    # the order of the visit decides who stays
+    np.testing.assert_array_equal(algorithm1(pts, 0.6, order=np.array([3, 0, 1, 2, 4])), [0, 3, 4])
+
+
+def test_algorithm1_compares_norms_not_positions() -> None:
+    """Far-apart points on one sphere around the origin count as the same: the whole cloud
+    keeps about one point per threshold of norm range."""
+    rng = np.random.default_rng(1)
+    pts = rng.uniform(-20, 20, size=(3000, 3))
+    kept = algorithm1(pts, 0.6)
+    norms = np.linalg.norm(pts, axis=1)
+    kn = np.sort(norms[kept])
+    assert np.diff(kn).min() >= 0.6
+    assert len(kept) <= (norms.max() - norms.min()) / 0.6 + 1
+    # maximal in its visit order: every dropped point is within 0.6 of a kept norm
+    dropped = np.setdiff1d(np.arange(len(pts)), kept)
+    assert np.abs(norms[dropped, None] - norms[None, kept]).min(axis=1).max() < 0.6
+    # while in space the kept points are metres apart and most of the cloud is uncovered
+    assert cKDTree(pts[kept]).query(pts, k=1)[0].max() > 5.0
+
+
+def test_algorithm1_invalid() -> None:
+    with pytest.raises(ValueError, match="threshold"):
+        algorithm1(np.zeros((2, 3)), 0.0)
+    with pytest.raises(ValueError, match=r"\(N, 3\)"):
+        algorithm1(np.zeros((2, 2)))
+    assert algorithm1(np.zeros((0, 3))).shape == (0,)
