@@ -1,8 +1,19 @@
-"""The paper's Table 6 on a map's own photos: which average of the top 1..4 to answer with.
+"""A map's calibration on its own photos, per backend: Table 6's average and the refusal bounds.
 
 Run by whoever builds or rebuilds a map (``app.localize.prepare``), never by the storage
-layer: the result is stored in the map's meta as ``average_selection`` and read back by
-``app.localize.pipeline.selected_average``.
+layer. For each backend the map's photos are scored as uploads of them would be (SURF and EMD
+from their stored features and histograms, ICP-BP lifted from their stored descriptors), and
+
+- Table 6: which average of the top 1..4 reference positions lands closest to the photo's own
+  camera, and the most counted one (``average_selection``, read by
+  ``app.localize.pipeline.selected_average``);
+- the refusal bounds of the backend's rules (``app.backends.refusal``; SURF's rule is the
+  service's min-features / min-matches settings, so only the genuine queries' best vote
+  counts are recorded for it).
+
+Stored in the map's meta as ``calibration`` = {"version", "quantile", "backends": {name:
+{"average_selection", "refusal"} or {"error"}}}; SURF's selection is also kept under
+``average_selection``, where maps built before per-backend calibration had it.
 """
 
 from __future__ import annotations
@@ -12,68 +23,168 @@ from typing import Any
 
 import numpy as np
 
-from app.backends.base import get_backend
+from app.backends.base import backend_names, get_backend
+from app.backends.refusal import (
+    CALIBRATION_KEY,
+    CALIBRATION_VERSION,
+    DEFAULT_QUANTILE,
+    calibrate_limits,
+)
+from app.errors import BackendUnavailable
 from app.localize.pipeline import MAX_AVERAGE, rank
 from app.maps.model import ReferenceMap
 from app.maps.writer import MapWriter
 
 log = logging.getLogger(__name__)
 
+# Queries per backend: evenly spread over the map's photos (ICP-BP lifts each, ~0.3 s).
+MAX_QUERIES = {"surf": 120, "emd": 240, "icp_bp": 60}
 
-def calibrate_average_selection(ref_map: ReferenceMap, max_queries: int = 120) -> dict[str, Any]:
-    """The paper's Table 6 on the map's own photos, and the average it selects.
 
-    Protocol: when the photos carry acquisition numbers and both odd and even ones exist,
-    odd-numbered photos are queries and even-numbered ones references (the paper's split);
-    otherwise leave-one-out (each photo against all others). For each query, the SURF votes
-    rank the references, the mean positions of the top 1..4 are compared with the query's
-    own camera position, and the n whose average is closest gets the count. The selected n
-    is the most counted (the smaller n on a tie). At most ``max_queries`` queries, evenly
-    spread, keep this fast on large maps.
-
-    Returns {"backend", "protocol", "n_queries", "counts": [4 ints], "n"}.
-    """
+def calibration_split(ref_map: ReferenceMap) -> tuple[str, np.ndarray, np.ndarray]:
+    """(protocol, query ids, reference ids): odd-numbered photos against even-numbered ones
+    when both exist (the paper's split), else leave-one-out (every photo against the others)."""
     ids = np.asarray(ref_map.image_ids, dtype=np.int64)
     seq = np.array([ref_map.image(int(i)).sequence for i in ids], dtype=np.int64)
     odd, even = ids[(seq > 0) & (seq % 2 == 1)], ids[(seq > 0) & (seq % 2 == 0)]
     if odd.size and even.size >= 2:
-        protocol, queries, refs = "odd-even", odd, even
-    else:
-        protocol, queries, refs = "leave-one-out", ids, ids
+        return "odd-even", odd, even
+    return "leave-one-out", ids, ids
+
+
+def _summary(values: list[float]) -> dict[str, float]:
+    v = np.asarray(values, dtype=np.float64)
+    v = v[np.isfinite(v)]
+    if v.size == 0:
+        return {}
+    return {
+        "min": float(v.min()),
+        "median": float(np.median(v)),
+        "p99": float(np.quantile(v, 0.99)),
+        "max": float(v.max()),
+    }
+
+
+def calibrate_backend(
+    ref_map: ReferenceMap,
+    name: str,
+    max_queries: int | None = None,
+    quantile: float = DEFAULT_QUANTILE,
+) -> dict[str, Any]:
+    """One backend's calibration on the map (module docstring).
+
+    Returns {"average_selection": {"backend", "protocol", "n_queries", "counts": [4 ints],
+    "n"}, "refusal": {"quantile", "n_queries", "limits", "genuine", "refused"}}. Raises
+    BackendUnavailable when the backend cannot run on this map.
+    """
+    protocol, queries, refs = calibration_split(ref_map)
+    limit = max_queries if max_queries is not None else MAX_QUERIES.get(name, 120)
     counts = [0] * MAX_AVERAGE
+    samples: dict[str, list[float]] = {}
+    scorer: Any = None
     if queries.size and refs.size >= 2:
-        if queries.size > max_queries:
-            queries = queries[np.linspace(0, queries.size - 1, max_queries).astype(np.int64)]
-        scorer = get_backend("surf").prepare(ref_map, refs)
+        if queries.size > limit:
+            queries = queries[np.linspace(0, queries.size - 1, limit).astype(np.int64)]
+        scorer = get_backend(name).prepare(ref_map, refs)
         ref_rows = ref_map.row_of(scorer.reference_ids)
         ref_pos = np.asarray(ref_map.positions, dtype=np.float64)[ref_rows]
+        judged_path = hasattr(scorer, "judge_map_image")
         for q in queries:
-            scores = scorer.score_map_image(int(q))
-            if protocol == "leave-one-out":
-                scores[scorer.reference_ids == q] = -np.inf
-            top = rank(scores, True, MAX_AVERAGE)
+            exclude = int(q) if protocol == "leave-one-out" else None
+            if judged_path:
+                judged = scorer.judge_map_image(int(q), exclude=exclude)
+                scores = judged.scores
+                for key, value in judged.verdict.evidence.items():
+                    samples.setdefault(key, []).append(float(value))
+                if not judged.scored:
+                    continue
+            else:
+                scores = scorer.score_map_image(int(q))
+                if exclude is not None:
+                    scores[scorer.reference_ids == exclude] = -np.inf
+                samples.setdefault("best", []).append(float(np.max(scores)))
+            top = rank(scores, scorer.higher_is_better, MAX_AVERAGE)
             truth = np.asarray(ref_map.image(int(q)).position, dtype=np.float64)
             cum = np.cumsum(ref_pos[top], axis=0) / np.arange(1, top.size + 1)[:, None]
             counts[int(np.argmin(np.linalg.norm(cum - truth, axis=1)))] += 1
     n = int(np.argmax(counts)) + 1 if any(counts) else 1
-    return {
-        "backend": "surf",
+    selection = {
+        "backend": name,
         "protocol": protocol,
         "n_queries": int(sum(counts)),
         "counts": counts,
         "n": n,
     }
+    refusal: dict[str, Any] = {
+        "quantile": quantile,
+        "n_queries": int(len(next(iter(samples.values()), []))),
+        "genuine": {k: _summary(v) for k, v in samples.items()},
+    }
+    rules = getattr(scorer, "rules", None)
+    if rules:
+        limits = calibrate_limits(samples, rules, quantile)
+        refusal["limits"] = limits
+        refusal["refused"] = _refused_in_sample(samples, rules, limits)
+    elif name == "surf":
+        refusal["rule"] = "min_features / min_matches (service settings)"
+    return {"average_selection": selection, "refusal": refusal}
+
+
+def _refused_in_sample(samples: dict[str, list[float]], rules: Any, limits: dict) -> int:
+    """How many calibration queries the calibrated rules refuse (about 1 - quantile)."""
+    n = len(next(iter(samples.values()), []))
+    refused = np.zeros(n, dtype=bool)
+    for rule in rules:
+        limit = rule.limit_of(limits)
+        values = samples.get(rule.statistic)
+        if limit is None or values is None or len(values) != n:
+            continue
+        refused |= ~np.array([rule.passes(float(v), limit) for v in values], dtype=bool)
+    return int(refused.sum())
+
+
+def calibrate_average_selection(ref_map: ReferenceMap, max_queries: int = 120) -> dict[str, Any]:
+    """The paper's Table 6 on the map's own photos with SURF, and the average it selects.
+
+    Protocol: odd-numbered photos against even-numbered ones when both exist (the paper's
+    split), else leave-one-out. For each query, the SURF votes rank the references, the mean
+    positions of the top 1..4 are compared with the query's own camera position, and the n
+    whose average is closest gets the count. The selected n is the most counted (the smaller
+    n on a tie). At most ``max_queries`` queries, evenly spread, keep this fast on large maps.
+
+    Returns {"backend", "protocol", "n_queries", "counts": [4 ints], "n"}.
+    """
+    selection: dict[str, Any] = calibrate_backend(ref_map, "surf", max_queries)["average_selection"]
+    return selection
+
+
+def calibrate_all(ref_map: ReferenceMap, quantile: float = DEFAULT_QUANTILE) -> dict[str, Any]:
+    """``calibrate_backend`` of every registered backend: the meta's ``calibration`` value.
+
+    A backend that cannot run on the map (no 3D points for ICP-BP) gets {"error": reason}.
+    """
+    backends: dict[str, Any] = {}
+    for name in backend_names():
+        try:
+            backends[name] = calibrate_backend(ref_map, name, quantile=quantile)
+        except BackendUnavailable as exc:
+            backends[name] = {"error": str(exc)}
+    return {"version": CALIBRATION_VERSION, "quantile": quantile, "backends": backends}
 
 
 def calibrate_map(writer: MapWriter) -> None:
-    """Store ``calibrate_average_selection`` of the writer's map in its meta.
+    """Store ``calibrate_all`` of the writer's map in its meta (and SURF's selection under
+    ``average_selection``).
 
     A map whose calibration fails is still a valid map (it answers with the best reference
-    alone); the failure is logged, not raised.
+    alone and refuses by its rules' floors only); the failure is logged, not raised.
     """
     try:
-        result = calibrate_average_selection(writer.snapshot)
+        result = calibrate_all(writer.snapshot)
     except Exception as exc:  # noqa: BLE001 - calibration is optional, the map is still valid
-        log.warning("average-selection calibration failed: %s", exc)
+        log.warning("map calibration failed: %s", exc)
         return
-    writer.set_meta("average_selection", result)
+    surf = result["backends"].get("surf", {})
+    if "average_selection" in surf:
+        writer.set_meta("average_selection", surf["average_selection"])
+    writer.set_meta(CALIBRATION_KEY, result)

@@ -10,7 +10,9 @@ the map is built, and ``localize`` answers with the average that won there.
 A query is refused (``localized=False`` with a reason, never an invented position) when it has
 fewer than ``min_features`` SURF features or when no reference reaches ``min_matches``
 ratio-test matches (default 12: below that, matches between unrelated photos of a textured
-scene are common enough to mislead).
+scene are common enough to mislead). The other backends judge their own answers
+(``judge_image``, rules and map-calibrated bounds in ``app.backends.refusal``), and their
+estimate uses the average calibrated for them.
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from app.backends.base import Scorer, get_backend
+from app.backends.refusal import Judged
 from app.features import detect_and_describe, to_gray
 from app.maps.model import ReferenceMap
 
@@ -121,9 +124,15 @@ def top_averages(positions: np.ndarray, scores: np.ndarray) -> tuple[Average, ..
     )
 
 
-def selected_average(ref_map: ReferenceMap) -> int:
-    """The n recorded by ``calibrate_average_selection`` in the map's meta (1 if none)."""
-    sel = ref_map.meta.get("average_selection") if ref_map.meta else None
+def selected_average(ref_map: ReferenceMap, backend: str = "surf") -> int:
+    """The n calibrated for ``backend`` in the map's meta (``app.localize.calibration``); SURF
+    falls back to the older ``average_selection`` key; 1 if none."""
+    meta = ref_map.meta or {}
+    cal = meta.get("calibration")
+    entry = cal.get("backends", {}).get(backend) if isinstance(cal, dict) else None
+    sel = entry.get("average_selection") if isinstance(entry, dict) else None
+    if sel is None and backend == "surf":
+        sel = meta.get("average_selection")
     if isinstance(sel, dict) and isinstance(sel.get("n"), int) and 1 <= sel["n"] <= MAX_AVERAGE:
         return int(sel["n"])
     return 1
@@ -154,6 +163,7 @@ def localize(
     scorer = _SCORERS.get(ref_map, backend)
     gray = to_gray(gray)
     t0 = time.perf_counter()
+    judged: Judged | None = None
     if hasattr(scorer, "score_features"):
         query_config = getattr(scorer, "query_surf_config", None)
         features = detect_and_describe(gray, query_config() if query_config else ref_map.config)
@@ -171,9 +181,11 @@ def localize(
             )
         scores = scorer.score_features(features)
     else:
-        n_features = -1
         t1 = t0
-        scores = scorer.score_image(gray)
+        judge = getattr(scorer, "judge_image", None)
+        judged = judge(gray) if judge is not None else None
+        scores = judged.scores if judged is not None else scorer.score_image(gray)
+        n_features = judged.n_features if judged is not None else -1
     t2 = time.perf_counter()
     if scores.size == 0:
         return _refused("the map has no reference photos", t0, t1, t2, n_features, backend)
@@ -185,9 +197,12 @@ def localize(
             f"{min_matches}); the photo may show a place the map does not cover"
         )
         return _refused(reason, t0, t1, t2, n_features, backend, matches)
+    if judged is not None and not judged.verdict.ok:
+        shown = matches if judged.scored else ()
+        return _refused(judged.verdict.reason or "", t0, t1, t2, n_features, backend, shown)
     positions = np.stack([m.position for m in matches])
     averages = top_averages(positions, scores[top])
-    n = min(selected_average(ref_map), len(averages))
+    n = min(selected_average(ref_map, backend), len(averages))
     estimate = Estimate(averages[n - 1].position, average_method(n), n)
     timings = Timings((t1 - t0) * 1e3, (t2 - t1) * 1e3)
     return LocalizeResult(True, None, matches, averages, estimate, timings, n_features, backend)

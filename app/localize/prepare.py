@@ -12,10 +12,12 @@ import shutil
 from pathlib import Path
 from typing import Any
 
+from app.backends.refusal import CALIBRATION_KEY, CALIBRATION_VERSION
 from app.localize.calibration import calibrate_map
 from app.maps.build import build_map
 from app.maps.default import INDEX_DIR, is_current, read_recipe, recipe_digest
 from app.maps.extract import ExtractConfig, ProgressFn
+from app.maps.generation import read_manifest
 from app.maps.importers import load_source
 from app.maps.model import MapSource
 from app.maps.snapshot import Map
@@ -38,12 +40,21 @@ def rebuild_map(writer: MapWriter, **rebuild_options: Any) -> Map:
     return writer.snapshot
 
 
+def is_calibrated(map_dir: Path) -> bool:
+    """True when the map's manifest holds the current version of the per-backend calibration
+    (``app.localize.calibration``); a map built before it answers without its refusal bounds."""
+    meta = read_manifest(map_dir).get("meta", {})
+    cal = meta.get(CALIBRATION_KEY)
+    return isinstance(cal, dict) and cal.get("version") == CALIBRATION_VERSION
+
+
 def ensure_default_map(
     index_dir: Path | None = None, progress: ProgressFn | None = None, bar: bool = False
 ) -> Path:
     """Path of the default map, building it first when missing or built from another recipe.
 
-    The recipe renders the synthetic ``paper`` scene (no download) and builds its map. Two
+    The recipe renders the synthetic ``paper`` scene (no download) and builds its map; a
+    current map calibrated by an older version is calibrated again (no re-extraction). Two
     processes racing to build it are serialised by an ``flock`` on ``index/.default.lock``;
     the second finds the finished map and reuses it. ``progress(done, total)`` reports photos
     extracted (rendering comes first, unreported).
@@ -52,11 +63,13 @@ def ensure_default_map(
     recipe = read_recipe(index_dir)
     digest = recipe_digest(recipe)
     out = index_dir / recipe.get("name", "default")
-    if is_current(out, digest):
+    if is_current(out, digest) and is_calibrated(out):
         return out
     with open(index_dir / ".default.lock", "a+") as lock:
         fcntl.flock(lock.fileno(), fcntl.LOCK_EX)
         if is_current(out, digest):  # built by another process while we waited
+            if not is_calibrated(out):  # built before per-backend calibration: add it
+                calibrate_map(MapWriter(out))
             return out
         scene_dir = index_dir / f".{out.name}-scene"
         shutil.rmtree(scene_dir, ignore_errors=True)
