@@ -32,7 +32,37 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="Table 7 radius in map units (repeatable; default 1.5, 3 and 6 query spacings)",
     )
     parser.add_argument(
-        "--figure-query", type=int, default=None, help="query index of Figures 14-16"
+        "--figure-query",
+        type=int,
+        default=None,
+        help="query index of Figures 14-16 (default: the paper's image 101 when it is a query)",
+    )
+    parser.add_argument(
+        "--icp-variants",
+        default="algorithm1",
+        help="extra ICP-BP runs by salient-point method, comma-separated (default: algorithm1, "
+        "the paper's Algorithm 1, beside the service's thinning; 'none' for none)",
+    )
+    parser.add_argument(
+        "--outside",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="photos of places the map does not cover, to count refusals on (a flat grey and "
+        "a noise frame are always added)",
+    )
+    parser.add_argument("--no-refusal", action="store_true", help="skip the refusal counts")
+    parser.add_argument(
+        "--versus",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="an earlier comparison's output folder to set beside this one (e.g. the same "
+        "scene rendered with the photometric jitter off)",
+    )
+    parser.add_argument("--label", default="this map", help="this run's name beside --versus")
+    parser.add_argument(
+        "--versus-label", default="other map", help="the --versus run's name in the tables"
     )
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
@@ -54,6 +84,8 @@ def _run(args: argparse.Namespace) -> int:
     from app.maps.store import open_map
 
     backends = [b.strip() for b in str(args.backends).split(",") if b.strip()]
+    variants = [v.strip() for v in str(args.icp_variants).split(",") if v.strip()]
+    variants = [] if variants == ["none"] else variants
     ref_map = open_map(args.map)
     queries = None
     if args.queries is not None:
@@ -73,13 +105,23 @@ def _run(args: argparse.Namespace) -> int:
             queries=queries,
             radii=args.radius,
             figure_query=args.figure_query,
+            icp_variants=variants,
+            outside=args.outside,
+            refusals=not args.no_refusal,
+            versus=args.versus,
+            labels=(args.label, args.versus_label),
         )
     for name, s in report["backends"].items():
         print(
-            f"{name:7s} N1 {s['n1']}/{s['n_queries']} ({100 * s['n1_accuracy']:.2f}%)  "
+            f"{name:17s} N1 {s['n1']}/{s['n_queries']} ({100 * s['n1_accuracy']:.2f}%)  "
             f"N1+N2 {s['n1_n2']} ({100 * s['n1_n2_accuracy']:.2f}%)  "
             f"best averages {s['best_average_counts']}  "
             f"{s['query_ms_mean']:.2f} ms/query (median {s['query_ms_median']:.2f})"
+        )
+    for name, r in report.get("refusal", {}).get("backends", {}).items():
+        print(
+            f"{name:7s} refused {r['outside_refused']}/{len(report['refusal']['outside_photos'])} "
+            f"outside photos, {r['own_refused']}/{r['own_queries']} of the map's own queries"
         )
     print(f"wrote {len(report['files'])} files to {args.out}: {json.dumps(report['files'])}")
     return 0

@@ -17,20 +17,27 @@ query against every reference; from the scores:
   general the neighbour order of a reference is the rank of its |sequence difference| among
   the distinct differences of all references to that query. Also by distance: the share of
   queries whose best reference's camera lies within each radius of the query's camera;
-- Table 8: time per query (mean, median, p95 over all queries).
+- Table 8: time per query (mean, median, p95 over all queries, and the mean of the first 10,
+  as the paper timed them).
+
+A query whose scores are all equal has no answer (``n_undecided``; e.g. an ICP-BP query with
+too few salient points to align): its "best" reference is the first one, by rule.
 
 Files written into the output folder (CSV with one header row, ``<b>`` = backend name):
 
 - ``<b>_v1.csv``: query_id, query_seq, query_label, query_x, query_y, query_z, then for
   k = 1..4: best<k>_id, best<k>_seq, best<k>_label, best<k>_score, best<k>_x, best<k>_y,
-  best<k>_z; then for k = 1..4: avg<k>_x, avg<k>_y, avg<k>_z, avg<k>_error; then min_error,
-  best_average (1..4, the k of the closest average);
+  best<k>_z; then for k = 1..4: avg<k>_x, avg<k>_y, avg<k>_z, avg<k>_error, avg<k>_score
+  (the mean score of the top k); then min_error, best_average (1..4, the k of the closest
+  average);
 - ``<b>_v2.csv``: query_id, query_seq, query_label, best_id, best_seq, best_label, best_score,
   best_x, best_y, best_z, error, neighbour_order (1 = N1, 2 = N2, ..., 0 = unknown), query_ms;
 - ``<b>_scores.csv``: query_id, then one column ``ref_<id>`` per reference (the raw scores);
 - ``table6.csv``, ``table7.csv``, ``table8.csv``: one row per backend and per paper column;
-- ``<b>_matrix.png`` (Figures 9-11) and ``<b>_query.png`` (Figures 14-16), ``report.md``,
-  ``report.json``.
+- ``refusal.csv``: photo, kind (outside = a place the map does not cover, or the map's own
+  queries), then per backend: refused (1/0) and its reason;
+- figures (``app.evaluation.figures``, what each shows in report.md) with their plotted data
+  in ``figures.json``, ``report.md``, ``report.json``.
 Query ids are -1 for queries that are not photos of the map. Positions are map units.
 """
 
@@ -89,7 +96,8 @@ class Analysis:
     """Version-1/2 matrices of one backend (Tables 2-5).
 
     top: (Q, 4) int64 reference columns of the four best, best first; averages: (Q, 4, 3)
-    float64 mean position of the top 1..4; avg_errors: (Q, 4) float64; best_average: (Q,)
+    float64 mean position of the top 1..4; avg_errors: (Q, 4) float64; avg_scores: (Q, 4)
+    float64 mean score of the top 1..4; best_average: (Q,)
     int64 in 1..4; errors: (Q,) float64 error of the best reference alone; neighbour_order:
     (Q,) int64 (1 = N1, 0 = unknown); pose_rank: (Q,) int64, 1-based rank of the best
     reference's camera among all references by distance to the query's camera (1 = nearest).
@@ -98,6 +106,7 @@ class Analysis:
     top: np.ndarray
     averages: np.ndarray
     avg_errors: np.ndarray
+    avg_scores: np.ndarray
     best_average: np.ndarray
     errors: np.ndarray
     neighbour_order: np.ndarray
@@ -177,10 +186,12 @@ def analyse(run: BackendRun, queries: Photos, refs: Photos) -> Analysis:
     pos = refs.positions[top]  # (Q, 4, 3)
     averages = np.cumsum(pos, axis=1) / np.arange(1, TOP_K + 1)[None, :, None]
     avg_errors = np.linalg.norm(averages - queries.positions[:, None, :], axis=2)
+    top_scores = np.take_along_axis(run.scores, top, axis=1)
     return Analysis(
         top=top.astype(np.int64),
         averages=averages,
         avg_errors=avg_errors,
+        avg_scores=np.cumsum(top_scores, axis=1) / np.arange(1, TOP_K + 1)[None, :],
         best_average=(np.argmin(avg_errors, axis=1) + 1).astype(np.int64),
         errors=avg_errors[:, 0],
         neighbour_order=neighbour_orders(queries.sequences, refs.sequences, top[:, 0]),
@@ -228,6 +239,7 @@ def summarise(run: BackendRun, an: Analysis, radii: Sequence[float]) -> dict[str
         "query_ms_median": float(np.median(ms)),
         "query_ms_p95": float(np.percentile(ms, 95)),
         "query_ms_first10_mean": float(np.mean(ms[:10])),
+        "n_undecided": int(np.sum(np.ptp(run.scores, axis=1) == 0)) if run.scores.size else 0,
         "prepare_s": run.prepare_s,
         "higher_is_better": run.higher_is_better,
         "error_mean": float(np.mean(an.errors)),

@@ -4,7 +4,12 @@ from __future__ import annotations
 
 from typing import Any
 
-TITLES = {"surf": "SURF", "icp_bp": "ICP-BP", "emd": "EMD"}
+TITLES = {
+    "surf": "SURF",
+    "icp_bp": "ICP-BP",
+    "icp_bp_algorithm1": "ICP-BP (Algorithm 1)",
+    "emd": "EMD",
+}
 
 # The paper's results (239 queries, MATLAB on an i5-3210M laptop), quoted in issue 5.
 PAPER: dict[str, dict[str, Any]] = {
@@ -30,3 +35,16 @@ PAPER: dict[str, dict[str, Any]] = {
         "query_ms_mean": 11_770.0,
     },
 }
+
+
+def paper_of(run_name: str) -> dict[str, Any] | None:
+    """The paper's figures for a run: its backend's (an ICP-BP variant gets ICP-BP's)."""
+    if run_name in PAPER:
+        return PAPER[run_name]
+    if run_name.startswith("icp_bp_"):
+        return PAPER["icp_bp"]
+    return None
+
+
+def title(run_name: str) -> str:
+    return TITLES.get(run_name, run_name)

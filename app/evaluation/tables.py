@@ -18,7 +18,7 @@ def v1_header() -> list[str]:
     for k in range(1, 5):
         cols += [f"best{k}_{c}" for c in ("id", "seq", "label", "score", "x", "y", "z")]
     for k in range(1, 5):
-        cols += [f"avg{k}_x", f"avg{k}_y", f"avg{k}_z", f"avg{k}_error"]
+        cols += [f"avg{k}_x", f"avg{k}_y", f"avg{k}_z", f"avg{k}_error", f"avg{k}_score"]
     return [*cols, "min_error", "best_average"]
 
 
@@ -80,6 +80,7 @@ def write_backend_csvs(
             row += _ref_cells(refs, int(col), run.scores[i, col])
         for k in range(4):
             row += [*map(_f, an.averages[i, k]), _f(an.avg_errors[i, k])]
+            row.append(_exact(an.avg_scores[i, k]))
         v1.append([*row, _f(an.avg_errors[i].min()), int(an.best_average[i])])
         best = int(an.top[i, 0])
         v2.append(
@@ -97,6 +98,26 @@ def write_backend_csvs(
     score_rows = [[int(q.ids[i]), *map(_exact, run.scores[i])] for i in range(len(q))]
     _write_csv(out / names[2], ["query_id", *[f"ref_{int(r)}" for r in refs.ids]], score_rows)
     return names
+
+
+def version_excerpt(
+    an: Analysis, q: Photos, refs: Photos, indices: Sequence[int]
+) -> list[dict[str, Any]]:
+    """Rows of Tables 2-5 for the given query indices (report.md shows a few of them)."""
+    label = q.sequences if np.all(q.sequences > 0) else q.ids
+    ref_label = refs.sequences if np.all(refs.sequences > 0) else refs.ids
+    return [
+        {
+            "query": int(label[i]),
+            "best": [int(ref_label[c]) for c in an.top[i]],
+            "avg_errors": [float(v) for v in an.avg_errors[i]],
+            "avg_scores": [float(v) for v in an.avg_scores[i]],
+            "min_error": float(an.avg_errors[i].min()),
+            "best_average": int(an.best_average[i]),
+            "v2_error": float(an.errors[i]),
+        }
+        for i in indices
+    ]
 
 
 def pct(n: int, total: int) -> str:
@@ -139,6 +160,7 @@ def write_tables(
                 _f(s["query_ms_mean"]),
                 _f(s["query_ms_median"]),
                 _f(s["query_ms_p95"]),
+                _f(s["query_ms_first10_mean"]),
                 _f(s["prepare_s"]),
             ]
         )
@@ -157,7 +179,7 @@ def write_tables(
                 *[""] * len(radii),
             ]
         )
-        t8.append([name, "paper", 10, _f(p["query_ms_mean"]), "", "", ""])
+        t8.append([name, "paper", 10, "", "", "", _f(p["query_ms_mean"]), ""])
     _write_csv(out / "table6.csv", ["backend", "source", "top1", "mean2", "mean3", "mean4"], t6)
     _write_csv(
         out / "table7.csv",
@@ -182,11 +204,34 @@ def write_tables(
             "query_ms_mean",
             "query_ms_median",
             "query_ms_p95",
+            "query_ms_first10_mean",
             "prepare_s",
         ],
         t8,
     )
     return [*files, "table6.csv", "table7.csv", "table8.csv"]
+
+
+def write_refusal_csv(out: Path, refusal: dict[str, Any]) -> str:
+    """refusal.csv: one row per outside photo, then per backend refused (1/0) and reason."""
+    names = list(refusal["backends"])
+    header = ["photo", "kind"]
+    for b in names:
+        header += [f"{b}_refused", f"{b}_reason"]
+    rows = []
+    for photo in refusal["outside_photos"]:
+        row: list[Any] = [photo, "outside"]
+        for b in names:
+            verdict = refusal["backends"][b]["outside"][photo]
+            row += [int(verdict["refused"]), verdict["reason"]]
+        rows.append(row)
+    own: list[Any] = ["(the comparison's queries)", "own"]
+    for b in names:
+        entry = refusal["backends"][b]
+        own += [entry["own_refused"], f"of {entry['own_queries']}"]
+    rows.append(own)
+    _write_csv(out / "refusal.csv", header, rows)
+    return "refusal.csv"
 
 
 def read_csv(path: Path) -> tuple[list[str], list[dict[str, str]]]:

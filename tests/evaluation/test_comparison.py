@@ -17,39 +17,27 @@ from app.maps.build import build_map
 from app.maps.importers import load_source
 from app.maps.model import MapSource
 from app.maps.store import open_map
-from app.scene import render_scene
 
 BACKENDS = ["surf", "icp_bp", "emd"]
 
 
 @pytest.fixture(scope="module")
-def scene(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    out = tmp_path_factory.mktemp("scene")
-    render_scene(out, "small", seed=0, workers=1)
-    return out
+def scene(small_scene_dir: Path) -> Path:
+    return small_scene_dir
 
 
 @pytest.fixture(scope="module")
-def small_map(scene: Path, tmp_path_factory: pytest.TempPathFactory) -> Any:
-    out = tmp_path_factory.mktemp("maps") / "small"
-    build_map(load_source(scene), out, workers=1)
-    return open_map(out)
-
-
-@pytest.fixture(scope="module")
-def compared(small_map: Any, tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict, list]:
-    out = tmp_path_factory.mktemp("compare")
-    seen: list[float] = []
-    report = run_comparison(small_map, BACKENDS, out, progress=seen.append)
-    return out, report, seen
+def small_map(eval_map: Any) -> Any:
+    return eval_map
 
 
 def test_every_file_with_documented_columns(compared: tuple[Path, dict, list]) -> None:
     out, report, seen = compared
     for name in report["files"]:
         assert (out / name).is_file() and (out / name).stat().st_size > 0, name
-    for b in BACKENDS:
-        for suffix in ("_v1.csv", "_v2.csv", "_scores.csv", "_matrix.png", "_query.png"):
+    for b in [*BACKENDS, "icp_bp_algorithm1"]:
+        for suffix in ("_v1.csv", "_v2.csv", "_scores.csv", "_matrix.png", "_query.png",
+                       "_positions.png"):  # fmt: skip
             assert f"{b}{suffix}" in report["files"]
         assert (out / f"{b}_matrix.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
         header, rows = read_csv(out / f"{b}_v1.csv")
@@ -60,8 +48,15 @@ def test_every_file_with_documented_columns(compared: tuple[Path, dict, list]) -
         assert len(header) == 1 + report["n_references"] and len(rows) == report["n_queries"]
     assert json.loads((out / "report.json").read_text()) == report
     md = (out / "report.md").read_text()
-    for title in ("Table 6", "Table 7", "Table 8", "SURF (paper)", "ICP-BP (paper)", "EMD (paper)"):
+    titles = ("Tables 2-5", "Table 6", "Table 7", "Table 8", "Refusals", "Figures",
+              "SURF (paper)", "ICP-BP (paper)", "EMD (paper)", "ICP-BP (Algorithm 1)")  # fmt: skip
+    for title in titles:
         assert title in md
+    for name in ("errors_v1.png", "errors_v2.png", "icp_bp_salient.png", "figures.json",
+                 "refusal.csv", "table6.csv", "table7.csv", "table8.csv"):  # fmt: skip
+        assert name in report["files"]
+    for fig in report["figures"]:
+        assert f"`{fig['file']}`" in md
     assert seen == sorted(seen) and seen[-1] == 1.0
 
 

@@ -1,0 +1,148 @@
+"""What the photometric jitter does to each backend: this comparison beside another one.
+
+``--versus DIR`` sets an earlier comparison (its report.json) beside this one: typically the
+same scene rendered with the photometric jitter off (``python -m app scene render
+--exposure-jitter 0 --gamma-jitter 0 --white-balance-jitter 0``). When the two maps hold the
+same views (same acquisition numbers and camera positions), the grey-level histograms of each
+view in both renders also measure the jitter directly, against what EMD has to see:
+
+- tone: Equation 1 between a view's photo in one render and the same view in the other (the
+  renders draw the same noise and blur, so this is the tone change alone);
+- view: Equation 1 between a photo and its next neighbour (one step along its round) in the
+  same render, i.e. the change that EMD must recognise.
+
+When tone is comparable to or above view, a photo's nearest histogram is set by its tone
+curve rather than by where it was taken.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from app.backends.emd import emd_distances
+from app.errors import InvalidSource
+from app.evaluation.figures import pyplot
+from app.maps.model import ReferenceMap
+
+
+def read_report(folder: Path) -> dict[str, Any]:
+    path = Path(folder) / "report.json"
+    try:
+        report: dict[str, Any] = json.loads(path.read_text())
+    except (OSError, ValueError) as exc:
+        raise InvalidSource(f"{path}: not a comparison report ({exc})") from exc
+    return report
+
+
+def source_photometric(ref_map: ReferenceMap) -> dict[str, float] | None:
+    """The photometric jitter of the scene a map was built from (its scene.json), if known."""
+    source = (ref_map.meta or {}).get("source")
+    if not source:
+        return None
+    try:
+        scene = json.loads((Path(source) / "scene.json").read_text())
+    except (OSError, ValueError):
+        return None
+    photometric = scene.get("photometric")
+    if isinstance(photometric, dict):
+        return {k: float(v) for k, v in photometric.items()}
+    config = scene.get("config", {})
+    if "exposure" in config:  # scenes rendered before the jitter was configurable
+        return {"exposure": float(config["exposure"]), "gamma": 0.08, "white_balance": 0.03}
+    return None
+
+
+def _normalised(hists: np.ndarray) -> np.ndarray:
+    h = np.asarray(hists, dtype=np.float64)
+    sums = h.sum(axis=1, keepdims=True)
+    return np.divide(h, sums, out=np.zeros_like(h), where=sums > 0)
+
+
+def _by_sequence(ref_map: ReferenceMap) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    ids = np.asarray(ref_map.image_ids, dtype=np.int64)
+    seq = np.array([ref_map.image(int(i)).sequence for i in ids], dtype=np.int64)
+    order = np.argsort(seq, kind="stable")
+    hists = _normalised(np.asarray(ref_map.histograms))[order]
+    pos = np.asarray(ref_map.positions, dtype=np.float64)[order]
+    return seq[order], hists, pos
+
+
+def tone_and_view(this: ReferenceMap, other: ReferenceMap) -> dict[str, Any] | None:
+    """Per view, Equation 1 of the tone change and of one step of view change (module
+    docstring); None when the two maps do not hold the same views."""
+    seq_a, hist_a, pos_a = _by_sequence(this)
+    seq_b, hist_b, pos_b = _by_sequence(other)
+    if len(seq_a) < 3 or not np.array_equal(seq_a, seq_b) or not np.allclose(pos_a, pos_b):
+        return None
+    tone = np.array([emd_distances(a, b[None])[0] for a, b in zip(hist_a, hist_b, strict=True)])
+    step = np.linalg.norm(np.diff(pos_a, axis=0), axis=1)
+    same_round = step <= 2.0 * np.median(step)  # a round boundary is a large jump
+    view_a = np.array([emd_distances(hist_a[i], hist_a[i + 1][None])[0] for i in range(len(step))])
+    view_b = np.array([emd_distances(hist_b[i], hist_b[i + 1][None])[0] for i in range(len(step))])
+    keep = np.flatnonzero(same_round)
+    return {
+        "sequences": [int(s) for s in seq_a],
+        "tone": [float(v) for v in tone],
+        "view_this": [float(v) for v in view_a],
+        "view_other": [float(v) for v in view_b],
+        "same_round_steps": [int(i) for i in keep],
+        "tone_median": float(np.median(tone)),
+        "view_this_median": float(np.median(view_a[keep])),
+        "view_other_median": float(np.median(view_b[keep])),
+        "tone_above_view_other": float(np.mean(tone[keep] > view_b[keep])),
+    }
+
+
+def photometric_figure(out: Path, evidence: dict[str, Any], labels: tuple[str, str]) -> dict:
+    plt = pyplot()
+    seq = np.asarray(evidence["sequences"])
+    keep = np.asarray(evidence["same_round_steps"])
+    fig, ax = plt.subplots(figsize=(7.4, 3.8), dpi=100)
+    ax.plot(seq, evidence["tone"], lw=0.8, color="tab:red",
+            label=f"tone: same view, {labels[0]} vs {labels[1]}")  # fmt: skip
+    ax.plot(seq[keep], np.asarray(evidence["view_other"])[keep], lw=0.8, color="tab:blue",
+            label=f"view: next photo, {labels[1]}")  # fmt: skip
+    ax.plot(seq[keep], np.asarray(evidence["view_this"])[keep], lw=0.8, color="tab:gray",
+            label=f"view: next photo, {labels[0]}")  # fmt: skip
+    ax.set_yscale("log")
+    ax.set_xlabel("photo number")
+    ax.set_ylabel("Equation 1 distance (grey levels)")
+    ax.set_title("Grey-level histogram change: tone (jitter) vs one step of view")
+    ax.legend(loc="best", fontsize=7)
+    fig.tight_layout()
+    name = "photometric.png"
+    fig.savefig(out / name)
+    plt.close(fig)
+    return {
+        "number": None,
+        "file": name,
+        "backend": "emd",
+        "shows": "per photo, the histogram distance (Equation 1) between the same view in the "
+        "two renders (tone alone) and between neighbouring views of one render",
+        "data": {k: evidence[k] for k in ("tone_median", "view_this_median", "view_other_median")},
+    }
+
+
+def versus_summary(
+    report: dict[str, Any], other: dict[str, Any], label: str, other_label: str
+) -> dict[str, Any]:
+    """report.json's ``versus``: this run's and the other's Table 7 figures per backend."""
+    keys = ("n_queries", "n1", "n1_n2", "n1_by_pose", "n1_n2_by_pose", "error_median")
+    rows = {}
+    for name, mine in report["backends"].items():
+        theirs = other.get("backends", {}).get(name)
+        if theirs is None:
+            continue
+        rows[name] = {label: {k: mine.get(k) for k in keys},
+                      other_label: {k: theirs.get(k) for k in keys}}  # fmt: skip
+    return {
+        "label": label,
+        "other_label": other_label,
+        "other_map": other.get("map"),
+        "other_photometric": other.get("source_photometric"),
+        "backends": rows,
+    }
