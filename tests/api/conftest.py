@@ -6,6 +6,7 @@ import socket
 import threading
 import time
 from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -73,17 +74,10 @@ def jpeg_of(path: Path, quality: int = 92) -> bytes:
     return buf.tobytes()
 
 
-@pytest.fixture(scope="session")
-def live(
-    api_map_dir: Path, small_scene_dir: Path, tmp_path_factory: pytest.TempPathFactory
-) -> Iterator[Live]:
-    settings = Settings(
-        map=api_map_dir,
-        admin_token=SecretStr(TOKEN),
-        max_upload_mb=MAX_UPLOAD_MB,
-        max_pixels=MAX_PIXELS,
-        jobs_dir=tmp_path_factory.mktemp("jobs"),
-    )
+@contextmanager
+def running_server(settings: Settings) -> Iterator[str]:
+    """A real uvicorn server of ``create_app(settings)`` on loopback; yields its URL once
+    /ready answers 200."""
     port = free_port()
     config = uvicorn.Config(
         create_app(settings), host="127.0.0.1", port=port, log_level="warning", lifespan="on"
@@ -103,9 +97,26 @@ def live(
     else:
         server.should_exit = True
         pytest.fail("test server did not become ready")
-    yield Live(url, api_map_dir, small_scene_dir, settings)
-    server.should_exit = True
-    thread.join(timeout=30)
+    try:
+        yield url
+    finally:
+        server.should_exit = True
+        thread.join(timeout=30)
+
+
+@pytest.fixture(scope="session")
+def live(
+    api_map_dir: Path, small_scene_dir: Path, tmp_path_factory: pytest.TempPathFactory
+) -> Iterator[Live]:
+    settings = Settings(
+        map=api_map_dir,
+        admin_token=SecretStr(TOKEN),
+        max_upload_mb=MAX_UPLOAD_MB,
+        max_pixels=MAX_PIXELS,
+        jobs_dir=tmp_path_factory.mktemp("jobs"),
+    )
+    with running_server(settings) as url:
+        yield Live(url, api_map_dir, small_scene_dir, settings)
 
 
 @pytest.fixture()

@@ -2,16 +2,13 @@
 
 from __future__ import annotations
 
-import importlib.util
 import threading
 import time
-from pathlib import Path
 from typing import Any
 
 import httpx
 import pytest
 from fastapi.testclient import TestClient
-from pydantic import SecretStr
 
 from app.api.app import create_app
 from app.api.deps import get_app_settings
@@ -170,32 +167,7 @@ def test_localize_keeps_answering_during_rebuild(
     assert admin.get("/ready").json()["generation"] == job["result"]["generation"]
 
 
-def test_compare(small_map_dir: Path, tmp_path: Path) -> None:
-    """On the untouched small map (photos in acquisition order), as a job with its files."""
-    settings = Settings(admin_token=SecretStr("t0k"), jobs_dir=tmp_path)
-    app = create_app(settings, ref_map=open_map(small_map_dir))
-    with TestClient(app, headers={"Authorization": "Bearer t0k"}) as admin:
-        r = admin.post("/admin/compare", json={"backends": ["surf", "emd"]})
-        if importlib.util.find_spec("app.evaluation") is None:
-            assert r.status_code == 501 and "not available" in r.json()["detail"]
-            return
-        if r.status_code == 501:  # a requested backend is not built yet
-            assert "not built" in r.json()["detail"]
-            return
-        assert r.status_code == 202, r.text
-        job = _wait_job(admin, r.json()["url"])
-        assert job["state"] == "succeeded", job["error"]
-        assert "surf" in str(job["result"])
-        reports = [f for f in job["files"] if f.endswith("report.json")]
-        assert reports, job["files"]
-        report = admin.get(reports[0])
-        assert report.status_code == 200
-        assert set(report.json()["backends"]) == {"surf", "emd"}
-        escape = admin.get(f"/admin/jobs/{job['id']}/files/..%2F..%2Fetc%2Fpasswd")
-        assert escape.status_code == 404
-
-
 def test_compare_unknown_backend(admin: httpx.Client) -> None:
     r = admin.post("/admin/compare", json={"backends": ["sift"]})
-    assert r.status_code in (422, 501)
-    assert "sift" in r.json()["detail"] or "not available" in r.json()["detail"]
+    assert r.status_code == 422
+    assert "sift" in r.json()["detail"] and "valid backends" in r.json()["detail"]

@@ -192,18 +192,29 @@ def test_one_json_log_line_per_request(
 
 
 def test_icp_bp_on_a_map_without_3d_points(live: Any, client: httpx.Client) -> None:
-    """The served map has no 3D points: ICP-BP cannot run (422), or is not built (501)."""
+    """The served map has no 3D points: ICP-BP cannot run on it (422, saying why)."""
     r = _post_jpeg(client, live.jpeg(7), backend="icp_bp")
-    assert r.status_code in (422, 501), r.text
-    assert "3D" in r.json()["detail"] or "not built" in r.json()["detail"]
+    assert r.status_code == 422, r.text
+    assert "no 3D points" in r.json()["detail"] and "surf or emd" in r.json()["detail"]
 
 
 def test_emd_backend_ranks_by_distance(live: Any, client: httpx.Client) -> None:
     r = _post_jpeg(client, live.jpeg(7), backend="emd", k=3)
-    if r.status_code == 501:
-        pytest.skip("EMD backend not built")
     body = r.json()
     assert r.status_code == 200 and body["backend"] == "emd" and body["localized"]
     scores = [m["score"] for m in body["matches"]]
     assert scores == sorted(scores)  # distances: lower is better
     assert body["matches"][0]["name"] == "0007.png"  # its own photo, re-encoded as JPEG
+    assert body["estimate"] is not None and body["reason"] is None
+
+
+def test_emd_refuses_a_flat_grey_photo(client: httpx.Client) -> None:
+    """EMD always ranks the references; on a photo unlike all of them it says it cannot tell."""
+    import cv2
+
+    ok, buf = cv2.imencode(".png", np.full((240, 320), 128, np.uint8))
+    r = client.post("/localize?backend=emd", content=buf.tobytes(),
+                    headers={"content-type": "image/png"})  # fmt: skip
+    body = r.json()
+    assert r.status_code == 200 and body["localized"] is False and body["estimate"] is None
+    assert "histogram" in body["reason"]

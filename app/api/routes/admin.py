@@ -2,14 +2,13 @@
 
 from __future__ import annotations
 
-import importlib
 import math
 import uuid
 from pathlib import Path
 from typing import Annotated, Any
 
 import numpy as np
-from fastapi import APIRouter, File, Form, HTTPException, Query, UploadFile
+from fastapi import APIRouter, File, Form, Query, UploadFile
 from fastapi.responses import FileResponse
 from pydantic import BaseModel, Field
 from starlette.concurrency import run_in_threadpool
@@ -24,8 +23,9 @@ from app.api.schemas import (
     ReferencePage,
 )
 from app.api.uploads import decode_image
-from app.backends.base import backend_names, get_backend
+from app.backends.base import backend_names
 from app.errors import NotFound
+from app.evaluation import check_backends, run_comparison
 from app.jobs import Job
 from app.localize.prepare import rebuild_map
 from app.maps.model import ImageRecord, ReferenceMap
@@ -181,6 +181,14 @@ def rebuild_index(_: AdminDep, holder: HolderDep, jobs: JobsDep, ref_map: MapDep
 
 class CompareRequest(BaseModel):
     backends: list[str] = Field(default_factory=lambda: ["surf", "icp_bp", "emd"], min_length=1)
+    icp_variants: list[str] = Field(
+        default_factory=lambda: ["algorithm1"],
+        description="extra ICP-BP runs by salient-point method (the paper's Algorithm 1)",
+    )
+    refusals: bool = Field(
+        default=True,
+        description="count each backend's refusals (the queries, a grey and a noise frame)",
+    )
 
 
 @router.post(
@@ -188,28 +196,32 @@ class CompareRequest(BaseModel):
     status_code=202,
     response_model=JobAccepted,
     operation_id="compare_backends",
-    responses={**_AUTH, 501: {"model": ErrorResponse}},  # type: ignore[dict-item]
+    responses={**_AUTH, 422: {"model": ErrorResponse}},  # type: ignore[dict-item]
 )
 def compare_backends(
     _: AdminDep, jobs: JobsDep, ref_map: MapDep, body: CompareRequest | None = None
 ) -> dict[str, str]:
-    """Run the paper's SURF / ICP-BP / EMD comparison on this map as a job."""
-    backends = (body or CompareRequest()).backends
+    """Run the paper's SURF / ICP-BP / EMD comparison on this map as a job (the files of
+    ``python -m app evaluate`` with the same options)."""
+    request = body or CompareRequest()
+    backends, variants = list(request.backends), list(request.icp_variants)
     unknown = [b for b in backends if b not in backend_names()]
     if unknown:
         raise ValueError(
             f"unknown backends {unknown}; valid backends: {', '.join(backend_names())}"
         )
-    try:
-        evaluation = importlib.import_module("app.evaluation")
-        run_comparison = evaluation.run_comparison
-    except (ModuleNotFoundError, AttributeError) as exc:
-        raise HTTPException(501, "the backend comparison is not available in this build") from exc
-    for name in backends:
-        get_backend(name)  # BackendNotImplemented -> 501 now rather than a failed job later
+    # unknown variants, a backend this map cannot run: 422 now rather than a failed job later
+    check_backends(ref_map, backends, variants)
 
     def run(progress: Any, files: Path) -> Any:
-        return run_comparison(ref_map, list(backends), files, progress=progress)
+        return run_comparison(
+            ref_map,
+            backends,
+            files,
+            progress=progress,
+            icp_variants=variants,
+            refusals=request.refusals,
+        )
 
     job = jobs.submit("compare", run)
     return {"job_id": job.id, "url": f"/admin/jobs/{job.id}"}
