@@ -90,6 +90,9 @@ class Uploads:
         ref_map = self.scorer.ref_map
         if getattr(ref_map, "observations", None) is None:
             return None
+        stored = ref_map.point_descriptors
+        if stored is not None and np.array_equal(self.scorer.reference_ids, ref_map.image_ids):
+            return np.asarray(stored)  # every photo is a reference: the map's own means
         ids = [int(i) for i in self.scorer.reference_ids]
         feats = {i: ref_map.features(i) for i in ids}
         seen = [ref_map.observations(i) for i in ids]

@@ -62,25 +62,31 @@ def _normalised(hists: np.ndarray) -> np.ndarray:
     return np.divide(h, sums, out=np.zeros_like(h), where=sums > 0)
 
 
-def _by_sequence(ref_map: ReferenceMap) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _by_sequence(ref_map: ReferenceMap) -> tuple[np.ndarray, ...]:
+    """(sequences, histograms, positions, rounds) of the map's photos in acquisition order."""
     ids = np.asarray(ref_map.image_ids, dtype=np.int64)
-    seq = np.array([ref_map.image(int(i)).sequence for i in ids], dtype=np.int64)
+    records = [ref_map.image(int(i)) for i in ids]
+    seq = np.array([r.sequence for r in records], dtype=np.int64)
+    rounds = np.array([r.round for r in records], dtype=np.int64)
     order = np.argsort(seq, kind="stable")
     hists = _normalised(np.asarray(ref_map.histograms))[order]
     pos = np.asarray(ref_map.positions, dtype=np.float64)[order]
-    return seq[order], hists, pos
+    return seq[order], hists, pos, rounds[order]
 
 
 def tone_and_view(this: ReferenceMap, other: ReferenceMap) -> dict[str, Any] | None:
     """Per view, Equation 1 of the tone change and of one step of view change (module
     docstring); None when the two maps do not hold the same views."""
-    seq_a, hist_a, pos_a = _by_sequence(this)
-    seq_b, hist_b, pos_b = _by_sequence(other)
+    seq_a, hist_a, pos_a, rounds = _by_sequence(this)
+    seq_b, hist_b, pos_b, _ = _by_sequence(other)
     if len(seq_a) < 3 or not np.array_equal(seq_a, seq_b) or not np.allclose(pos_a, pos_b):
         return None
     tone = np.array([emd_distances(a, b[None])[0] for a, b in zip(hist_a, hist_b, strict=True)])
     step = np.linalg.norm(np.diff(pos_a, axis=0), axis=1)
-    same_round = step <= 2.0 * np.median(step)  # a round boundary is a large jump
+    if np.all(rounds > 0):
+        same_round = rounds[1:] == rounds[:-1]
+    else:  # rounds unknown: a jump far above the typical step starts a new one
+        same_round = step <= 3.0 * np.median(step)
     view_a = np.array([emd_distances(hist_a[i], hist_a[i + 1][None])[0] for i in range(len(step))])
     view_b = np.array([emd_distances(hist_b[i], hist_b[i + 1][None])[0] for i in range(len(step))])
     keep = np.flatnonzero(same_round)

@@ -103,6 +103,11 @@ def versus(report: dict[str, Any]) -> list[str]:
             pct(paper["n1_n2"], paper["n_queries"]) if paper else "n/a",
         ])  # fmt: skip
     out = [f"## Table 7 with the photometric jitter: {a} beside {b}", _md(header, rows)]
+    if report["protocol"] != "given queries" and any(n.startswith("icp_bp") for n in v["backends"]):
+        out.append(
+            "ICP-BP compares the 3D points each photo observes, not its pixels; two renders of "
+            "one scene share them, so its rows cannot differ between the two."
+        )
     tv = v.get("tone_and_view")
     if tv:
         out.append(
