@@ -44,6 +44,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "the paper's Algorithm 1, beside the service's thinning; 'none' for none)",
     )
     parser.add_argument(
+        "--icp-max-points",
+        default=None,
+        metavar="N",
+        help="cap of each ICP-BP point set (default 64; 'none' = no cap)",
+    )
+    parser.add_argument(
+        "--icp-tau", type=float, default=None, help="ICP-BP deletion/insertion cost (default 5)"
+    )
+    parser.add_argument(
         "--outside",
         type=Path,
         default=None,
@@ -86,6 +95,14 @@ def _run(args: argparse.Namespace) -> int:
     backends = [b.strip() for b in str(args.backends).split(",") if b.strip()]
     variants = [v.strip() for v in str(args.icp_variants).split(",") if v.strip()]
     variants = [] if variants == ["none"] else variants
+    icp_options: dict[str, object] = {}
+    if args.icp_max_points is not None:
+        cap = str(args.icp_max_points).lower()
+        if cap != "none" and not cap.isdigit():
+            raise ValueError(f"--icp-max-points must be an integer or 'none', got {cap!r}")
+        icp_options["max_points"] = None if cap == "none" else int(cap)
+    if args.icp_tau is not None:
+        icp_options["tau"] = float(args.icp_tau)
     ref_map = open_map(args.map)
     queries = None
     if args.queries is not None:
@@ -106,6 +123,7 @@ def _run(args: argparse.Namespace) -> int:
             radii=args.radius,
             figure_query=args.figure_query,
             icp_variants=variants,
+            icp_options=icp_options,
             outside=args.outside,
             refusals=not args.no_refusal,
             versus=args.versus,

@@ -12,7 +12,8 @@ from __future__ import annotations
 
 import json
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
@@ -20,6 +21,7 @@ import numpy as np
 
 from app.backends.base import Backend, get_backend
 from app.backends.icp_bp import SALIENT_METHODS, IcpBpBackend, IcpBpConfig, salient_mask
+from app.backends.refusal import read_limits
 from app.errors import InvalidSource
 from app.evaluation import photometric, refusal
 from app.evaluation.analysis import (
@@ -109,14 +111,23 @@ def served_name(run_name: str) -> str:
     return "icp_bp" if run_name.startswith("icp_bp") else run_name
 
 
-def plan_runs(backends: Sequence[str], icp_variants: Sequence[str]) -> list[tuple[str, Backend]]:
-    """(run name, backend) of every run: each backend, and after icp_bp its variants."""
+def plan_runs(
+    backends: Sequence[str],
+    icp_variants: Sequence[str],
+    icp_options: Mapping[str, Any] | None = None,
+) -> list[tuple[str, Backend]]:
+    """(run name, backend) of every run: each backend, and after icp_bp its variants;
+    ``icp_options`` (IcpBpConfig fields, e.g. max_points, tau) apply to every ICP-BP run."""
+    options = dict(icp_options or {})
     runs: list[tuple[str, Backend]] = []
     for name in backends:
-        runs.append((name, get_backend(name)))
-        if name == "icp_bp":
-            for variant in icp_variants:
-                runs.append((f"icp_bp_{variant}", IcpBpBackend(IcpBpConfig(salient=variant))))
+        if name != "icp_bp":
+            runs.append((name, get_backend(name)))
+            continue
+        runs.append((name, IcpBpBackend(IcpBpConfig(**options)) if options else get_backend(name)))
+        for variant in icp_variants:
+            config = IcpBpConfig(**{**options, "salient": variant})
+            runs.append((f"icp_bp_{variant}", IcpBpBackend(config)))
     return runs
 
 
@@ -129,6 +140,7 @@ def run_comparison(
     radii: Sequence[float] | None = None,
     figure_query: int | None = None,
     icp_variants: Sequence[str] = ("algorithm1",),
+    icp_options: Mapping[str, Any] | None = None,
     outside: Path | None = None,
     refusals: bool = True,
     versus: Path | None = None,
@@ -138,19 +150,20 @@ def run_comparison(
 
     progress: called with the fraction done in [0, 1]. figure_query: index (in query order) of
     the query of Figures 14-16 (default: the paper's image 101 when it is a query, else the
-    middle one). icp_variants: extra ICP-BP runs by salient method. outside: a folder of photos
+    middle one). icp_variants: extra ICP-BP runs by salient method; icp_options: IcpBpConfig
+    fields for every ICP-BP run (the refusal counts use the service's). outside: a folder of photos
     of places the map does not cover (beside the flat grey and noise frames made here);
     refusals: False skips the refusal counts. versus: an earlier comparison's folder set beside
     this one (``app.evaluation.photometric``), labels: (this, that). Raises ValueError for an
     unknown backend, BackendUnavailable when a backend cannot run on this map.
     """
     check_backends(ref_map, backends, icp_variants)
+    plan = plan_runs(backends, icp_variants, icp_options)  # ValueError for bad ICP-BP options
     other = photometric.read_report(versus) if versus is not None else None
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     q, refs = split_photos(ref_map, queries)
     radii = list(radii) if radii is not None else default_radii(q, refs)
-    plan = plan_runs(backends, icp_variants)
     photos = refusal.outside_photos(ref_map, outside) if refusals else {}
     total = len(plan) * len(q) + (len(q) + len(photos)) * len(backends) * refusals + 1
     done = 0
@@ -165,7 +178,7 @@ def run_comparison(
     analyses = [analyse(run, q, refs) for run in runs]
     report: dict[str, Any] = {
         "map": ref_map.name,
-        "map_path": str(getattr(ref_map, "path", "")),
+        "map_path": _map_path(ref_map),
         "source_photometric": photometric.source_photometric(ref_map),
         "protocol": "given queries" if queries is not None else "odd queries, even references",
         "n_queries": len(q),
@@ -175,6 +188,7 @@ def run_comparison(
         else 0,
         "radii": radii,
         "runs": [r.name for r in runs],
+        "icp_bp_config": {n: _config_of(b) for n, b in plan if isinstance(b, IcpBpBackend)},
         "backends": {r.name: summarise(r, a, radii) for r, a in zip(runs, analyses, strict=True)},
         "paper": {r.name: paper_of(r.name) for r in runs if paper_of(r.name)},
     }
@@ -209,6 +223,9 @@ def run_comparison(
             }
             records.append(photometric.photometric_figure(out, evidence, labels))
     report["selected_average"] = selected
+    report["refusal_limits"] = {
+        name: read_limits(ref_map.meta, name) for name in backends if name != "surf"
+    }
     report["figure_query"] = {
         "index": chosen,
         "id": int(q.ids[chosen]),
@@ -257,6 +274,18 @@ def _salient(
         np.add.at(counts, np.asarray(ref_map.observed_points(int(i)), np.int64), 1)
     masks = {n: salient_mask(points, counts, b.config) for n, b in icp_runs}
     return points, masks
+
+
+def _config_of(backend: IcpBpBackend) -> dict[str, Any]:
+    """An ICP-BP run's parameters as JSON (the ICP settings flattened with an icp_ prefix)."""
+    config = asdict(backend.config)
+    icp = config.pop("icp")
+    return {**config, **{f"icp_{k}": v for k, v in icp.items()}}
+
+
+def _map_path(ref_map: ReferenceMap) -> str:
+    path = getattr(ref_map, "path", None)
+    return str(Path(path).resolve()) if path else ""
 
 
 def _open_other(other: dict[str, Any]) -> ReferenceMap | None:

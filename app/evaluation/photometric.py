@@ -39,14 +39,20 @@ def read_report(folder: Path) -> dict[str, Any]:
 
 
 def source_photometric(ref_map: ReferenceMap) -> dict[str, float] | None:
-    """The photometric jitter of the scene a map was built from (its scene.json), if known."""
-    source = (ref_map.meta or {}).get("source")
-    if not source:
-        return None
+    """The photometric jitter of the scene a map was built from (its scene.json, or the
+    preset of the default map's recipe), if known."""
+    meta = ref_map.meta or {}
+    source = meta.get("source")
     try:
-        scene = json.loads((Path(source) / "scene.json").read_text())
+        scene = json.loads((Path(source) / "scene.json").read_text()) if source else {}
     except (OSError, ValueError):
-        return None
+        scene = {}
+    recipe_scene = (meta.get("recipe") or {}).get("scene")
+    if not scene and isinstance(recipe_scene, dict):  # the default map drops its render
+        from app.scene import PRESETS
+
+        preset = PRESETS.get(str(recipe_scene.get("preset", "")))
+        return dict(preset.photometric) if preset is not None else None
     photometric = scene.get("photometric")
     if isinstance(photometric, dict):
         return {k: float(v) for k, v in photometric.items()}

@@ -76,13 +76,26 @@ def icp_variants(report: dict[str, Any]) -> list[str]:
         ])  # fmt: skip
     header = ["variant", "salient points (map)", "N1", "N1+N2", "N1 by pose",
               "no answer", "median error v2"]  # fmt: skip
-    return [
+    out = [
         "### ICP-BP: the thinning (the service's) and the paper's Algorithm 1",
         "Algorithm 1 keeps a point when its norm differs by at least 0.6 from the norm of every "
         "point kept before it, so a map keeps about one point per 0.6 of norm range; a photo "
         "left with fewer than 3 salient points cannot be aligned and has no answer.",
         _md(header, rows),
     ]
+    config = report.get("icp_bp_config", {}).get("icp_bp")
+    if config:
+        cap = config["max_points"]
+        out.append(
+            "Parameters the paper does not give (ours): each photo's set capped at "
+            + ("no limit" if cap is None else f"{cap} points")
+            + f" (the lowest ranks of one seeded permutation of the map's points, seed "
+            f"{config['seed']}), deletion cost tau = {config['tau']}, sets below "
+            f"{config['min_points']} points not compared, ICP of at most "
+            f"{config['icp_max_iterations']} iterations with pairs beyond "
+            f"{config['icp_max_pair_distance']} left out of the fit."
+        )
+    return out
 
 
 def versus(report: dict[str, Any]) -> list[str]:
@@ -140,8 +153,24 @@ def refusals(report: dict[str, Any]) -> list[str]:
     rows.append(["refused, the map's own queries", *[
         pct(r["backends"][n]["own_refused"], r["backends"][n]["own_queries"]) for n in names
     ]])  # fmt: skip
+    bounds = []
+    for name, limits in (report.get("refusal_limits") or {}).items():
+        if limits:
+            bounds.append(
+                f"{title(name)}: "
+                + ", ".join(
+                    f"{k} {'>=' if k == 'distinctive' else '<='} {v:.3g}"
+                    for k, v in sorted(limits.items())
+                )  # fmt: skip
+            )
+        else:
+            bounds.append(f"{title(name)}: not calibrated (only its floors apply)")
     return [
         "## Refusals: photos of places the map does not cover, and the map's own queries",
+        "SURF refuses below 20 features or 12 ratio-test matches (the service's defaults). "
+        "The bounds this map calibrated for the others: " + "; ".join(bounds) + "."
+        if bounds
+        else "",
         "Outside photos are localized against the whole map as the service answers an upload; "
         "the map's own queries are judged against the references only, from their stored data. "
         "ICP-BP's and EMD's bounds were calibrated on the map's own photos (mostly these "

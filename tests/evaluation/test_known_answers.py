@@ -108,3 +108,25 @@ def test_icp_bp_algorithm1_has_no_answer_where_it_keeps_too_few_points(
     too_few = sum(len(np.intersect1d(ring_map.observed_points(int(i)), kept)) < 3 for i in q.ids)
     assert too_few > 0 and alg1["n_undecided"] == too_few
     assert report["icp_salient_points"]["icp_bp"] > 50 * len(kept)
+
+
+def test_icp_bp_parameters_are_options_and_reported(ring_map: Any, tmp_path: Path) -> None:
+    report = run_comparison(
+        ring_map, ["icp_bp"], tmp_path / "free", refusals=False, icp_variants=(),
+        icp_options={"max_points": None, "tau": 2.0},
+    )  # fmt: skip
+    config = report["icp_bp_config"]["icp_bp"]
+    assert config["max_points"] is None and config["tau"] == 2.0
+    assert config["salient"] == "thinning" and config["seed"] == 0
+    assert report["backends"]["icp_bp"]["n1"] >= report["n_queries"] - 1
+
+
+def test_cli_rejects_bad_icp_options(ring_map: Any, tmp_path: Path, capsys: Any) -> None:
+    from app.cli import main as cli_main
+
+    out = tmp_path / "bad"
+    args = ["evaluate", "--map", str(ring_map.path), "--out", str(out), "--no-progress"]
+    assert cli_main([*args, "--icp-max-points", "2"]) == 2
+    assert "max_points" in capsys.readouterr().err and not out.exists()
+    assert cli_main([*args, "--icp-max-points", "many"]) == 2
+    assert "--icp-max-points" in capsys.readouterr().err
