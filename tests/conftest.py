@@ -1,10 +1,15 @@
-"""Shared fixtures: the vendored reference data, the small synthetic scene and its maps."""
+"""Shared fixtures: the vendored reference data, the small synthetic scene and its maps, and
+seeded synthetic views of random 3D points with known cameras."""
 
 from __future__ import annotations
 
 import shutil
+from dataclasses import dataclass
 from pathlib import Path
+from types import SimpleNamespace
+from typing import Any
 
+import numpy as np
 import pytest
 
 SURF_REFERENCE = Path(__file__).resolve().parent / "data" / "surf-reference"
@@ -63,3 +68,110 @@ def map_copy(small_map: Path, tmp_path: Path) -> Path:
     dst = tmp_path / "map"
     shutil.copytree(small_map, dst)
     return dst
+
+
+@pytest.fixture(scope="session")
+def small_even_map_dir(small_scene_dir: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A calibrated map of the small scene's even-numbered photos (odd ones are queries),
+    built once per session from the photos' full cameras (read-only)."""
+    from app.localize.prepare import prepare_map
+    from app.maps.importers import load_source
+    from app.maps.model import MapSource
+
+    src = load_source(small_scene_dir)
+    even = tuple(im for im in src.images if im.sequence % 2 == 0)
+    out = tmp_path_factory.mktemp("small-even") / "map"
+    prepare_map(MapSource(images=even, name="small-even"), out)
+    return out
+
+
+@dataclass(frozen=True)
+class Views:
+    """Seeded synthetic views of random 3D points with known cameras (no images).
+
+    points (P, 3); cams: the cameras; feats[i]: keypoints of view i (xy with 0.3 px noise,
+    one unit descriptor per point plus noise, then foreign keypoints); truth[i] (N_i,) the
+    point of each keypoint, -1 for a foreign one.
+    """
+
+    points: np.ndarray
+    K: np.ndarray
+    size: tuple[int, int]
+    cams: list[Any]
+    feats: list[Any]
+    truth: list[np.ndarray]
+    point_desc: np.ndarray
+
+
+def look_at(C: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """R camera-to-world of a level camera at C looking at target (columns x, y down, z)."""
+    z = (target - C) / np.linalg.norm(target - C)
+    x = np.cross(z, [0.0, 0.0, 1.0])
+    x /= np.linalg.norm(x)
+    return np.stack([x, np.cross(z, x), z], axis=1)
+
+
+def synthetic_view(
+    rng: np.random.Generator, cam: Any, views: Views, n_foreign: int = 300, noise: float = 0.3
+) -> tuple[Any, np.ndarray]:
+    """(keypoints with xy/descriptors/laplacian, truth (N,)) of one camera of a Views world."""
+    from app.maps.cameras import project
+
+    uv, z = project(cam, views.points)
+    w, h = views.size
+    vis = np.flatnonzero((z > 0) & (uv[:, 0] >= 0) & (uv[:, 0] <= w - 1) & (uv[:, 1] >= 0)
+                        & (uv[:, 1] <= h - 1))  # fmt: skip
+    xy = np.concatenate([uv[vis] + rng.normal(0, noise, (len(vis), 2)),
+                         rng.uniform([0, 0], [w - 1, h - 1], (n_foreign, 2))])  # fmt: skip
+    d = np.concatenate([views.point_desc[vis] + rng.normal(0, 0.05, (len(vis), 64)),
+                        rng.normal(size=(n_foreign, 64))])  # fmt: skip
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    kp = SimpleNamespace(
+        xy=xy.astype(np.float32), descriptors=d.astype(np.float32),
+        laplacian=np.ones(len(xy), np.int8),
+    )  # fmt: skip
+    return kp, np.concatenate([vis, np.full(n_foreign, -1)])
+
+
+@pytest.fixture(scope="session")
+def views() -> Views:
+    """Five cameras on a line looking at 3000 points 8-12 m away, 1536x1024, seed 0."""
+    from app.maps.cameras import Camera
+
+    rng = np.random.default_rng(0)
+    n = 3000
+    pts = np.c_[rng.uniform(-6, 6, n), rng.uniform(8, 12, n), rng.uniform(-2, 4, n)]
+    desc = rng.normal(size=(n, 64))
+    desc /= np.linalg.norm(desc, axis=1, keepdims=True)
+    K = np.array([[1380.0, 0, 767.5], [0, 1380.0, 511.5], [0, 0, 1]])
+    cams = []
+    for x in (-3.0, -1.5, 0.0, 1.5, 3.0):
+        C = np.array([x, 0.0, 1.0])
+        cams.append(Camera(K, look_at(C, np.array([0.0, 10.0, 1.0])), C))
+    world = Views(pts, K, (1536, 1024), cams, [], [], desc)
+    made = [synthetic_view(rng, c, world) for c in cams]
+    return Views(pts, K, (1536, 1024), cams, [m[0] for m in made], [m[1] for m in made], desc)
+
+
+@pytest.fixture()
+def make_view(views: Views) -> Any:
+    """make_view(cam, n_foreign=300, noise=0.3) -> (keypoints, truth): another view of the
+    ``views`` world (seeded per test)."""
+    rng = np.random.default_rng(1)
+
+    def make(cam: Any, n_foreign: int = 300, noise: float = 0.3) -> tuple[Any, np.ndarray]:
+        return synthetic_view(rng, cam, views, n_foreign, noise)
+
+    return make
+
+
+@pytest.fixture(scope="session")
+def camera_at(views: Views) -> Any:
+    """camera_at(centre, target) -> the ``views`` world's camera at a centre looking at a target."""
+    from app.maps.cameras import Camera
+
+    def make(C: Any, target: Any) -> Any:
+        C, target = np.asarray(C, np.float64), np.asarray(target, np.float64)
+        return Camera(views.K, look_at(C, target), C)
+
+    return make
