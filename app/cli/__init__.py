@@ -28,6 +28,10 @@ COMMANDS: dict[tuple[str | None, str], tuple[str, str]] = {
     ("map", "remove"): ("app.cli.maps:remove", "remove one reference image from a map"),
     ("map", "rebuild"): ("app.cli.maps:rebuild", "re-extract every image of a map"),
     ("map", "info"): ("app.cli.maps:info", "print a map's manifest and counts"),
+    ("map", "import-cameras"): (
+        "app.cli.maps:import_cameras",
+        "photos + K/R/C camera files (Strecha) -> a csv source with full cameras",
+    ),
     ("map", "default"): ("app.cli.maps:default", "build (once) and print the embedded default map"),
     ("scene", "render"): ("app.cli.scene", "render the synthetic two-rounds scene"),
     ("bench", "surf"): ("app.features.bench", "time our SURF against OpenCV's figures"),

@@ -107,10 +107,27 @@ def add_add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--label", default="", help="free-form label")
     p.add_argument("--name", default=None, help="name in the map (default: the file name)")
     p.add_argument("--sequence", type=int, default=0, help="acquisition number (0: unknown)")
+    p.add_argument(
+        "--orientation",
+        type=float,
+        nargs=4,
+        metavar=("QW", "QX", "QY", "QZ"),
+        default=None,
+        help="camera-to-world quaternion",
+    )
+    p.add_argument(
+        "--intrinsics",
+        type=float,
+        nargs=4,
+        metavar=("FX", "FY", "CX", "CY"),
+        default=None,
+        help="pixels of the photo; with --orientation its 3D points are triangulated",
+    )
 
 
 @_friendly
 def cmd_add(args: argparse.Namespace) -> int:
+    from app.localize.camera import check_intrinsics
     from app.maps.writer import MapWriter
 
     writer = MapWriter(args.map)
@@ -121,6 +138,8 @@ def cmd_add(args: argparse.Namespace) -> int:
         label=args.label,
         name=args.name,
         sequence=args.sequence,
+        orientation=args.orientation,
+        intrinsics=None if args.intrinsics is None else check_intrinsics(tuple(args.intrinsics)),
     )
     (new_id,) = set(snap.image_ids.tolist()) - before
     rec = snap.image(new_id)
@@ -208,4 +227,21 @@ def cmd_default(args: argparse.Namespace) -> int:
 
     path = ensure_default_map(args.index_dir, bar=True)
     _print(open_map(path, verify=False).info())
+    return 0
+
+
+def add_import_cameras_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("source", type=Path, help="photos (in SOURCE/images or SOURCE) + .camera files")
+    p.add_argument("--out", type=Path, required=True, help="csv source folder to write")
+    p.add_argument("--width", type=int, default=None, help="downscale photos to this width")
+    p.add_argument("--every", type=int, default=1, help="keep every n-th photo (default 1)")
+    p.add_argument("--offset", type=int, default=0, help="first photo kept (0-based)")
+
+
+@_friendly
+def cmd_import_cameras(args: argparse.Namespace) -> int:
+    from app.maps.importers.camera_files import convert
+
+    names = convert(args.source, args.out, args.width, args.every, args.offset)
+    _print({"out": str(args.out), "photos": names})
     return 0

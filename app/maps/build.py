@@ -19,6 +19,8 @@ from app.maps.extract import ExtractConfig, ProgressFn, extract_all
 from app.maps.generation import write_manifest
 from app.maps.generation_write import point_descriptors, write_generation
 from app.maps.model import MapSource
+from app.maps.pose_build import build_pose_points, source_cameras
+from app.maps.pose_points import write_arrays as write_pose_arrays
 from app.maps.records import feature_bytes, gen_name, make_row, new_manifest
 from app.maps.snapshot import Map
 from app.maps.store import open_map
@@ -121,6 +123,9 @@ def build_map(
         pdesc = point_descriptors(len(points[0]), dim, dict(entries), *points[1:4])
         spec = fx.choose_spec(sum(len(f.xy) for f in feats), index_kind)
         files = write_generation(tmp, gen_name(1), entries, dim, spec, pdesc, points)
+        ids = [i for i, _ in entries]
+        pose = build_pose_points(ids, feats, source_cameras(source), dim, bar)
+        files |= write_pose_arrays(tmp, gen_name(1), pose)
         label = name or source.name or out.name
         manifest = new_manifest(label, 1, config, spec, dim, files, dict(source.meta))
         write_manifest(tmp, manifest)

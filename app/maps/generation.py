@@ -21,7 +21,8 @@ import numpy as np
 from app.errors import MapError
 
 FORMAT = "vpr-map"
-VERSION = 1
+VERSION = 2  # 2: the generation also holds the pose points (app.maps.pose_points)
+READABLE_VERSIONS = (1, 2)
 MANIFEST = "manifest.json"
 GEN_ARRAYS = (
     "image_ids",  # (M,) int64 image ids covered, in storage order
@@ -41,6 +42,14 @@ GEN_ARRAYS = (
     "obs_xy",  # (O, 2) float32 OpenCV pixels
 )
 INDEX_FILE = "faiss.index"
+# Arrays of version-2 generations, absent from version 1 (app.maps.pose_points reads them).
+POSE_ARRAYS = (
+    "pose_points3d",  # (P, 3) float64
+    "pose_point_descriptors",  # (P, D) float32, unit rows
+    "pose_obs_point",  # (O,) int64 index into pose_points3d; sorted by (image id, point)
+    "pose_obs_image",  # (O,) int64 image id
+    "pose_obs_kp",  # (O,) int32 keypoint index in that image's features
+)
 
 
 def file_digest(path: Path) -> str:
@@ -127,10 +136,10 @@ def read_manifest(map_dir: Path) -> dict[str, Any]:
         raise MapError(f"{path}: unreadable JSON ({exc}); restore it or rebuild the map") from exc
     if manifest.get("format") != FORMAT:
         raise MapError(f"{path}: format {manifest.get('format')!r}, expected {FORMAT!r}")
-    if manifest.get("version") != VERSION:
+    if manifest.get("version") not in READABLE_VERSIONS:
         raise MapError(
-            f"{path}: format version {manifest.get('version')!r}, this build reads {VERSION}; "
-            "rebuild the map with this version"
+            f"{path}: format version {manifest.get('version')!r}, this build reads "
+            f"{', '.join(map(str, READABLE_VERSIONS))}; rebuild the map with this version"
         )
     for key in ("generation", "base", "files", "extract", "index", "delta_images", "dim"):
         if key not in manifest:
@@ -147,4 +156,18 @@ def load_arrays(map_dir: Path, base: str) -> dict[str, np.ndarray]:
             out[name] = np.load(p, mmap_mode="r", allow_pickle=False)
         except (OSError, ValueError) as exc:
             raise MapError(f"{p}: unreadable array ({exc}); rebuild the map") from exc
+    out.update(load_optional_arrays(map_dir, base))
+    return out
+
+
+def load_optional_arrays(map_dir: Path, base: str) -> dict[str, np.ndarray]:
+    """Arrays a generation may lack (written by later versions): the pose points."""
+    out = {}
+    for name in POSE_ARRAYS:
+        p = Path(map_dir) / base / f"{name}.npy"
+        if p.is_file():
+            try:
+                out[name] = np.load(p, mmap_mode="r", allow_pickle=False)
+            except (OSError, ValueError) as exc:
+                raise MapError(f"{p}: unreadable array ({exc}); rebuild the map") from exc
     return out

@@ -21,6 +21,7 @@ import numpy as np
 
 if TYPE_CHECKING:
     from app.features import Features, SurfConfig
+    from app.maps.pose_points import PosePoints
 
 
 @dataclass(frozen=True)
@@ -127,6 +128,10 @@ class ReferenceMap(Protocol):
     @property
     def point_descriptors(self) -> np.ndarray | None:
         """(P, D) float32, mean descriptor of observations."""
+
+    @property
+    def pose_points(self) -> PosePoints:
+        """The points a query's pose is solved against (``app.maps.pose_points``)."""
 
     @property
     def meta(self) -> dict[str, Any]:

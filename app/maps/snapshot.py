@@ -16,6 +16,7 @@ import numpy as np
 from app.errors import MapError, NotFound
 from app.maps import db
 from app.maps import index as fx
+from app.maps import pose_points as pose
 from app.maps.extract import KEYPOINT_FIELDS, ExtractConfig, ImageFeatures
 from app.maps.model import ImageRecord
 
@@ -135,6 +136,19 @@ class Map:
         pd = np.asarray(ba["point_descriptors"])
         self.point_descriptors: np.ndarray | None = pd if self.points3d is not None else None
         self._obs_point, self._obs_image, self._obs_xy = obs_point, obs_image, obs_xy
+        self._init_pose_points(parent)
+
+    def _init_pose_points(self, parent: Map | None) -> None:
+        """``pose_points``: the base generation's, then those of each image added since."""
+        base = pose.from_arrays(self._base.arrays, self.dim)
+        known = parent._pose_parts if parent is not None else {}
+        self._pose_parts: dict[int, pose.AddedPart | None] = {
+            i: known[i] if i in known else pose.read_added(self.path, i, self._base.name, self.dim)
+            for i, _ in self._delta
+        }
+        self.pose_base_count = len(base)
+        parts = [p for p in self._pose_parts.values() if p is not None]
+        self.pose_points: pose.PosePoints = pose.assemble(base, parts)
 
     # -- ReferenceMap ---------------------------------------------------------------------
     def _span(self, image_id: int) -> tuple[int, int]:
@@ -219,6 +233,8 @@ class Map:
             "removed_since_base": len(self.removed_ids),
             "points3d": 0 if self.points3d is None else len(self.points3d),
             "observations": len(self._obs_point),
+            "pose_points": len(self.pose_points),
+            "pose_observations": len(self.pose_points.obs_point),
             "dim": self.dim,
             "extract": self.extract_config.to_json(),
             "index": self.index_spec.to_json(),

@@ -23,11 +23,13 @@ from app.maps import db
 from app.maps import index as fx
 from app.maps.extract import ExtractConfig, ImageFeatures, ProgressFn, describe_gray
 from app.maps.generation import (
+    VERSION,
     atomic_write_bytes,
     read_manifest,
     write_manifest,
 )
 from app.maps.generation_write import point_descriptors, write_generation
+from app.maps.pose_build import base_pose_points, store_added_points
 from app.maps.records import cleanup, feature_bytes, gen_name, image_input, make_row
 from app.maps.snapshot import Map
 from app.maps.store import load_base, open_map
@@ -103,6 +105,7 @@ class MapWriter:
                 )
                 (self.path / "features").mkdir(exist_ok=True)
                 atomic_write_bytes(self.path / "features" / f"{row.id:08d}.npz", fbytes)
+                store_added_points(self.path, snap, row.id, feats, k, q, pos)
                 img = self.path / row.image_file
                 img.parent.mkdir(parents=True, exist_ok=True)
                 atomic_write_bytes(img, data)
@@ -173,13 +176,15 @@ class MapWriter:
     ) -> Map:
         """Write every present image into a new base generation and drop the delta."""
         with self._locked() as snap:
+            given = entries
             if entries is None:
                 order = [int(i) for i in snap._base.arrays["image_ids"]] + [
                     i for i, _ in snap._delta
                 ]
                 entries = [(i, snap.image_features(i)) for i in order if i in snap._rows]
+            keep_pose = given is None  # same features: the pose points carry over
             config = config or snap.extract_config
-            self._snap = self._write_base(snap, entries, config, index_kind)
+            self._snap = self._write_base(snap, entries, config, index_kind, keep_pose)
         return self._snap
 
     def rebuild(
@@ -210,6 +215,7 @@ class MapWriter:
         entries: list[tuple[int, ImageFeatures]],
         config: ExtractConfig,
         index_kind: str,
+        keep_pose_points: bool = False,
     ) -> Map:
         generation = snap.generation + 1
         dim = entries[0][1].descriptors.shape[1] if entries else snap.dim
@@ -234,8 +240,10 @@ class MapWriter:
         pdesc = point_descriptors(len(points[0]), dim, dict(entries), *points[1:4])
         name = gen_name(generation)
         files = write_generation(self.path, name, entries, dim, spec, pdesc, points, reuse)
+        files |= base_pose_points(self.path, name, snap, entries, dim, keep_pose_points)
         m = self._next_manifest(
             snap,
+            version=VERSION,
             base=name,
             files=files,
             delta_images=[],

@@ -1,7 +1,8 @@
 """Files of a rendered scene, in the layouts the map importers read.
 
 images/0001.png ...   8-bit BGR photos, 1-based acquisition order
-poses.csv             name,label,x,y,z,qw,qx,qy,qz (quaternion of R_cw, camera-to-world)
+poses.csv             name,label,x,y,z,qw,qx,qy,qz,fx,fy,cx,cy (quaternion of R_cw,
+                      camera-to-world; the pinhole intrinsics in pixels: full cameras)
 cameras.json          intrinsics and every photo's exact pose
 points3D.mat          "points3D": 3 x N float64 (the seed paper's database layout)
 observations.mat      "observations": R x 3 x N float64, rows (picture 1..M, x, y) in
@@ -35,6 +36,7 @@ if TYPE_CHECKING:
     from app.scene.render import World
 
 FORMAT_VERSION = 1
+INTRINSIC_COLS = ["fx", "fy", "cx", "cy"]
 TRUNCATION_RULE = (
     "most reliable sightings first: smallest angle between the viewing ray and the face "
     "normal, then closest camera, then earliest picture; kept rows in picture order"
@@ -47,12 +49,16 @@ def _atomic_text(path: Path, text: str) -> None:
     os.replace(tmp, path)
 
 
-def write_poses_csv(out: Path, cams: list[SceneCamera]) -> None:
-    """``poses.csv`` with one row per photo, in acquisition order."""
+def write_poses_csv(out: Path, cams: list[SceneCamera], K: np.ndarray | None = None) -> None:
+    """``poses.csv`` with one row per photo, in acquisition order; with K (3, 3), every row
+    also gives the intrinsics fx, fy, cx, cy."""
+    k = [] if K is None else [K[0, 0], K[1, 1], K[0, 2], K[1, 2]]
     tmp = out / "poses.csv.tmp"
     with tmp.open("w", newline="") as fh:
         w = csv.writer(fh, lineterminator="\n")
-        w.writerow(["name", "label", "x", "y", "z", "qw", "qx", "qy", "qz"])
+        w.writerow(
+            ["name", "label", "x", "y", "z", "qw", "qx", "qy", "qz"] + INTRINSIC_COLS[: len(k)]
+        )
         for c in cams:
             w.writerow(
                 [
@@ -60,6 +66,7 @@ def write_poses_csv(out: Path, cams: list[SceneCamera]) -> None:
                     c.label,
                     *(repr(float(v)) for v in c.position),
                     *(repr(float(v)) for v in c.qwxyz),
+                    *(repr(float(v)) for v in k),
                 ]
             )
     os.replace(tmp, out / "poses.csv")
@@ -184,7 +191,7 @@ def write_scene(
     results: per photo (sequence, point indices into world.points, (n, 2) pixel xy), in
     acquisition order. Only points seen by at least one photo are written, renumbered.
     """
-    write_poses_csv(out, cams)
+    write_poses_csv(out, cams, intrinsics(config.width, config.height, config.fov_deg))
     write_cameras_json(out, config, cams)
     point = np.concatenate([r[1] for r in results]).astype(np.int64)
     seq = np.concatenate([np.full(len(r[1]), r[0], np.int64) for r in results])

@@ -89,7 +89,19 @@ def test_layout_and_shapes(small: Path) -> None:
     assert img.shape == (240, 320, 3) and img.dtype == np.uint8
     with (small / "poses.csv").open() as fh:
         rows = list(csv.DictReader(fh))
-    assert list(rows[0]) == ["name", "label", "x", "y", "z", "qw", "qx", "qy", "qz"]
+    intrinsic_cols = ["fx", "fy", "cx", "cy"]
+    assert list(rows[0]) == [
+        "name",
+        "label",
+        "x",
+        "y",
+        "z",
+        "qw",
+        "qx",
+        "qy",
+        "qz",
+        *intrinsic_cols,
+    ]
     assert [r["name"] for r in rows] == names
     assert rows[0]["label"] == "r1-030deg" and rows[1]["label"] == "r1-031.5deg"
     assert rows[40]["label"] == "r2-030deg"
@@ -97,6 +109,8 @@ def test_layout_and_shapes(small: Path) -> None:
     assert {"width", "height", "fx", "fy", "cx", "cy", "images"} <= set(cams)
     assert (cams["width"], cams["height"]) == (320, 240)
     assert [c["sequence"] for c in cams["images"]] == list(range(1, 61))
+    for r in rows:  # every photo's full camera: the rendering intrinsics
+        assert [float(r[c]) for c in intrinsic_cols] == [cams[c] for c in intrinsic_cols]
     pos_csv = np.array([[float(r[k]) for k in "xyz"] for r in rows])
     q_csv = np.array([[float(r[k]) for k in ("qw", "qx", "qy", "qz")] for r in rows])
     pos_json = np.array([c["position"] for c in cams["images"]])

@@ -1,8 +1,12 @@
-"""Importer: a folder of photos plus ``poses.csv`` (name,label,x,y,z and optional qw,qx,qy,qz).
+"""Importer: a folder of photos plus ``poses.csv`` (name,label,x,y,z, optional qw,qx,qy,qz and
+optional fx,fy,cx,cy).
 
-Layout: ``DIR/poses.csv`` and the photos in ``DIR/images/`` (or ``DIR`` itself). An optional
-``DIR/cameras.json`` (fx, fy, cx, cy, and per-image sequence/round) adds intrinsics. Rows keep
-the file's order; ``sequence`` is the row number unless cameras.json says otherwise.
+Layout: ``DIR/poses.csv`` and the photos in ``DIR/images/`` (or ``DIR`` itself). A row's
+fx,fy,cx,cy are its photo's intrinsics in OpenCV pixels of that photo; an optional
+``DIR/cameras.json`` (fx, fy, cx, cy, and per-image sequence/round) gives the intrinsics of
+rows without them. Rows keep the file's order; ``sequence`` is the row number unless
+cameras.json says otherwise. A row with a quaternion and intrinsics has a full camera, and
+``map build`` triangulates 3D points from such photos.
 """
 
 from __future__ import annotations
@@ -18,6 +22,7 @@ from app.maps.model import MapSource, SourceImage
 
 REQUIRED = ("name", "x", "y", "z")
 QUAT = ("qw", "qx", "qy", "qz")
+INTRINSICS = ("fx", "fy", "cx", "cy")
 
 
 def read_poses(path: Path) -> list[dict[str, str]]:
@@ -34,6 +39,22 @@ def read_poses(path: Path) -> list[dict[str, str]]:
     if not rows:
         raise InvalidSource(f"{path}: no pose rows")
     return rows
+
+
+def row_intrinsics(r: dict[str, str], where: str) -> np.ndarray | None:
+    """(4,) fx, fy, cx, cy of a row, None when its four cells are empty or absent."""
+    cells = [r.get(c, "") for c in INTRINSICS]
+    if not any(cells):
+        return None
+    if not all(cells):
+        missing = [c for c, v in zip(INTRINSICS, cells, strict=True) if not v]
+        raise InvalidSource(f"{where}: intrinsics need all of fx,fy,cx,cy; {missing} empty")
+    k = np.array(
+        [number(v, f"{where}, column {c}") for c, v in zip(INTRINSICS, cells, strict=True)]
+    )
+    if k[0] <= 0 or k[1] <= 0:
+        raise InvalidSource(f"{where}: focal lengths fx, fy must be > 0 pixels, got {k[:2]}")
+    return k
 
 
 def load(root: Path | str) -> MapSource:
@@ -63,6 +84,7 @@ def load(root: Path | str) -> MapSource:
                 raise InvalidSource(f"{where}: quaternion qw,qx,qy,qz is zero")
             q = q / norm
         extra = per.get(name, {})
+        row_k = row_intrinsics(r, where)
         out.append(
             SourceImage(
                 name=name,
@@ -70,7 +92,7 @@ def load(root: Path | str) -> MapSource:
                 position=pos,
                 label=r.get("label", ""),
                 orientation=q,
-                intrinsics=None if k is None else k.copy(),
+                intrinsics=row_k if row_k is not None else (None if k is None else k.copy()),
                 sequence=int(extra.get("sequence", n - 1)),
                 round=int(extra.get("round", 0)),
             )
