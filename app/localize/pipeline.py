@@ -23,6 +23,8 @@ import numpy as np
 
 from app.backends.base import Scorer, get_backend
 from app.features import detect_and_describe, to_gray
+from app.localize.pose import Pose, PoseConfig
+from app.localize.pose_step import query_surf_config, run_pose, with_inliers
 from app.maps.model import ReferenceMap
 
 DEFAULT_MIN_MATCHES = 12
@@ -32,7 +34,8 @@ MAX_AVERAGE = 4  # the paper averages the 1st to the 4th best
 
 @dataclass(frozen=True)
 class Match:
-    """One of the top-k references. position: (3,) float64; orientation: (4,) or None."""
+    """One of the top-k references. position: (3,) float64; orientation: (4,) or None;
+    inliers: geometric verification (``app.localize.pose``), None when not verified."""
 
     rank: int
     image_id: int
@@ -41,6 +44,7 @@ class Match:
     score: float
     position: np.ndarray
     orientation: np.ndarray | None
+    inliers: int | None = None
 
 
 @dataclass(frozen=True)
@@ -63,15 +67,18 @@ class Estimate:
 
 @dataclass(frozen=True)
 class Timings:
-    """Milliseconds spent extracting query features and scoring references."""
+    """Milliseconds spent extracting query features, scoring references, and on the pose
+    (2D-3D matching, PnP, verification)."""
 
     features_ms: float
     search_ms: float
+    pose_ms: float = 0.0
 
 
 @dataclass(frozen=True)
 class LocalizeResult:
-    """The answer to one query. ``estimate`` is None exactly when ``localized`` is False."""
+    """The answer to one query. ``estimate`` is None exactly when ``localized`` is False;
+    ``pose`` is the verified camera pose, or None and ``pose_reason`` says why."""
 
     localized: bool
     reason: str | None
@@ -81,6 +88,8 @@ class LocalizeResult:
     timings: Timings
     n_features: int
     backend: str
+    pose: Pose | None = None
+    pose_reason: str | None = None
 
 
 class _ScorerCache:
@@ -143,20 +152,28 @@ def localize(
     backend: str = "surf",
     min_matches: int = DEFAULT_MIN_MATCHES,
     min_features: int = DEFAULT_MIN_FEATURES,
+    intrinsics: np.ndarray | None = None,
+    pose: PoseConfig | None = None,
+    rerank: bool = False,
 ) -> LocalizeResult:
     """Localize a (H, W) uint8 greyscale photo against ``ref_map``.
 
-    Raises ValueError for an unknown backend or k < 1, BackendUnavailable when the backend
-    cannot run on this map; a photo that cannot be localized is a result, not an error.
+    intrinsics: (4,) fx, fy, cx, cy of the photo in its pixels (None: the map's camera when
+    its references share one); pose: the pose step's parameters; rerank: order the matches
+    by their geometric inliers. Raises ValueError for an unknown backend or k < 1,
+    BackendUnavailable when the backend cannot run on this map; a photo that cannot be
+    localized is a result, not an error.
     """
     if k < 1:
         raise ValueError(f"k must be >= 1, got {k}")
     scorer = _SCORERS.get(ref_map, backend)
+    pose = pose or PoseConfig()
     gray = to_gray(gray)
     t0 = time.perf_counter()
     if hasattr(scorer, "score_features"):
         query_config = getattr(scorer, "query_surf_config", None)
-        features = detect_and_describe(gray, query_config() if query_config else ref_map.config)
+        config = query_config() if query_config else ref_map.config
+        features = detect_and_describe(gray, query_surf_config(config, ref_map, intrinsics, pose))
         n_features = int(features.descriptors.shape[0])
         t1 = time.perf_counter()
         if n_features < min_features:
@@ -185,12 +202,23 @@ def localize(
             f"{min_matches}); the photo may show a place the map does not cover"
         )
         return _refused(reason, t0, t1, t2, n_features, backend, matches)
+    geo = None
+    if n_features >= 0:  # the pose and the verification work on the query's features
+        ranked = scorer.reference_ids[
+            rank(scores, scorer.higher_is_better, max(k, pose.retry_references))
+        ]
+        geo = run_pose(ref_map, features, gray.shape, ranked, len(top), intrinsics, pose)
+        matches = with_inliers(matches, geo, rerank)
     positions = np.stack([m.position for m in matches])
-    averages = top_averages(positions, scores[top])
+    averages = top_averages(positions, np.array([m.score for m in matches]))
     n = min(selected_average(ref_map), len(averages))
     estimate = Estimate(averages[n - 1].position, average_method(n), n)
-    timings = Timings((t1 - t0) * 1e3, (t2 - t1) * 1e3)
-    return LocalizeResult(True, None, matches, averages, estimate, timings, n_features, backend)
+    timings = Timings((t1 - t0) * 1e3, (t2 - t1) * 1e3, geo.ms if geo else 0.0)
+    pose_reason = geo.reason if geo else "the pose needs the query's SURF features (backend surf)"
+    return LocalizeResult(
+        True, None, matches, averages, estimate, timings, n_features, backend,
+        geo.pose if geo else None, pose_reason,
+    )  # fmt: skip
 
 
 def _match(ref_map: ReferenceMap, scorer: Scorer, index: int, r: int, score: float) -> Match:
@@ -210,4 +238,5 @@ def _refused(
     matches: tuple[Match, ...] = (),
 ) -> LocalizeResult:
     timings = Timings((t1 - t0) * 1e3, (t2 - t1) * 1e3)
-    return LocalizeResult(False, reason, matches, (), None, timings, n_features, backend)
+    why = f"not localized: {reason}"
+    return LocalizeResult(False, reason, matches, (), None, timings, n_features, backend, None, why)
