@@ -26,6 +26,21 @@ class MatchOut(BaseModel):
     orientation: list[float] | None = Field(
         default=None, description="camera-to-world quaternion qw, qx, qy, qz, when known"
     )
+    inliers: int | None = Field(
+        default=None,
+        description="geometric verification: PnP inliers this reference observes, or "
+        "fundamental-matrix RANSAC inliers when it has no 3D points (null: not verified)",
+    )
+
+
+class PoseOut(BaseModel):
+    """The photo's camera, solved by PnP on the map's 3D points and verified."""
+
+    position: Position
+    orientation: list[float] = Field(description="camera-to-world quaternion qw, qx, qy, qz")
+    inliers: int = Field(description="2D-3D correspondences consistent with the pose")
+    reprojection_px: float = Field(description="RMS reprojection error of the inliers, pixels")
+    method: str = Field(description="'pnp'")
 
 
 class AverageOut(BaseModel):
@@ -44,6 +59,7 @@ class TimingOut(BaseModel):
     decode: float
     features: float
     search: float
+    pose: float = 0.0
     total: float
 
 
@@ -71,6 +87,7 @@ class LocalizeResponse(BaseModel):
                         "score": 187.0,
                         "position": {"x": 11.9, "y": 13.8, "z": 1.6},
                         "orientation": [0.65, -0.27, 0.27, -0.65],
+                        "inliers": 164,
                     }
                 ],
                 "averages": [{"n": 1, "position": {"x": 11.9, "y": 13.8, "z": 1.6}, "score": 187}],
@@ -79,7 +96,21 @@ class LocalizeResponse(BaseModel):
                     "method": "best",
                     "n": 1,
                 },
-                "timing_ms": {"decode": 2.1, "features": 118.0, "search": 9.5, "total": 131.0},
+                "pose": {
+                    "position": {"x": 12.31, "y": 13.52, "z": 1.61},
+                    "orientation": [0.66, -0.26, 0.27, -0.65],
+                    "inliers": 171,
+                    "reprojection_px": 0.48,
+                    "method": "pnp",
+                },
+                "pose_reason": None,
+                "timing_ms": {
+                    "decode": 2.1,
+                    "features": 118.0,
+                    "search": 9.5,
+                    "pose": 14.2,
+                    "total": 145.2,
+                },
                 "map": {"name": "default", "generation": 3},
             }
         }
@@ -91,6 +122,8 @@ class LocalizeResponse(BaseModel):
     matches: list[MatchOut]
     averages: list[AverageOut]
     estimate: EstimateOut | None
+    pose: PoseOut | None = Field(default=None, description="6-DoF camera pose, when verified")
+    pose_reason: str | None = Field(default=None, description="why there is no pose (else null)")
     timing_ms: TimingOut
     map: MapRef
 

@@ -27,6 +27,7 @@ from app.api.uploads import decode_image
 from app.backends.base import backend_names, get_backend
 from app.errors import NotFound
 from app.jobs import Job
+from app.localize.camera import check_intrinsics
 from app.localize.prepare import rebuild_map
 from app.maps.model import ImageRecord, ReferenceMap
 
@@ -92,9 +93,18 @@ async def add_reference(
     qx: Annotated[float | None, Form(**_FLOAT)] = None,
     qy: Annotated[float | None, Form(**_FLOAT)] = None,
     qz: Annotated[float | None, Form(**_FLOAT)] = None,
+    fx: Annotated[float | None, Form(gt=0, description="focal length x, pixels", **_FLOAT)] = None,
+    fy: Annotated[float | None, Form(gt=0, description="focal length y, pixels", **_FLOAT)] = None,
+    cx: Annotated[float | None, Form(description="principal point x, pixels", **_FLOAT)] = None,
+    cy: Annotated[float | None, Form(description="principal point y, pixels", **_FLOAT)] = None,
     sequence: Annotated[int, Form(ge=0, description="acquisition number; 0 = unknown")] = 0,
 ) -> dict[str, Any]:
-    """Add a photo with its camera position; answers once the addition is durable."""
+    """Add a photo with its camera position; answers once the addition is durable.
+
+    With the orientation and the intrinsics (fx, fy, cx, cy in pixels of the photo) the photo
+    has a full camera: its 3D points are triangulated with its neighbours' keypoints.
+    """
+    intrinsics = check_intrinsics((fx, fy, cx, cy))
     quat = [qw, qx, qy, qz]
     if any(v is not None for v in quat):
         if any(v is None for v in quat):
@@ -120,6 +130,7 @@ async def add_reference(
                 position=position,
                 label=label,
                 orientation=orientation,
+                intrinsics=intrinsics,
                 name=name,
                 sequence=sequence,
             )

@@ -23,6 +23,7 @@ from app.backends.base import backend_names
 from app.errors import InvalidImage
 from app.features._jit import max_threads, set_threads
 from app.localize import LocalizeResult, localize
+from app.localize.camera import check_intrinsics, to_working_size
 
 router = APIRouter(tags=["localize"])
 
@@ -134,6 +135,7 @@ def to_response(result: LocalizeResult, ref_map: object, decode_ms: float, total
                 "score": m.score,
                 "position": pos(m.position),
                 "orientation": orient(m.orientation),
+                "inliers": m.inliers,
             }
             for m in result.matches
         ],
@@ -147,14 +149,37 @@ def to_response(result: LocalizeResult, ref_map: object, decode_ms: float, total
             "method": result.estimate.method,
             "n": result.estimate.n,
         },
+        "pose": pose_out(result),
+        "pose_reason": result.pose_reason,
         "timing_ms": {
             "decode": round(decode_ms, 3),
             "features": round(result.timings.features_ms, 3),
             "search": round(result.timings.search_ms, 3),
+            "pose": round(result.timings.pose_ms, 3),
             "total": round(total_ms, 3),
         },
         "map": {"name": ref_map.name, "generation": int(ref_map.generation)},  # type: ignore[attr-defined]
     }
+
+
+def pose_out(result: LocalizeResult) -> dict | None:
+    p = result.pose
+    if p is None:
+        return None
+    return {
+        "position": {
+            "x": float(p.position[0]),
+            "y": float(p.position[1]),
+            "z": float(p.position[2]),
+        },
+        "orientation": [float(v) for v in p.orientation],
+        "inliers": int(p.inliers),
+        "reprojection_px": round(float(p.reprojection_px), 4),
+        "method": p.method,
+    }
+
+
+_PIXELS = {"allow_inf_nan": False}
 
 
 @router.post(
@@ -174,9 +199,26 @@ async def localize_photo(
     backend: Annotated[
         str, Query(description=f"one of {', '.join(backend_names())}", pattern="^[a-z_]+$")
     ] = "surf",
+    fx: Annotated[
+        float | None, Query(gt=0, description="focal length x, pixels of the photo", **_PIXELS)
+    ] = None,
+    fy: Annotated[
+        float | None, Query(gt=0, description="focal length y, pixels of the photo", **_PIXELS)
+    ] = None,
+    cx: Annotated[float | None, Query(description="principal point x, pixels", **_PIXELS)] = None,
+    cy: Annotated[float | None, Query(description="principal point y, pixels", **_PIXELS)] = None,
+    rerank: Annotated[
+        bool, Query(description="order the matches by their geometric inliers")
+    ] = False,
 ) -> dict:
-    """The image is a multipart field ``image`` or a raw body with an ``image/*`` type."""
+    """The image is a multipart field ``image`` or a raw body with an ``image/*`` type.
+
+    With ``fx, fy, cx, cy`` (all four, OpenCV pixels of the uploaded photo) or a map whose
+    references share one camera, the answer carries the photo's 6-DoF ``pose`` (PnP on the
+    map's 3D points), or ``pose_reason`` why there is none.
+    """
     start = time.perf_counter()
+    intrinsics = check_intrinsics((fx, fy, cx, cy))
     if backend not in backend_names():
         raise ValueError(
             f"unknown backend {backend!r}; valid backends: {', '.join(backend_names())}"
@@ -187,6 +229,9 @@ async def localize_photo(
         t0 = time.perf_counter()
         gray = decode_image(data, settings.max_pixels)
         decode_ms = (time.perf_counter() - t0) * 1e3
+        size = (int(gray.shape[1]), int(gray.shape[0]))
+        # fx..cy are in pixels of the upload; the photo localized is `gray` (same size here)
+        camera = None if intrinsics is None else to_working_size(intrinsics, size, size)
         with _IN_FLIGHT.running() as running:
             # numba's and OpenMP's thread counts are per Python thread: set them here, in the
             # worker thread that runs SURF and the search.
@@ -199,6 +244,8 @@ async def localize_photo(
                 backend=backend,
                 min_matches=settings.min_matches,
                 min_features=settings.min_features,
+                intrinsics=camera,
+                rerank=rerank,
             )
         return result, decode_ms
 
