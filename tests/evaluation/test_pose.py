@@ -1,0 +1,77 @@
+"""`evaluate pose`: report.json keys and figures on the small scene, the command line."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+from pathlib import Path
+
+import cv2
+import pytest
+
+from app.cli import main
+from app.maps.importers import load_source
+
+KEYS = {
+    "n_queries",
+    "pnp_failed",
+    "position_error_median",
+    "position_error_p90",
+    "rotation_error_median_deg",
+    "rotation_error_p90_deg",
+    "within_0_25m_2deg",
+    "within_0_5m_5deg",
+    "query_ms_median",
+}
+ERROR_KEYS = KEYS - {"n_queries", "pnp_failed", "query_ms_median"}
+
+
+def _queries(scene: Path, out: Path, sequences: tuple[int, ...], full: bool = True) -> Path:
+    (out / "images").mkdir(parents=True)
+    header = ["name", "label", "x", "y", "z", "qw", "qx", "qy", "qz", "fx", "fy", "cx", "cy"]
+    with open(out / "poses.csv", "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(header if full else header[:5])
+        for im in load_source(scene).images:
+            if im.sequence in sequences:
+                os.link(im.path, out / "images" / im.name)
+                values = [*im.position, *im.orientation, *im.intrinsics]
+                w.writerow([im.name, im.label, *values[: len(header) - 2 if full else 3]])
+    return out
+
+
+def test_evaluate_pose_writes_the_report(
+    small_even_map_dir: Path, small_scene_dir: Path, tmp_path: Path
+) -> None:
+    queries = _queries(small_scene_dir, tmp_path / "q", (7, 15, 23, 31))
+    out = tmp_path / "out"
+    code = main(["evaluate", "pose", "--map", str(small_even_map_dir), "--queries", str(queries),
+                 "--out", str(out), "--no-progress"])  # fmt: skip
+    assert code == 0
+    report = json.loads((out / "report.json").read_text())
+    assert KEYS <= set(report) and ERROR_KEYS <= set(report["retrieval"])
+    assert report["n_queries"] == 4 and report["pnp_failed"] == 0
+    assert report["within_0_25m_2deg"] >= 0.75
+    assert report["position_error_median"] < report["position_error_p90"] < 0.5
+    assert (
+        report["rotation_error_median_deg"] < 0.5 < report["retrieval"]["rotation_error_median_deg"]
+    )
+    assert report["query_ms_median"] > 0
+    assert 0 <= report["recognition"]["top1_votes"] <= 1
+    rows = list(csv.DictReader(open(out / "queries.csv")))
+    assert [r["name"] for r in rows] == ["0007.png", "0015.png", "0023.png", "0031.png"]
+    png = cv2.imread(str(out / "error_cdf.png"))
+    assert png is not None and png.shape[1] > 500
+    md = (out / "report.md").read_text()
+    assert "pose (PnP)" in md and "0023.png" in md
+
+
+def test_queries_without_full_cameras_are_an_error(
+    small_even_map_dir: Path, small_scene_dir: Path, tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
+    queries = _queries(small_scene_dir, tmp_path / "q", (9,), full=False)
+    code = main(["evaluate", "pose", "--map", str(small_even_map_dir), "--queries", str(queries),
+                 "--out", str(tmp_path / "out"), "--no-progress"])  # fmt: skip
+    assert code == 2
+    assert "no full camera" in capsys.readouterr().err
