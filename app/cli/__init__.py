@@ -38,6 +38,7 @@ COMMANDS: dict[tuple[str | None, str], tuple[str, str]] = {
     ("bench", "surf"): ("app.features.bench", "time our SURF against OpenCV's figures"),
     ("bench", "map"): ("app.maps.bench", "time render, build, add, load; ANN recall"),
     ("bench", "http"): ("app.api.bench", "end-to-end latency and throughput over loopback"),
+    ("bench", "pose"): ("app.api.bench_pose", "what the pose adds to POST /localize, side by side"),
     ("client", "localize"): ("app.client:localize", "send one image to a server"),
     ("client", "replay"): ("app.client:replay", "play a folder of frames like a robot"),
 }

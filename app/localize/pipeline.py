@@ -155,12 +155,14 @@ def localize(
     intrinsics: np.ndarray | None = None,
     pose: PoseConfig | None = None,
     rerank: bool = False,
+    with_pose: bool = True,
 ) -> LocalizeResult:
     """Localize a (H, W) uint8 greyscale photo against ``ref_map``.
 
     intrinsics: (4,) fx, fy, cx, cy of the photo in its pixels (None: the map's camera when
     its references share one); pose: the pose step's parameters; rerank: order the matches
-    by their geometric inliers. Raises ValueError for an unknown backend or k < 1,
+    by their geometric inliers; with_pose False skips the pose and the verification (the
+    answer of the paper's pipeline alone). Raises ValueError for an unknown backend or k < 1,
     BackendUnavailable when the backend cannot run on this map; a photo that cannot be
     localized is a result, not an error.
     """
@@ -173,7 +175,9 @@ def localize(
     if hasattr(scorer, "score_features"):
         query_config = getattr(scorer, "query_surf_config", None)
         config = query_config() if query_config else ref_map.config
-        features = detect_and_describe(gray, query_surf_config(config, ref_map, intrinsics, pose))
+        if with_pose:
+            config = query_surf_config(config, ref_map, intrinsics, pose)
+        features = detect_and_describe(gray, config)
         n_features = int(features.descriptors.shape[0])
         t1 = time.perf_counter()
         if n_features < min_features:
@@ -203,7 +207,7 @@ def localize(
         )
         return _refused(reason, t0, t1, t2, n_features, backend, matches)
     geo = None
-    if n_features >= 0:  # the pose and the verification work on the query's features
+    if n_features >= 0 and with_pose:  # the pose and the verification use query features
         ranked = scorer.reference_ids[
             rank(scores, scorer.higher_is_better, max(k, pose.retry_references))
         ]
@@ -214,7 +218,9 @@ def localize(
     n = min(selected_average(ref_map), len(averages))
     estimate = Estimate(averages[n - 1].position, average_method(n), n)
     timings = Timings((t1 - t0) * 1e3, (t2 - t1) * 1e3, geo.ms if geo else 0.0)
-    pose_reason = geo.reason if geo else "the pose needs the query's SURF features (backend surf)"
+    pose_reason = geo.reason if geo else "not sought (pose=false)"
+    if geo is None and n_features < 0:
+        pose_reason = "the pose needs the query's SURF features (backend surf)"
     return LocalizeResult(
         True, None, matches, averages, estimate, timings, n_features, backend,
         geo.pose if geo else None, pose_reason,

@@ -15,9 +15,23 @@ seen at pixel u with z [u, 1] = K R^T (X - C); OpenCV pixel coordinates.
 
 from __future__ import annotations
 
+from typing import Any
+
 import cv2
 import faiss
 import numpy as np
+
+
+def search_one_thread(index: faiss.Index, queries: np.ndarray, k: int) -> tuple[Any, Any]:
+    """index.search on this thread alone: for a per-query index of a few thousand rows,
+    OpenMP threads cost more than they bring (measured at 1536x1024, 1000 query keypoints
+    against ~2000 points: 12 ms on one thread, 19 ms on two)."""
+    previous = faiss.omp_get_max_threads()
+    faiss.omp_set_num_threads(1)
+    try:
+        return index.search(np.ascontiguousarray(queries, np.float32), k)
+    finally:
+        faiss.omp_set_num_threads(previous)
 
 
 def match_points(
@@ -34,7 +48,7 @@ def match_points(
         return e, e
     index = faiss.IndexFlatL2(point_desc.shape[1])
     index.add(np.ascontiguousarray(point_desc, np.float32))
-    dist, hit = index.search(np.ascontiguousarray(query_desc, np.float32), 2)
+    dist, hit = search_one_thread(index, query_desc, 2)
     ok = (hit[:, 0] >= 0) & (dist[:, 0] < ratio**2 * dist[:, 1])  # squared distances
     qi, pi, di = np.flatnonzero(ok), hit[ok, 0], dist[ok, 0]
     if one_to_one and qi.size:

@@ -14,6 +14,7 @@ import cv2
 import faiss
 import numpy as np
 
+from app.localize.pnp import search_one_thread
 from app.maps.model import ReferenceMap
 
 MIN_MATCHES = 8  # the fundamental matrix needs 8 correspondences (7 minimal, 8 stable)
@@ -33,7 +34,7 @@ def tentative_matches(
         return e, e
     index = faiss.IndexFlatL2(ref_desc.shape[1])
     index.add(np.ascontiguousarray(ref_desc, np.float32))
-    dist, hit = index.search(np.ascontiguousarray(query_desc, np.float32), 2)
+    dist, hit = search_one_thread(index, query_desc, 2)
     ok = (hit[:, 0] >= 0) & (dist[:, 0] < ratio**2 * dist[:, 1])
     qi, ri, di = np.flatnonzero(ok), hit[ok, 0], dist[ok, 0]
     order = np.lexsort((di, ri))

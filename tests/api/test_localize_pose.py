@@ -110,3 +110,37 @@ def test_admin_add_checks_intrinsics(live: Any, admin: httpx.Client) -> None:
         data={"x": "1", "y": "2", "z": "1.6", "fx": "300"},
     )
     assert r.status_code == 422 and "fx, fy, cx, cy" in r.json()["detail"]
+
+
+def test_pose_false_is_the_retrieval_answer_alone(live: Any, client: httpx.Client) -> None:
+    data = live.jpeg(live.held_out[1])
+    off = _post(client, data, pose="false").json()
+    on = _post(client, data).json()
+    assert off["pose"] is None and off["pose_reason"] == "not sought (pose=false)"
+    assert all(m["inliers"] is None for m in off["matches"])
+    assert [m["image_id"] for m in off["matches"]] == [m["image_id"] for m in on["matches"]]
+    assert off["n_features"] <= on["n_features"]  # fewer keypoints described without pose
+
+
+def test_bench_pose_against_the_live_server(
+    live: Any, truth: dict, tmp_path: Any, capsys: pytest.CaptureFixture
+) -> None:
+    import csv
+    import json
+
+    from app.cli import main
+
+    (tmp_path / "images").mkdir()
+    with open(tmp_path / "poses.csv", "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["name", "label", "x", "y", "z", "qw", "qx", "qy", "qz", "fx", "fy", "cx", "cy"])
+        for seq in live.held_out:
+            im = truth[seq]
+            cv2.imwrite(str(tmp_path / "images" / im.name), cv2.imread(str(im.path)))
+            w.writerow([im.name, "", *im.position, *im.orientation, *im.intrinsics])
+    code = main(["bench", "pose", "--map", str(live.map_dir), "--queries", str(tmp_path),
+                 "--url", live.url, "--rounds", "1"])  # fmt: skip
+    assert code == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["requests_per_kind"] == 3 and out["poses"] == 3 and out["size"] == "320x240"
+    assert out["server_ms_medians"]["on"]["pose"] > 0 == out["server_ms_medians"]["off"]["pose"]

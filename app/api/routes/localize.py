@@ -210,6 +210,9 @@ async def localize_photo(
     rerank: Annotated[
         bool, Query(description="order the matches by their geometric inliers")
     ] = False,
+    pose: Annotated[
+        bool, Query(description="seek the 6-DoF pose and verify the matches (default true)")
+    ] = True,
 ) -> dict:
     """The image is a multipart field ``image`` or a raw body with an ``image/*`` type.
 
@@ -246,6 +249,7 @@ async def localize_photo(
                 min_features=settings.min_features,
                 intrinsics=camera,
                 rerank=rerank,
+                with_pose=pose,
             )
         return result, decode_ms
 
