@@ -88,7 +88,12 @@ def _guided_best(
     k = min(candidates, len(b.xy))
     index = faiss.IndexFlatL2(b.descriptors.shape[1])
     index.add(np.ascontiguousarray(b.descriptors, np.float32))
-    dist, nn = index.search(np.ascontiguousarray(a.descriptors, np.float32), k)
+    previous = faiss.omp_get_max_threads()
+    faiss.omp_set_num_threads(1)  # pairs run in parallel instead (triangulate_map)
+    try:
+        dist, nn = index.search(np.ascontiguousarray(a.descriptors, np.float32), k)
+    finally:
+        faiss.omp_set_num_threads(previous)
     xa = np.repeat(np.asarray(a.xy, np.float64)[:, None, :], k, axis=1)
     xb = np.asarray(b.xy, np.float64)[nn]
     ok = epipolar_distance(F, xa, xb) <= epipolar_px

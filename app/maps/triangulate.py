@@ -15,7 +15,9 @@ every overlapping pair through the tracks; the epipolar test does the work (rati
 
 from __future__ import annotations
 
+import os
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -74,20 +76,28 @@ def triangulate_map(
     feats: list[Keypoints],
     config: TriangulationConfig | None = None,
     progress: Callable[[int, int], None] | None = None,
+    workers: int | None = None,
 ) -> PointCloud:
     """3D points of photos with known cameras (one entry per photo in cams and feats).
 
-    progress(done, total) is called after each matched pair.
+    Pairs are matched on ``workers`` threads (default: the cores), each search on one
+    thread: FAISS and numpy release the GIL. progress(done, total) follows the pairs.
     """
     cfg = config or TriangulationConfig()
     if len(cams) != len(feats):
         raise ValueError(f"got {len(cams)} cameras and {len(feats)} feature sets")
     pairs = select_pairs(cams, cfg.n_neighbours, cfg.max_axis_angle_deg)
+
+    def match(pair: np.ndarray) -> np.ndarray:
+        i, j = int(pair[0]), int(pair[1])
+        return _matches(feats[i], feats[j], cams[i], cams[j], cfg)
+
     matches = []
-    for n, (i, j) in enumerate(pairs, 1):
-        matches.append(_matches(feats[i], feats[j], cams[i], cams[j], cfg))
-        if progress is not None:
-            progress(n, len(pairs))
+    with ThreadPoolExecutor(max(1, workers or os.cpu_count() or 1)) as pool:
+        for n, m in enumerate(pool.map(match, pairs), 1):
+            matches.append(m)
+            if progress is not None:
+                progress(n, len(pairs))
     tracks = build_tracks([len(f.xy) for f in feats], pairs, matches)
     if tracks.track.size == 0:
         return PointCloud.empty()
