@@ -19,6 +19,7 @@ thresholds held from 640x480 to 1536x1024.
 
 from __future__ import annotations
 
+import threading
 import time
 import weakref
 from dataclasses import dataclass
@@ -112,11 +113,13 @@ class _MapGeometry:
 
 
 _GEOMETRY: weakref.WeakKeyDictionary[object, _MapGeometry] = weakref.WeakKeyDictionary()
+_GEOMETRY_LOCK = threading.Lock()
 
 
 def map_geometry(ref_map: ReferenceMap) -> _MapGeometry:
     """The map's shared camera and reference spacing, computed once per snapshot."""
-    geo = _GEOMETRY.get(ref_map)
+    with _GEOMETRY_LOCK:
+        geo = _GEOMETRY.get(ref_map)
     if geo is None:
         centres = np.asarray(ref_map.positions, np.float64).reshape(-1, 3)
         spacing = 0.0
@@ -124,7 +127,8 @@ def map_geometry(ref_map: ReferenceMap) -> _MapGeometry:
             d, _ = cKDTree(centres).query(centres, k=2)
             spacing = float(d[:, 1].max())
         geo = _MapGeometry(shared_camera(ref_map), spacing)
-        _GEOMETRY[ref_map] = geo
+        with _GEOMETRY_LOCK:
+            _GEOMETRY[ref_map] = geo
     return geo
 
 

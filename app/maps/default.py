@@ -1,7 +1,8 @@
 """Where the embedded default map lives: its recipe ``index/default.json`` and its folder.
 
 The recipe names the synthetic scene to render and the settings of its map; a map whose
-manifest records another recipe's digest is out of date. Building it is
+manifest records another recipe's digest, or that was written in an older format (without
+the pose points), is out of date. Building it is
 ``app.localize.prepare.ensure_default_map``.
 """
 
@@ -13,7 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from app.errors import MapError
-from app.maps.generation import read_manifest
+from app.maps.generation import VERSION, read_manifest
 
 INDEX_DIR = Path(__file__).resolve().parents[2] / "index"
 RECIPE = "default.json"
@@ -34,9 +35,11 @@ def recipe_digest(recipe: dict[str, Any]) -> str:
 
 
 def is_current(map_dir: Path, digest: str) -> bool:
-    """True when ``map_dir`` holds a map built from the recipe with this digest."""
+    """True when ``map_dir`` holds a map of this format built from the recipe with this digest."""
     try:
         manifest = read_manifest(map_dir)
     except MapError:
+        return False
+    if manifest.get("version") != VERSION:
         return False
     return manifest.get("meta", {}).get("recipe_digest") == digest

@@ -10,6 +10,7 @@ import pytest
 
 from app.errors import MapError
 from app.maps.cameras import project
+from app.maps.default import is_current
 from app.maps.generation import MANIFEST, POSE_ARRAYS
 from app.maps.pose_build import row_camera
 from app.maps.pose_points import added_path, mean_descriptors
@@ -69,9 +70,14 @@ def test_a_version_1_map_still_opens_without_pose_points(map_copy: Path) -> None
         (map_copy / m._base.name / f"{name}.npy").unlink()
         del manifest["files"][f"{m._base.name}/{name}.npy"]
     manifest["version"] = 1
+    manifest["meta"]["recipe_digest"] = "d1"
     (map_copy / MANIFEST).write_text(json.dumps(manifest))
     old = open_map(map_copy)
     assert len(old.pose_points) == 0 and len(old.image_ids) == len(m.image_ids)
+    assert not is_current(map_copy, "d1")  # a default map this old is built again
+    manifest["version"] = 2
+    (map_copy / MANIFEST).write_text(json.dumps(manifest))
+    assert is_current(map_copy, "d1") and not is_current(map_copy, "d2")
     manifest["version"] = 3
     (map_copy / MANIFEST).write_text(json.dumps(manifest))
     with pytest.raises(MapError, match="version 3"):
