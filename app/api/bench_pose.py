@@ -3,7 +3,8 @@
 Starts a real server (``python -m app serve``) on a free loopback port unless ``--url`` is
 given, and sends every query photo (at its own size, JPEG) of a folder with ``poses.csv``
 (full cameras: the photo's fx, fy, cx, cy are sent) twice per round, one request after the
-other: once with ``pose=false`` (the paper's pipeline alone) and once with the pose. The
+other: once with ``pose=false`` (the paper's pipeline alone) and once with the pose, which
+one first alternating by round. The
 machine is shared, so the two are interleaved photo by photo and the figure that matters is
 the difference of their medians, and the median of the paired differences. With a server it
 started, the server process's CPU time per request is reported too (from /proc, 10 ms ticks
@@ -96,10 +97,13 @@ def main(args: argparse.Namespace) -> int:
                 ms[kind].clear()
                 served[kind].clear()
                 cpu[kind] = 0.0
-            for _ in range(max(1, args.rounds)):
-                for _, data, k in queries:
+            for r in range(max(1, args.rounds)):
+                for _, data, k in queries:  # which goes first alternates by round
+                    if r % 2:
+                        posed += send(data, k, "on")["pose"] is not None
                     send(data, {"pose": "false"}, "off")
-                    posed += send(data, k, "on")["pose"] is not None
+                    if not r % 2:
+                        posed += send(data, k, "on")["pose"] is not None
     finally:
         if proc is not None:
             proc.terminate()

@@ -24,7 +24,7 @@ import numpy as np
 from app.backends.base import Scorer, get_backend
 from app.features import detect_and_describe, to_gray
 from app.localize.pose import Pose, PoseConfig
-from app.localize.pose_step import query_surf_config, run_pose, with_inliers
+from app.localize.pose_step import pose_step, query_surf_config, with_inliers
 from app.maps.model import ReferenceMap
 
 DEFAULT_MIN_MATCHES = 12
@@ -206,25 +206,17 @@ def localize(
             f"{min_matches}); the photo may show a place the map does not cover"
         )
         return _refused(reason, t0, t1, t2, n_features, backend, matches)
-    geo = None
-    if n_features >= 0 and with_pose:  # the pose and the verification use query features
-        ranked = scorer.reference_ids[
-            rank(scores, scorer.higher_is_better, max(k, pose.retry_references))
-        ]
-        geo = run_pose(ref_map, features, gray.shape, ranked, len(top), intrinsics, pose)
-        matches = with_inliers(matches, geo, rerank)
+    query = features if n_features >= 0 and with_pose else None
+    geo = pose_step(ref_map, scorer, scores, query, gray.shape, len(top), intrinsics, pose)
+    matches = with_inliers(matches, geo, rerank)
     positions = np.stack([m.position for m in matches])
     averages = top_averages(positions, np.array([m.score for m in matches]))
     n = min(selected_average(ref_map), len(averages))
     estimate = Estimate(averages[n - 1].position, average_method(n), n)
-    timings = Timings((t1 - t0) * 1e3, (t2 - t1) * 1e3, geo.ms if geo else 0.0)
-    pose_reason = geo.reason if geo else "not sought (pose=false)"
-    if geo is None and n_features < 0:
-        pose_reason = "the pose needs the query's SURF features (backend surf)"
+    timings = Timings((t1 - t0) * 1e3, (t2 - t1) * 1e3, geo.ms)
     return LocalizeResult(
-        True, None, matches, averages, estimate, timings, n_features, backend,
-        geo.pose if geo else None, pose_reason,
-    )  # fmt: skip
+        True, None, matches, averages, estimate, timings, n_features, backend, geo.pose, geo.reason
+    )
 
 
 def _match(ref_map: ReferenceMap, scorer: Scorer, index: int, r: int, score: float) -> Match:

@@ -40,20 +40,30 @@ def query_surf_config(
     return config
 
 
-def run_pose(
+def pose_step(
     ref_map: ReferenceMap,
-    features: Any,
+    scorer: Any,
+    scores: np.ndarray,
+    features: Any | None,
     image_shape: tuple[int, ...],
-    ranked_ids: np.ndarray,
     n_verify: int,
     intrinsics: np.ndarray | None,
     pose: PoseConfig,
 ) -> PoseOutcome:
-    """The pose and per-reference inliers of a query photo of shape (H, W) whose features
-    (``app.features.Features``, strongest first) retrieval ranked as ``ranked_ids``.
+    """The pose and per-reference inliers of a query photo of shape (H, W) with features
+    (``app.features.Features``, strongest first; None: no pose is sought) whose references
+    the scorer's ``scores`` (R,) rank; the first ``n_verify`` ranked get inlier counts.
 
     intrinsics: (4,) fx, fy, cx, cy in pixels of that photo, or None for the map's own.
     """
+    if features is None:
+        reason = "not sought (pose=false)"
+        if not hasattr(scorer, "score_features"):
+            reason = "the pose needs the query's SURF features (backend surf)"
+        return PoseOutcome(None, reason, (), 0, 0.0)
+    key = -scores if scorer.higher_is_better else scores  # retrieval's order (ties: map order)
+    n = max(n_verify, pose.retry_references)
+    ranked_ids = np.asarray(scorer.reference_ids)[np.argsort(key, kind="stable")[:n]]
     size = (int(image_shape[1]), int(image_shape[0]))
     if getattr(ref_map, "pose_points", None) is None:
         return PoseOutcome(None, "the map has no 3D points for pose", (), 0, 0.0)

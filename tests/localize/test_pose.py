@@ -79,6 +79,8 @@ def test_refusals_and_maps_without_points(small_scene_dir: Path, tmp_path: Path)
     # no 3D points: the references are verified by two-view geometry instead
     assert all(mm.inliers is not None for mm in r.matches)
     assert r.matches[0].inliers > 20
+    r = localize(m, _gray(src.images[3]), backend="emd")
+    assert r.pose is None and "backend surf" in (r.pose_reason or "")
     noise = np.random.default_rng(0).integers(0, 255, (240, 320), dtype=np.uint8)
     r = localize(m, noise)
     assert not r.localized and r.pose is None
