@@ -60,18 +60,20 @@ class QueryRow:
 
 
 def error_summary(pos: np.ndarray, rot: np.ndarray) -> dict[str, Any]:
-    """The error keys of report.json for errors (N,) with NaN for a missing estimate."""
+    """The error keys of report.json for errors (N,) with NaN for a missing estimate: medians
+    and p90 over the finite errors, shares over all (a missing estimate is a miss)."""
     ok = np.isfinite(pos) & np.isfinite(rot)
     n = len(pos)
 
     def pct(a: np.ndarray, q: float) -> float | None:
+        a = a[np.isfinite(a)]  # a map without orientations still has position errors
         return float(np.percentile(a, q)) if a.size else None
 
     out: dict[str, Any] = {
-        "position_error_median": pct(pos[ok], 50),
-        "position_error_p90": pct(pos[ok], 90),
-        "rotation_error_median_deg": pct(rot[ok], 50),
-        "rotation_error_p90_deg": pct(rot[ok], 90),
+        "position_error_median": pct(pos, 50),
+        "position_error_p90": pct(pos, 90),
+        "rotation_error_median_deg": pct(rot, 50),
+        "rotation_error_p90_deg": pct(rot, 90),
     }
     for key, (d, a) in THRESHOLDS.items():
         hit = ok & (np.nan_to_num(pos, nan=np.inf) <= d) & (np.nan_to_num(rot, nan=np.inf) <= a)

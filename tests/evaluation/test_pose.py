@@ -75,3 +75,19 @@ def test_queries_without_full_cameras_are_an_error(
                  "--out", str(tmp_path / "out"), "--no-progress"])  # fmt: skip
     assert code == 2
     assert "no full camera" in capsys.readouterr().err
+
+
+def test_error_summary_hand_checked() -> None:
+    import numpy as np
+
+    from app.evaluation.pose import error_summary
+
+    nan = float("nan")
+    s = error_summary(np.array([0.1, 0.3, 0.2, nan]), np.array([1.0, 1.0, 3.0, nan]))
+    assert s["position_error_median"] == 0.2 and s["rotation_error_median_deg"] == 1.0
+    assert s["within_0_25m_2deg"] == 0.25  # 0.2 m is too far turned (3 deg), nan is a miss
+    assert s["within_0_5m_5deg"] == 0.75
+    # no rotations (references without orientation): positions still summarised
+    s = error_summary(np.array([0.1, 0.3]), np.array([nan, nan]))
+    assert s["position_error_median"] == 0.2 and s["rotation_error_median_deg"] is None
+    assert s["within_0_5m_5deg"] == 0.0
