@@ -25,7 +25,9 @@ import numpy as np
 
 from app.backends.base import Scorer, get_backend
 from app.backends.refusal import Judged
-from app.features import detect_and_describe, to_gray
+from app.features import Features, detect_and_describe, to_gray
+from app.localize.pose import Pose, PoseConfig
+from app.localize.pose_step import pose_step, query_surf_config, with_inliers
 from app.maps.model import ReferenceMap
 
 DEFAULT_MIN_MATCHES = 12
@@ -35,7 +37,8 @@ MAX_AVERAGE = 4  # the paper averages the 1st to the 4th best
 
 @dataclass(frozen=True)
 class Match:
-    """One of the top-k references. position: (3,) float64; orientation: (4,) or None."""
+    """One of the top-k references. position: (3,) float64; orientation: (4,) or None;
+    inliers: geometric verification (``app.localize.pose``), None when not verified."""
 
     rank: int
     image_id: int
@@ -44,6 +47,7 @@ class Match:
     score: float
     position: np.ndarray
     orientation: np.ndarray | None
+    inliers: int | None = None
 
 
 @dataclass(frozen=True)
@@ -66,15 +70,18 @@ class Estimate:
 
 @dataclass(frozen=True)
 class Timings:
-    """Milliseconds spent extracting query features and scoring references."""
+    """Milliseconds spent extracting query features, scoring references, and on the pose
+    (2D-3D matching, PnP, verification)."""
 
     features_ms: float
     search_ms: float
+    pose_ms: float = 0.0
 
 
 @dataclass(frozen=True)
 class LocalizeResult:
-    """The answer to one query. ``estimate`` is None exactly when ``localized`` is False."""
+    """The answer to one query. ``estimate`` is None exactly when ``localized`` is False;
+    ``pose`` is the verified camera pose, or None and ``pose_reason`` says why."""
 
     localized: bool
     reason: str | None
@@ -84,6 +91,8 @@ class LocalizeResult:
     timings: Timings
     n_features: int
     backend: str
+    pose: Pose | None = None
+    pose_reason: str | None = None
 
 
 class _ScorerCache:
@@ -152,21 +161,34 @@ def localize(
     backend: str = "surf",
     min_matches: int = DEFAULT_MIN_MATCHES,
     min_features: int = DEFAULT_MIN_FEATURES,
+    intrinsics: np.ndarray | None = None,
+    pose: PoseConfig | None = None,
+    rerank: bool = False,
+    with_pose: bool = True,
 ) -> LocalizeResult:
     """Localize a (H, W) uint8 greyscale photo against ``ref_map``.
 
-    Raises ValueError for an unknown backend or k < 1, BackendUnavailable when the backend
-    cannot run on this map; a photo that cannot be localized is a result, not an error.
+    intrinsics: (4,) fx, fy, cx, cy of the photo in its pixels (None: the map's camera when
+    its references share one); pose: the pose step's parameters; rerank: order the matches
+    by their geometric inliers; with_pose False skips the pose and the verification (the
+    answer of the paper's pipeline alone). Raises ValueError for an unknown backend or k < 1,
+    BackendUnavailable when the backend cannot run on this map; a photo that cannot be
+    localized is a result, not an error.
     """
     if k < 1:
         raise ValueError(f"k must be >= 1, got {k}")
     scorer = _SCORERS.get(ref_map, backend)
+    pose = pose or PoseConfig()
     gray = to_gray(gray)
     t0 = time.perf_counter()
     judged: Judged | None = None
+    features: Features | None = None  # SURF features of the query, when the backend uses them
     if hasattr(scorer, "score_features"):
         query_config = getattr(scorer, "query_surf_config", None)
-        features = detect_and_describe(gray, query_config() if query_config else ref_map.config)
+        config = query_config() if query_config else ref_map.config
+        if with_pose:
+            config = query_surf_config(config, ref_map, intrinsics, pose)
+        features = detect_and_describe(gray, config)
         n_features = int(features.descriptors.shape[0])
         t1 = time.perf_counter()
         if n_features < min_features:
@@ -200,12 +222,17 @@ def localize(
     if judged is not None and not judged.verdict.ok:
         shown = matches if judged.scored else ()
         return _refused(judged.verdict.reason or "", t0, t1, t2, n_features, backend, shown)
+    query = features if with_pose else None
+    geo = pose_step(ref_map, scorer, scores, query, gray.shape, len(top), intrinsics, pose)
+    matches = with_inliers(matches, geo, rerank)
     positions = np.stack([m.position for m in matches])
-    averages = top_averages(positions, scores[top])
+    averages = top_averages(positions, np.array([m.score for m in matches]))
     n = min(selected_average(ref_map, backend), len(averages))
     estimate = Estimate(averages[n - 1].position, average_method(n), n)
-    timings = Timings((t1 - t0) * 1e3, (t2 - t1) * 1e3)
-    return LocalizeResult(True, None, matches, averages, estimate, timings, n_features, backend)
+    timings = Timings((t1 - t0) * 1e3, (t2 - t1) * 1e3, geo.ms)
+    return LocalizeResult(
+        True, None, matches, averages, estimate, timings, n_features, backend, geo.pose, geo.reason
+    )
 
 
 def _match(ref_map: ReferenceMap, scorer: Scorer, index: int, r: int, score: float) -> Match:
@@ -225,4 +252,5 @@ def _refused(
     matches: tuple[Match, ...] = (),
 ) -> LocalizeResult:
     timings = Timings((t1 - t0) * 1e3, (t2 - t1) * 1e3)
-    return LocalizeResult(False, reason, matches, (), None, timings, n_features, backend)
+    why = f"not localized: {reason}"
+    return LocalizeResult(False, reason, matches, (), None, timings, n_features, backend, None, why)
