@@ -21,7 +21,7 @@ class MatchOut(BaseModel):
     image_id: int
     name: str
     label: str
-    score: float = Field(description="SURF: ratio-test matches with this reference")
+    score: float = Field(description="SURF: ratio-test votes of this reference (raw)")
     position: Position
     orientation: list[float] | None = Field(
         default=None, description="camera-to-world quaternion qw, qx, qy, qz, when known"
@@ -30,6 +30,13 @@ class MatchOut(BaseModel):
         default=None,
         description="geometric verification: PnP inliers this reference observes, or "
         "fundamental-matrix RANSAC inliers when it has no 3D points (null: not verified)",
+    )
+    confidence: float | None = Field(
+        default=None,
+        ge=0,
+        le=1,
+        description="0..1 that this reference shows the photo's place, from its geometric "
+        "verification (null: not verified, or a backend without verification)",
     )
 
 
@@ -59,6 +66,7 @@ class TimingOut(BaseModel):
     decode: float
     features: float
     search: float
+    verify: float = 0.0
     pose: float = 0.0
     total: float
 
@@ -97,6 +105,7 @@ class LocalizeResponse(BaseModel):
                         "position": {"x": 11.9, "y": 13.8, "z": 1.6},
                         "orientation": [0.65, -0.27, 0.27, -0.65],
                         "inliers": 164,
+                        "confidence": 0.99,
                     }
                 ],
                 "averages": [{"n": 1, "position": {"x": 11.9, "y": 13.8, "z": 1.6}, "score": 187}],
@@ -117,6 +126,7 @@ class LocalizeResponse(BaseModel):
                     "decode": 2.1,
                     "features": 118.0,
                     "search": 9.5,
+                    "verify": 6.1,
                     "pose": 14.2,
                     "total": 145.2,
                 },
@@ -161,6 +171,7 @@ class ReferenceOut(BaseModel):
                 "position": {"x": 19.9, "y": 2.1, "z": 1.6},
                 "orientation": None,
                 "sequence": 7,
+                "round": 1,
                 "n_keypoints": 950,
                 "width": 640,
                 "height": 480,
@@ -173,6 +184,9 @@ class ReferenceOut(BaseModel):
     position: Position
     orientation: list[float] | None
     sequence: int
+    round: int = Field(
+        default=0, description="acquisition round (condition, e.g. a night round of the route)"
+    )
     n_keypoints: int
     width: int
     height: int

@@ -147,9 +147,10 @@ class Uploads:
         """(map points matched by an uploaded (H, W) uint8 photo, distinctive matches, its
         SURF feature count)."""
         # Imported here: the SURF extractor is only needed for uploaded photos.
-        from app.features import detect_and_describe, to_gray
+        from app.features import to_gray
+        from app.maps.extract import describe_upload
 
-        features = detect_and_describe(to_gray(gray), self.scorer.ref_map.config)
+        features = describe_upload(self.scorer.ref_map, to_gray(gray)).keypoints()
         lifted, distinctive = self.lift_descriptors(features.descriptors)
         return lifted, distinctive, int(len(features.descriptors))
 

@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 
 CALIBRATION_KEY = "calibration"
-CALIBRATION_VERSION = 1
+CALIBRATION_VERSION = 2  # 2: + the extent of a place (app.localize.place_calibration)
 DEFAULT_QUANTILE = 0.99
 
 

@@ -19,7 +19,8 @@ from dataclasses import dataclass, replace
 import faiss
 import numpy as np
 
-from app.features import Features, SurfConfig, detect_and_describe, to_gray
+from app.features import Features, SurfConfig, to_gray
+from app.maps.extract import describe_upload
 from app.maps.model import ReferenceMap
 
 # Above this many descriptors a subset index is approximate (IVF), below it exact.
@@ -193,8 +194,10 @@ class SurfScorer:
         return replace(config, max_keypoints=cap)
 
     def score_image(self, gray: np.ndarray) -> np.ndarray:
-        """(R,) float64 votes of an uploaded photo, extracted with the map's SURF settings."""
-        features = detect_and_describe(to_gray(gray), self.query_surf_config())
+        """(R,) float64 votes of an uploaded photo, prepared and extracted as the map's photos
+        were (``app.maps.extract.describe_upload``)."""
+        cap = self.query_surf_config().max_keypoints
+        features = describe_upload(self.ref_map, to_gray(gray), cap).keypoints()
         return self.score_features(features)
 
     def score_map_image(self, image_id: int) -> np.ndarray:

@@ -24,6 +24,10 @@ COMMANDS: dict[tuple[str | None, str], tuple[str, str]] = {
     (None, "openapi"): ("app.api.openapi_cmd", "write the OpenAPI spec (openapi/openapi.json)"),
     (None, "evaluate"): ("app.cli.evaluate", "run the paper's SURF / ICP-BP / EMD comparison"),
     ("evaluate", "pose"): ("app.cli.evaluate_pose", "6-DoF pose of photos with true cameras"),
+    ("evaluate", "places"): (
+        "app.cli.evaluate_places",
+        "place recognition of photos with known positions (recall, precision, PR curve)",
+    ),
     ("map", "build"): ("app.cli.maps:build", "build a map from a folder, .mat, COLMAP or Bundler"),
     ("map", "add"): ("app.cli.maps:add", "add one reference image to a map"),
     ("map", "remove"): ("app.cli.maps:remove", "remove one reference image from a map"),

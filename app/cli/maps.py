@@ -30,34 +30,81 @@ def _friendly(fn: Callable[[argparse.Namespace], int]) -> Callable[[argparse.Nam
 
 
 def _extract_flags(p: argparse.ArgumentParser, defaults: bool) -> None:
-    from app.maps.extract import DEFAULT_HESSIAN, DEFAULT_MAX_KEYPOINTS
+    from app.maps.extract import DEFAULT_PRESET, PRESETS
 
-    h = f" (default {DEFAULT_HESSIAN:g})" if defaults else " (default: the map's)"
-    k = f" (default {DEFAULT_MAX_KEYPOINTS})" if defaults else " (default: the map's)"
+    of = "the preset's" if defaults else "the map's"
+    p.add_argument(
+        "--preset",
+        choices=list(PRESETS),
+        default=None,
+        help="extraction preset (README.md, 'Extraction presets'); default "
+        + (f"{DEFAULT_PRESET}" if defaults else "the map's own settings")
+        + "; the flags below override single values",
+    )
     p.add_argument(
         "--workers", type=int, default=None, help="extraction processes (default: cores)"
     )
-    p.add_argument("--hessian", type=float, default=None, help="SURF Hessian threshold" + h)
-    p.add_argument("--max-keypoints", type=int, default=None, help="strongest keypoints kept" + k)
+    p.add_argument("--hessian", type=float, default=None, help=f"SURF Hessian threshold ({of})")
+    p.add_argument("--max-keypoints", type=int, default=None, help=f"strongest kept ({of})")
     p.add_argument("--extended", action="store_true", default=None, help="128-D descriptors")
+    p.add_argument(
+        "--upright",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help=f"upright SURF, no orientation ({of})",
+    )
+    p.add_argument(
+        "--clahe", type=float, default=None, metavar="CLIP", help=f"CLAHE clip, 0 = off ({of})"
+    )
+    p.add_argument(
+        "--working-width",
+        default=None,
+        metavar="PX|auto|native",
+        help=f"width photos and queries are resized to before SURF ({of}; auto: chosen from "
+        "the photos, native: each photo's own)",
+    )
     p.add_argument(
         "--index",
         choices=["auto", "flat", "hnsw", "ivf"],
         default="auto",
-        help="FAISS index: exact (flat), HNSW, IVF, or by size (auto: flat, HNSW past 200k)",
+        help="FAISS index: exact (flat), HNSW, IVF, or by size (auto: flat up to 20k "
+        "descriptors, then HNSW)",
     )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def _working_width(value: str | None) -> object:
+    from app.maps.extract import AUTO_WIDTH
+
+    if value is None:
+        return ...  # not given: keep
+    text = str(value).strip().lower()
+    if text == "auto":
+        return AUTO_WIDTH
+    if text == "native":
+        return None
+    if not text.isdigit() or int(text) < 32:
+        raise ValueError(f"--working-width must be auto, native or >= 32 pixels, got {value!r}")
+    return int(text)
 
 
 def _config(args: argparse.Namespace, base: Any) -> Any:
     from dataclasses import replace
 
+    from app.maps.extract import preset_config
+
+    if args.preset is not None:
+        base = preset_config(args.preset)
     changes = {
         "hessian_threshold": args.hessian,
         "max_keypoints": args.max_keypoints,
         "extended": args.extended,
+        "upright": args.upright,
+        "clahe_clip": args.clahe,
     }
-    return replace(base, **{k: v for k, v in changes.items() if v is not None})
+    out = replace(base, **{k: v for k, v in changes.items() if v is not None})
+    width = _working_width(args.working_width)
+    return out if width is ... else replace(out, working_width=width)
 
 
 def _print(obj: Any) -> None:
@@ -80,7 +127,7 @@ def cmd_build(args: argparse.Namespace) -> int:
     import time
 
     from app.localize.prepare import prepare_map
-    from app.maps.extract import ExtractConfig
+    from app.maps.extract import DEFAULT_PRESET, preset_config
     from app.maps.importers import load_source
 
     t0 = time.perf_counter()
@@ -88,7 +135,7 @@ def cmd_build(args: argparse.Namespace) -> int:
     snap = prepare_map(
         source,
         args.out,
-        config=_config(args, ExtractConfig()),
+        config=_config(args, preset_config(DEFAULT_PRESET)),
         workers=args.workers,
         bar=not args.quiet,
         index_kind=args.index,
@@ -105,6 +152,13 @@ def add_add_arguments(p: argparse.ArgumentParser) -> None:
     for axis in "xyz":
         p.add_argument(f"--{axis}", type=float, required=True, help=f"camera centre {axis}")
     p.add_argument("--label", default="", help="free-form label")
+    p.add_argument(
+        "--round",
+        type=int,
+        default=0,
+        help="acquisition round, e.g. 2 for a night round of the route (place recognition "
+        "verifies the best references of each round)",
+    )
     p.add_argument("--name", default=None, help="name in the map (default: the file name)")
     p.add_argument("--sequence", type=int, default=0, help="acquisition number (0: unknown)")
     p.add_argument(
@@ -138,6 +192,7 @@ def cmd_add(args: argparse.Namespace) -> int:
         label=args.label,
         name=args.name,
         sequence=args.sequence,
+        round=args.round,
         orientation=args.orientation,
         intrinsics=None if args.intrinsics is None else check_intrinsics(tuple(args.intrinsics)),
     )

@@ -1,14 +1,16 @@
 """Localization: one photo against a reference map (``localize``), and the map's calibration.
 
-``pipeline`` answers a query (features, scores, top-k, averages, the selected estimate),
+``pipeline`` answers a query (features, scores, top-k, averages, the selected estimate);
+with SURF, ``place_step`` and ``recognize`` (fusion, verification, decision) recognise the
+place,
 ``calibration`` computes the paper's Table 6 selection on a map's own photos, ``prepare``
 builds and rebuilds maps with that calibration (and the embedded default map).
 """
 
 from app.localize.calibration import calibrate_average_selection, calibrate_map
-from app.localize.pipeline import (
-    DEFAULT_MIN_FEATURES,
-    DEFAULT_MIN_MATCHES,
+from app.localize.pipeline import DEFAULT_MIN_FEATURES, DEFAULT_MIN_MATCHES, localize
+from app.localize.recognize import Evidence, RecognitionConfig
+from app.localize.result import (
     MAX_AVERAGE,
     Average,
     Estimate,
@@ -16,7 +18,6 @@ from app.localize.pipeline import (
     Match,
     Timings,
     average_method,
-    localize,
     rank,
     selected_average,
     top_averages,
@@ -28,8 +29,10 @@ __all__ = [
     "MAX_AVERAGE",
     "Average",
     "Estimate",
+    "Evidence",
     "LocalizeResult",
     "Match",
+    "RecognitionConfig",
     "Timings",
     "average_method",
     "calibrate_average_selection",

@@ -12,8 +12,9 @@ from their stored features and histograms, ICP-BP lifted from their stored descr
   counts are recorded for it).
 
 Stored in the map's meta as ``calibration`` = {"version", "quantile", "backends": {name:
-{"average_selection", "refusal"} or {"error"}}}; SURF's selection is also kept under
-``average_selection``, where maps built before per-backend calibration had it.
+{"average_selection", "refusal"} or {"error"}}, "places": the extent of one place for SURF
+place recognition's decision (``app.localize.place_calibration``)}; SURF's selection is also
+kept under ``average_selection``, where maps built before per-backend calibration had it.
 """
 
 from __future__ import annotations
@@ -31,7 +32,8 @@ from app.backends.refusal import (
     calibrate_limits,
 )
 from app.errors import BackendUnavailable
-from app.localize.pipeline import MAX_AVERAGE, rank
+from app.localize.place_calibration import place_extent
+from app.localize.result import MAX_AVERAGE, rank
 from app.maps.model import ReferenceMap
 from app.maps.writer import MapWriter
 
@@ -169,7 +171,9 @@ def calibrate_all(ref_map: ReferenceMap, quantile: float = DEFAULT_QUANTILE) -> 
             backends[name] = calibrate_backend(ref_map, name, quantile=quantile)
         except BackendUnavailable as exc:
             backends[name] = {"error": str(exc)}
-    return {"version": CALIBRATION_VERSION, "quantile": quantile, "backends": backends}
+    out = {"version": CALIBRATION_VERSION, "quantile": quantile, "backends": backends}
+    out["places"] = place_extent(ref_map)
+    return out
 
 
 def calibrate_map(writer: MapWriter) -> None:

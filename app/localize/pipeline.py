@@ -19,80 +19,30 @@ from __future__ import annotations
 
 import threading
 import time
-from dataclasses import dataclass
 
 import numpy as np
 
 from app.backends.base import Scorer, get_backend
 from app.backends.refusal import Judged
-from app.features import Features, detect_and_describe, to_gray
-from app.localize.pose import Pose, PoseConfig
-from app.localize.pose_step import pose_step, query_surf_config, with_inliers
+from app.features import to_gray
+from app.localize.place_step import localize_place, refused_result
+from app.localize.pose import PoseConfig
+from app.localize.pose_step import pose_step, with_inliers
+from app.localize.recognize import RecognitionConfig
+from app.localize.result import (
+    Estimate,
+    LocalizeResult,
+    Match,
+    Timings,
+    average_method,
+    rank,
+    selected_average,
+    top_averages,
+)
 from app.maps.model import ReferenceMap
 
 DEFAULT_MIN_MATCHES = 12
 DEFAULT_MIN_FEATURES = 20
-MAX_AVERAGE = 4  # the paper averages the 1st to the 4th best
-
-
-@dataclass(frozen=True)
-class Match:
-    """One of the top-k references. position: (3,) float64; orientation: (4,) or None;
-    inliers: geometric verification (``app.localize.pose``), None when not verified."""
-
-    rank: int
-    image_id: int
-    name: str
-    label: str
-    score: float
-    position: np.ndarray
-    orientation: np.ndarray | None
-    inliers: int | None = None
-
-
-@dataclass(frozen=True)
-class Average:
-    """Mean position (3,) float64 of the top n references, and their mean score."""
-
-    n: int
-    position: np.ndarray
-    score: float
-
-
-@dataclass(frozen=True)
-class Estimate:
-    """The selected position (3,) float64; method names the average, n its size."""
-
-    position: np.ndarray
-    method: str
-    n: int
-
-
-@dataclass(frozen=True)
-class Timings:
-    """Milliseconds spent extracting query features, scoring references, and on the pose
-    (2D-3D matching, PnP, verification)."""
-
-    features_ms: float
-    search_ms: float
-    pose_ms: float = 0.0
-
-
-@dataclass(frozen=True)
-class LocalizeResult:
-    """The answer to one query. ``estimate`` is None exactly when ``localized`` is False;
-    ``pose`` is the verified camera pose, or None and ``pose_reason`` says why."""
-
-    localized: bool
-    reason: str | None
-    matches: tuple[Match, ...]
-    averages: tuple[Average, ...]
-    estimate: Estimate | None
-    timings: Timings
-    n_features: int
-    backend: str
-    pose: Pose | None = None
-    pose_reason: str | None = None
 
 
 class _ScorerCache:
@@ -119,41 +69,6 @@ class _ScorerCache:
 _SCORERS = _ScorerCache()
 
 
-def average_method(n: int) -> str:
-    """Name of the average of the top n positions ('best' for n = 1)."""
-    return "best" if n == 1 else f"mean_top{n}"
-
-
-def top_averages(positions: np.ndarray, scores: np.ndarray) -> tuple[Average, ...]:
-    """Averages of the first 1..min(4, K) rows of (K, 3) positions and (K,) scores."""
-    n_max = min(MAX_AVERAGE, positions.shape[0])
-    return tuple(
-        Average(n, positions[:n].mean(axis=0), float(scores[:n].mean()))
-        for n in range(1, n_max + 1)
-    )
-
-
-def selected_average(ref_map: ReferenceMap, backend: str = "surf") -> int:
-    """The n calibrated for ``backend`` in the map's meta (``app.localize.calibration``); SURF
-    falls back to the older ``average_selection`` key; 1 if none."""
-    meta = ref_map.meta or {}
-    cal = meta.get("calibration")
-    entry = cal.get("backends", {}).get(backend) if isinstance(cal, dict) else None
-    sel = entry.get("average_selection") if isinstance(entry, dict) else None
-    if sel is None and backend == "surf":
-        sel = meta.get("average_selection")
-    if isinstance(sel, dict) and isinstance(sel.get("n"), int) and 1 <= sel["n"] <= MAX_AVERAGE:
-        return int(sel["n"])
-    return 1
-
-
-def rank(scores: np.ndarray, higher_is_better: bool, k: int) -> np.ndarray:
-    """(min(k, R),) int64 indices of the k best scores; ties broken by index (map order)."""
-    key = -scores if higher_is_better else scores
-    order = np.argsort(key, kind="stable")
-    return order[: min(k, scores.size)]
-
-
 def localize(
     ref_map: ReferenceMap,
     gray: np.ndarray,
@@ -165,71 +80,55 @@ def localize(
     pose: PoseConfig | None = None,
     rerank: bool = False,
     with_pose: bool = True,
+    recognition: RecognitionConfig | None = None,
 ) -> LocalizeResult:
     """Localize a (H, W) uint8 greyscale photo against ``ref_map``.
 
+    Backend ``surf`` is place recognition with SURF (``app.localize.place_step``: k-NN
+    votes, VLAD and HOG fused, the shortlist verified geometrically, a calibrated decision;
+    ``recognition`` its parameters); the paper's SURF voting alone is
+    ``app.backends.surf.SurfScorer``, which the comparison runs. Other backends score every
+    reference and judge their own answers.
+
     intrinsics: (4,) fx, fy, cx, cy of the photo in its pixels (None: the map's camera when
     its references share one); pose: the pose step's parameters; rerank: order the matches
-    by their geometric inliers; with_pose False skips the pose and the verification (the
-    answer of the paper's pipeline alone). Raises ValueError for an unknown backend or k < 1,
-    BackendUnavailable when the backend cannot run on this map; a photo that cannot be
-    localized is a result, not an error.
+    by their geometric inliers; with_pose False skips the 6-DoF pose. Raises ValueError for
+    an unknown backend or k < 1, BackendUnavailable when the backend cannot run on this map;
+    a photo that cannot be localized is a result, not an error.
     """
     if k < 1:
         raise ValueError(f"k must be >= 1, got {k}")
-    scorer = _SCORERS.get(ref_map, backend)
     pose = pose or PoseConfig()
     gray = to_gray(gray)
+    if backend == "surf":
+        get_backend(backend)  # the name's module must be available, as for the others
+        return localize_place(
+            ref_map, gray, k, min_matches, min_features, intrinsics, pose, rerank, with_pose,
+            recognition,
+        )  # fmt: skip
+    scorer = _SCORERS.get(ref_map, backend)
     t0 = time.perf_counter()
-    judged: Judged | None = None
-    features: Features | None = None  # SURF features of the query, when the backend uses them
-    if hasattr(scorer, "score_features"):
-        query_config = getattr(scorer, "query_surf_config", None)
-        config = query_config() if query_config else ref_map.config
-        if with_pose:
-            config = query_surf_config(config, ref_map, intrinsics, pose)
-        features = detect_and_describe(gray, config)
-        n_features = int(features.descriptors.shape[0])
-        t1 = time.perf_counter()
-        if n_features < min_features:
-            return _refused(
-                f"too few features ({n_features} < {min_features}); try a sharper "
-                "photo with more texture",
-                t0,
-                t1,
-                t1,
-                n_features,
-                backend,
-            )
-        scores = scorer.score_features(features)
-    else:
-        t1 = t0
-        judge = getattr(scorer, "judge_image", None)
-        judged = judge(gray) if judge is not None else None
-        scores = judged.scores if judged is not None else scorer.score_image(gray)
-        n_features = judged.n_features if judged is not None else -1
+    judge = getattr(scorer, "judge_image", None)
+    judged: Judged | None = judge(gray) if judge is not None else None
+    scores = judged.scores if judged is not None else scorer.score_image(gray)
+    n_features = judged.n_features if judged is not None else -1
     t2 = time.perf_counter()
     if scores.size == 0:
-        return _refused("the map has no reference photos", t0, t1, t2, n_features, backend)
+        return _refused("the map has no reference photos", t0, t0, t2, n_features, backend)
     top = rank(scores, scorer.higher_is_better, k)
     matches = tuple(_match(ref_map, scorer, i, r, float(scores[i])) for r, i in enumerate(top))
-    if scorer.higher_is_better and backend == "surf" and scores[top[0]] < min_matches:
-        reason = (
-            f"no reference with enough matches (best has {int(scores[top[0]])} < "
-            f"{min_matches}); the photo may show a place the map does not cover"
-        )
-        return _refused(reason, t0, t1, t2, n_features, backend, matches)
     if judged is not None and not judged.verdict.ok:
         shown = matches if judged.scored else ()
-        return _refused(judged.verdict.reason or "", t0, t1, t2, n_features, backend, shown)
-    query = features if with_pose else None
-    geo = pose_step(ref_map, scorer, scores, query, gray.shape, len(top), intrinsics, pose)
+        return _refused(judged.verdict.reason or "", t0, t0, t2, n_features, backend, shown)
+    ranked = np.asarray(scorer.reference_ids)[rank(scores, scorer.higher_is_better, scores.size)]
+    why = "the pose needs the query's SURF features (backend surf)"
+    geo = pose_step(ref_map, ranked, None, gray.shape, len(top), intrinsics, pose, reason=why)
     matches = with_inliers(matches, geo, rerank)
     positions = np.stack([m.position for m in matches])
     averages = top_averages(positions, np.array([m.score for m in matches]))
     n = min(selected_average(ref_map, backend), len(averages))
     estimate = Estimate(averages[n - 1].position, average_method(n), n)
-    timings = Timings((t1 - t0) * 1e3, (t2 - t1) * 1e3, geo.ms)
+    timings = Timings(0.0, (t2 - t0) * 1e3, geo.ms)
     return LocalizeResult(
         True, None, matches, averages, estimate, timings, n_features, backend, geo.pose, geo.reason
     )
@@ -252,5 +151,4 @@ def _refused(
     matches: tuple[Match, ...] = (),
 ) -> LocalizeResult:
     timings = Timings((t1 - t0) * 1e3, (t2 - t1) * 1e3)
-    why = f"not localized: {reason}"
-    return LocalizeResult(False, reason, matches, (), None, timings, n_features, backend, None, why)
+    return refused_result(reason, timings, n_features, backend, matches)

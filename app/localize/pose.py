@@ -22,6 +22,7 @@ from __future__ import annotations
 import threading
 import time
 import weakref
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
@@ -190,13 +191,15 @@ def estimate_pose(
     no_camera_reason: str | None = None,
     config: PoseConfig | None = None,
     n_verify: int | None = None,
+    verified: Mapping[int, int] | None = None,
 ) -> PoseOutcome:
     """Pose and per-reference inliers of a query (keypoints xy (Q, 2), descriptors (Q, D),
     strongest first) whose references retrieval ranked as ``ranked_ids`` (R,) image ids.
 
     image_size: (width, height); K: (3, 3) of the query photo, or None (no pose is sought,
     ``no_camera_reason`` says why); n_verify: how many of the ranked references get an inlier
-    count (default all).
+    count (default all); verified: two-view inliers already counted (image id -> inliers),
+    not counted again.
     """
     cfg = config or PoseConfig()
     t0 = time.perf_counter()
@@ -219,8 +222,10 @@ def estimate_pose(
             )
             if pose is not None:
                 break
-    verified = ranked if n_verify is None else ranked[:n_verify]
-    inliers = _reference_inliers(ref_map, pp, verified, inlier_points, xy, desc, image_size, cfg)
+    counted = ranked if n_verify is None else ranked[:n_verify]
+    inliers = _reference_inliers(
+        ref_map, pp, counted, inlier_points, xy, desc, image_size, cfg, verified or {}
+    )
     ms = (time.perf_counter() - t0) * 1e3
     return PoseOutcome(pose, reason, inliers, n_matches, ms)
 
@@ -234,15 +239,19 @@ def _reference_inliers(
     desc: np.ndarray,
     image_size: tuple[int, int],
     cfg: PoseConfig,
+    verified: Mapping[int, int],
 ) -> tuple[int | None, ...]:
     """Inliers of each ranked reference: PnP inliers it observes when it observes pose
-    points and PnP found a solution, else fundamental-matrix inliers."""
+    points and PnP found a solution, else fundamental-matrix inliers (``verified``'s when
+    counted already)."""
     out: list[int | None] = []
     two_view = []
     for n, image_id in enumerate(ranked):
         _, seen = pp.observations_of(image_id)
         if inlier_points.size and seen.size:
             out.append(int(np.isin(inlier_points, seen).sum()))
+        elif image_id in verified:
+            out.append(int(verified[image_id]))
         else:
             out.append(None)
             two_view.append(n)

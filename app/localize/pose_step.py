@@ -9,6 +9,7 @@ camera for the photo) only retrieval's keypoints are described.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import replace
 from typing import Any
 
@@ -42,28 +43,28 @@ def query_surf_config(
 
 def pose_step(
     ref_map: ReferenceMap,
-    scorer: Any,
-    scores: np.ndarray,
+    ranked_ids: np.ndarray,
     features: Any | None,
     image_shape: tuple[int, ...],
     n_verify: int,
     intrinsics: np.ndarray | None,
     pose: PoseConfig,
+    verified: Mapping[int, int] | None = None,
+    reason: str = "not sought (pose=false)",
 ) -> PoseOutcome:
     """The pose and per-reference inliers of a query photo of shape (H, W) with features
-    (``app.features.Features``, strongest first; None: no pose is sought) whose references
-    the scorer's ``scores`` (R,) rank; the first ``n_verify`` ranked get inlier counts.
+    (``xy``, ``descriptors``: strongest first, pixels of the photo; None: no pose is sought,
+    ``reason`` says why) whose references are ranked best first as ``ranked_ids`` (image
+    ids); the first ``n_verify`` get inlier counts.
 
-    intrinsics: (4,) fx, fy, cx, cy in pixels of that photo, or None for the map's own.
+    intrinsics: (4,) fx, fy, cx, cy in pixels of that photo, or None for the map's own;
+    verified: two-view inliers already counted (image id -> inliers, place recognition's),
+    used instead of verifying those references again.
     """
     if features is None:
-        reason = "not sought (pose=false)"
-        if not hasattr(scorer, "score_features"):
-            reason = "the pose needs the query's SURF features (backend surf)"
         return PoseOutcome(None, reason, (), 0, 0.0)
-    key = -scores if scorer.higher_is_better else scores  # retrieval's order (ties: map order)
     n = max(n_verify, pose.retry_references)
-    ranked_ids = np.asarray(scorer.reference_ids)[np.argsort(key, kind="stable")[:n]]
+    ranked = np.asarray(ranked_ids, np.int64)[:n]
     size = (int(image_shape[1]), int(image_shape[0]))
     if getattr(ref_map, "pose_points", None) is None:
         return PoseOutcome(None, "the map has no 3D points for pose", (), 0, 0.0)
@@ -74,11 +75,12 @@ def pose_step(
         np.asarray(features.xy),
         np.asarray(features.descriptors),
         size,
-        ranked_ids,
+        ranked,
         K,
         why,
         pose,
         n_verify,
+        verified,
     )
 
 

@@ -1,7 +1,10 @@
 """Two-view geometric verification of a candidate reference: fundamental-matrix RANSAC inliers.
 
-For a reference without 3D points (or when no PnP pose could be sought) the query's SURF
-keypoints are matched to the reference's (nearest neighbour, Lowe's ratio test, one-to-one)
+The query's SURF keypoints are matched to the reference's (nearest neighbour, Lowe's ratio
+test, one-to-one), either by a search of the reference's own descriptors
+(``tentative_matches``) or, for free, from the k-NN search over the whole map that place
+recognition has already run (``knn_putatives``: each query descriptor's nearest neighbour
+among that reference's descriptors, when it passes the ratio test against the second one),
 and the matches consistent with one epipolar geometry are counted (Hartley & Zisserman 2004,
 sec. 11.6: RANSAC on the 8-point fundamental matrix; OpenCV's USAC). Matches of an unrelated
 photo do not agree on one geometry, so the count separates a genuine reference from a look-
@@ -44,18 +47,65 @@ def tentative_matches(
     return np.asarray(query_xy, np.float64)[qi], np.asarray(ref_xy, np.float64)[ri]
 
 
+def knn_putatives(
+    dist: np.ndarray, ids: np.ndarray, owner: np.ndarray, ratio: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Ratio-test matches of a query to every reference from one k-NN search over the map.
+
+    dist (Q, k) squared L2 ascending per row, ids (Q, k) global descriptor ids, owner (Q, k)
+    reference index of each neighbour (-1: none). For each (query row, reference) pair the
+    nearest hit passes when d1 < ratio * d2, d2 being the pair's second hit or, with a single
+    hit, the row's k-th distance (a lower bound of it: the test only gets stricter). Returns
+    (query rows, reference indices, descriptor ids) (M,) int64 and their squared distances
+    (M,) float64 of the passing pairs, sorted by reference then query row.
+    """
+    q, k = owner.shape
+    e = np.zeros(0, np.int64)
+    if q == 0 or k == 0:
+        return e, e, e, np.zeros(0)
+    rows = np.repeat(np.arange(q, dtype=np.int64), k)
+    own = owner.reshape(-1).astype(np.int64)
+    d = dist.reshape(-1).astype(np.float64)
+    flat = ids.reshape(-1).astype(np.int64)
+    valid = own >= 0
+    rows, own, d, flat = rows[valid], own[valid], d[valid], flat[valid]
+    key = own * q + rows  # stable sort keeps each row's hits ascending by distance
+    order = np.argsort(key, kind="stable")
+    key, d, flat = key[order], d[order], flat[order]
+    first = np.r_[True, key[1:] != key[:-1]] if key.size else np.zeros(0, bool)
+    start = np.flatnonzero(first)
+    has_second = np.r_[start[1:], key.size] - start > 1
+    d2 = dist[:, -1].astype(np.float64)[key[start] % q]
+    d2[has_second] = d[start[has_second] + 1]
+    ok = d[start] < ratio * ratio * d2
+    pick = start[ok]
+    return key[pick] % q, key[pick] // q, flat[pick], d[pick]
+
+
+def one_to_one(qi: np.ndarray, ri: np.ndarray, dist: np.ndarray) -> np.ndarray:
+    """Indices into matches (qi, ri, dist) (M,) keeping, for each reference keypoint ri, only
+    its closest query keypoint."""
+    order = np.lexsort((dist, ri))
+    ri = ri[order]
+    first = np.r_[True, ri[1:] != ri[:-1]] if ri.size else np.zeros(0, bool)
+    return order[first]
+
+
 def fundamental_inliers(xa: np.ndarray, xb: np.ndarray, threshold_px: float) -> int:
     """Inliers of the fundamental matrix RANSAC finds for matches xa, xb (M, 2) pixels."""
     if len(xa) < MIN_MATCHES:
         return 0
-    F, mask = cv2.findFundamentalMat(
-        np.ascontiguousarray(xa, np.float64),
-        np.ascontiguousarray(xb, np.float64),
-        cv2.USAC_MAGSAC,
-        threshold_px,
-        0.999,
-        2000,
-    )
+    try:
+        F, mask = cv2.findFundamentalMat(
+            np.ascontiguousarray(xa, np.float64),
+            np.ascontiguousarray(xb, np.float64),
+            cv2.USAC_MAGSAC,
+            threshold_px,
+            0.999,
+            2000,
+        )
+    except cv2.error:  # USAC asserts on some degenerate sample sets (e.g. all on a line)
+        return 0
     if F is None or mask is None:
         return 0
     return int(mask.sum())

@@ -15,7 +15,7 @@ import numpy as np
 from app.errors import InvalidSource, MapError
 from app.maps import db
 from app.maps import index as fx
-from app.maps.extract import ExtractConfig, ProgressFn, extract_all
+from app.maps.extract import ExtractConfig, ProgressFn, extract_all, resolve_working_width
 from app.maps.generation import write_manifest
 from app.maps.generation_write import point_descriptors, write_generation
 from app.maps.model import MapSource
@@ -46,6 +46,25 @@ def _check_source(source: MapSource) -> None:
             raise InvalidSource(f"image name {im.name!r} must be a relative path without '..'")
         if not Path(im.path).is_file():
             raise InvalidSource(f"image {im.name!r} not found at {im.path}")
+
+
+def photo_widths(source: MapSource) -> list[int]:
+    """Width in pixels of every photo of a source, read from the file headers."""
+    from PIL import Image, UnidentifiedImageError
+
+    widths = []
+    for im in source.images:
+        try:
+            with Image.open(im.path) as img:
+                widths.append(int(img.size[0]))
+        except (OSError, UnidentifiedImageError):
+            continue  # unreadable here: extraction reports it by name
+    return widths
+
+
+def full_cameras(source: MapSource) -> int:
+    """How many photos of a source have a full camera (intrinsics and orientation)."""
+    return sum(im.intrinsics is not None and im.orientation is not None for im in source.images)
 
 
 def _points(
@@ -90,6 +109,7 @@ def build_map(
     if out.exists() and not (out / "manifest.json").exists() and any(out.iterdir()):
         raise MapError(f"{out} exists and is not empty; choose another --out")
     fx.choose_spec(0, index_kind)  # validates the name before the long part
+    config = resolve_working_width(config, photo_widths(source), full_cameras(source))
     feats = extract_all([im.path for im in source.images], config, workers, progress, bar)
     tmp = out.parent / f".{out.name}.building-{os.getpid()}"
     shutil.rmtree(tmp, ignore_errors=True)

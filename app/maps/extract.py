@@ -24,23 +24,51 @@ from app.errors import InvalidImage, InvalidSource
 
 ProgressFn = Callable[[int, int], None]
 
-# Map defaults, chosen for the service: ~1000 strongest keypoints keep a 478-photo map near
-# 0.5 M descriptors (fast to load and to search) while leaving hundreds per photo for matching.
+# The paper preset's values, chosen for the service: ~1000 strongest keypoints keep a 478-photo
+# map near 0.5 M descriptors (fast to load and to search) while leaving hundreds per photo for
+# matching.
 DEFAULT_HESSIAN = 400.0
 DEFAULT_MAX_KEYPOINTS = 1000
 
 # The per-keypoint arrays of ``app.features.Features``, in its field order; ImageFeatures
-# carries them under the same names (plus the photo's histogram and size).
+# carries them under the same names (plus the photo's histogram, HOG and size).
 KEYPOINT_FIELDS = ("xy", "size", "angle", "response", "octave", "laplacian", "descriptors")
+
+AUTO_WIDTH = 0  # working_width to be chosen from the map's photos when it is built
+RECOGNITION_WIDTH = 640  # working width of maps without full cameras (see resolve_working_width)
 
 
 @dataclass(frozen=True)
 class ExtractConfig:
-    """How a map's photos are described; stored in the manifest so queries can match it."""
+    """How a map's photos are described; stored in the manifest so queries can match it.
+
+    Every photo of the map, and every query against it, is prepared the same way before SURF
+    (``app.maps.photo_prep``): resized to ``working_width`` pixels (None keeps each photo's
+    own size; ``AUTO_WIDTH`` is resolved when the map is built, ``resolve_working_width``),
+    then, with ``clahe_clip`` > 0, contrast-limited adaptive histogram equalisation (Zuiderveld
+    1994; 8x8 tiles) so that dark and flat photos still pass a fixed Hessian threshold.
+    Keypoints are stored in pixels of the photo itself, whatever its working size.
+    upright: U-SURF (Bay et al. 2008, sec. 4.1), for cameras that do not roll.
+    preset: the name of the preset these values started from (``PRESETS``).
+    """
 
     hessian_threshold: float = DEFAULT_HESSIAN
     max_keypoints: int = DEFAULT_MAX_KEYPOINTS
     extended: bool = False  # 128-D descriptors instead of 64-D
+    upright: bool = False
+    clahe_clip: float = 0.0
+    working_width: int | None = None
+    preset: str = "paper"
+
+    def __post_init__(self) -> None:
+        w = self.working_width
+        if w is not None and (isinstance(w, bool) or not isinstance(w, int) or w < 0):
+            raise ValueError(f"working_width must be None or an integer >= 0, got {w!r}")
+        if w is not None and 0 < w < 32:
+            raise ValueError(f"working_width must be at least 32 pixels, got {w}")
+        c = self.clahe_clip
+        if isinstance(c, bool) or not isinstance(c, (int, float)) or not 0 <= c <= 100:
+            raise ValueError(f"clahe_clip must be a number in [0, 100] (0 = off), got {c!r}")
 
     def surf_config(self) -> Any:
         """The ``app.features.SurfConfig`` with these values."""
@@ -50,6 +78,7 @@ class ExtractConfig:
             hessian_threshold=self.hessian_threshold,
             max_keypoints=self.max_keypoints,
             extended=self.extended,
+            upright=self.upright,
         )
 
     def to_json(self) -> dict[str, Any]:
@@ -57,17 +86,69 @@ class ExtractConfig:
 
     @staticmethod
     def from_json(d: dict[str, Any]) -> ExtractConfig:
+        """The config of a manifest; keys it lacks (older maps) take the paper's values."""
         names = {f.name for f in dataclasses.fields(ExtractConfig)}
         return ExtractConfig(**{k: v for k, v in d.items() if k in names})
 
 
+# Named presets (as hloc's extractor confs). "paper": the seed paper's SURF on each photo at
+# its own size. "robust": what held on real photos by day and by night (measured on the
+# GardensPoint dev half, README.md "Place recognition"): a common working width (night and
+# day photos then show the scene at one scale), CLAHE (clip 2), upright SURF at Hessian 100
+# (more of a dark photo described; the orientation is unstable on noisy night photos, and a
+# robot's camera does not roll), the strongest 1000 per photo.
+PRESETS: dict[str, ExtractConfig] = {
+    "paper": ExtractConfig(),
+    "robust": ExtractConfig(
+        hessian_threshold=100.0,
+        max_keypoints=1000,
+        upright=True,
+        clahe_clip=2.0,
+        working_width=AUTO_WIDTH,
+        preset="robust",
+    ),
+}
+DEFAULT_PRESET = "robust"  # of `map build`; the embedded default map names its own values
+
+
+def preset_config(name: str) -> ExtractConfig:
+    """The preset called ``name``; ValueError listing the valid names otherwise."""
+    if name not in PRESETS:
+        raise ValueError(f"unknown preset {name!r}; valid presets: {', '.join(PRESETS)}")
+    return PRESETS[name]
+
+
+def resolve_working_width(
+    config: ExtractConfig, widths: Sequence[int], full_cameras: int
+) -> ExtractConfig:
+    """``config`` with an ``AUTO_WIDTH`` working width chosen for a map of photos ``widths``
+    of which ``full_cameras`` have intrinsics and orientation.
+
+    A map whose photos have full cameras is built for the 6-DoF pose, whose error grows with
+    the pixel size (PnP's reprojection residuals are in pixels): it keeps its photos' own
+    (median) width. Otherwise the map serves place recognition, described at
+    ``RECOGNITION_WIDTH`` (640 px, VGA: the scale of the place-recognition benchmarks' photos,
+    and the width at which a 640-pixel night frame and a 960-pixel day photo of the same
+    place agree; photos narrower than that are not enlarged). Queries are then resized to
+    the map's width, so both sides see the scene at one scale.
+    """
+    if config.working_width != AUTO_WIDTH:
+        return config
+    native = int(np.median(np.asarray(widths, np.int64))) if len(widths) else RECOGNITION_WIDTH
+    width = native if full_cameras >= 2 else min(native, RECOGNITION_WIDTH)
+    return dataclasses.replace(config, working_width=max(32, width))
+
+
 @dataclass(frozen=True)
 class ImageFeatures:
-    """SURF output of one photo plus its histogram.
+    """SURF output of one photo plus its histogram and HOG.
 
-    xy (N, 2) float32 OpenCV pixel coordinates; size, angle, response (N,) float32;
-    octave (N,) int32; laplacian (N,) int8 (+1/-1); descriptors (N, D) float32 unit L2;
-    histogram (256,) float32 summing to 1; width, height in pixels. Strongest first.
+    xy (N, 2) float32 OpenCV pixel coordinates of the photo (not of its working size); size
+    (N,) float32 in those pixels; angle, response (N,) float32; octave (N,) int32; laplacian
+    (N,) int8 (+1/-1); descriptors (N, D) float32 unit L2; histogram (256,) float32 summing
+    to 1 (of the photo as given); width, height of the photo in pixels; hog (H,) float32 unit
+    L2 of the prepared photo's thumbnail (``app.maps.global_desc``), None for features stored
+    before it existed. Strongest first.
     """
 
     xy: np.ndarray
@@ -80,10 +161,20 @@ class ImageFeatures:
     histogram: np.ndarray
     width: int
     height: int
+    hog: np.ndarray | None = None
+
+    def keypoints(self) -> Any:
+        """The keypoint arrays as ``app.features.Features``."""
+        from app.features import Features
+
+        return Features(**{k: getattr(self, k) for k in KEYPOINT_FIELDS})
 
     def arrays(self) -> dict[str, np.ndarray]:
         """The arrays by name (what a feature file stores)."""
-        return {f: getattr(self, f) for f in (*KEYPOINT_FIELDS, "histogram")}
+        out = {f: getattr(self, f) for f in (*KEYPOINT_FIELDS, "histogram")}
+        if self.hog is not None:
+            out["hog"] = self.hog
+        return out
 
 
 def grey_histogram(gray: np.ndarray) -> np.ndarray:
@@ -102,19 +193,29 @@ def read_gray(path: Path) -> np.ndarray:
     return np.ascontiguousarray(to_gray(image))
 
 
-def describe_gray(gray: np.ndarray, config: ExtractConfig) -> ImageFeatures:
-    """SURF (``app.features.detect_and_describe``) on one grey image, capped at max_keypoints."""
+def describe_gray(
+    gray: np.ndarray, config: ExtractConfig, max_keypoints: int | None = None
+) -> ImageFeatures:
+    """SURF (``app.features.detect_and_describe``) on one grey image prepared as ``config``
+    says (``app.maps.photo_prep``), capped at ``max_keypoints`` (default the config's)."""
     from app.features import detect_and_describe
+    from app.maps.global_desc import hog_descriptor
+    from app.maps.photo_prep import prepare_gray, to_photo_pixels
 
     if gray.ndim != 2 or gray.dtype != np.uint8 or gray.size == 0:
         raise InvalidImage(
             f"expected a non-empty (H, W) uint8 image, got {gray.shape} {gray.dtype}"
         )
-    f = detect_and_describe(gray, config.surf_config())  # capped at max_keypoints
+    surf = config.surf_config()
+    if max_keypoints is not None:
+        surf = dataclasses.replace(surf, max_keypoints=max_keypoints)
+    work, scale = prepare_gray(gray, config.working_width, config.clahe_clip)
+    f = detect_and_describe(work, surf)  # capped at max_keypoints
     n = len(f.xy)
+    xy, size = to_photo_pixels(np.asarray(f.xy, np.float32).reshape(n, 2), f.size, scale)
     return ImageFeatures(
-        xy=np.ascontiguousarray(f.xy, np.float32).reshape(n, 2),
-        size=np.ascontiguousarray(f.size, np.float32),
+        xy=xy,
+        size=size,
         angle=np.ascontiguousarray(f.angle, np.float32),
         response=np.ascontiguousarray(f.response, np.float32),
         octave=np.ascontiguousarray(f.octave, np.int32),
@@ -123,7 +224,31 @@ def describe_gray(gray: np.ndarray, config: ExtractConfig) -> ImageFeatures:
         histogram=grey_histogram(gray),
         width=int(gray.shape[1]),
         height=int(gray.shape[0]),
+        hog=hog_descriptor(work),
     )
+
+
+def map_extract_config(ref_map: Any) -> ExtractConfig:
+    """The ``ExtractConfig`` a map's photos were described with (a map object without one,
+    only its ``config`` SurfConfig, was described at each photo's own size, unprepared)."""
+    config = getattr(ref_map, "extract_config", None)
+    if isinstance(config, ExtractConfig):
+        return config
+    surf = ref_map.config
+    return ExtractConfig(
+        hessian_threshold=float(surf.hessian_threshold),
+        max_keypoints=surf.max_keypoints or DEFAULT_MAX_KEYPOINTS,
+        extended=bool(surf.extended),
+        upright=bool(surf.upright),
+    )
+
+
+def describe_upload(
+    ref_map: Any, gray: np.ndarray, max_keypoints: int | None = None
+) -> ImageFeatures:
+    """Features of a query photo prepared and described exactly as the map's photos were
+    (``map_extract_config``), keeping its strongest ``max_keypoints`` (default the map's)."""
+    return describe_gray(gray, map_extract_config(ref_map), max_keypoints)
 
 
 def describe_file(path: Path, config: ExtractConfig) -> ImageFeatures:

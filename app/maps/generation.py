@@ -21,8 +21,8 @@ import numpy as np
 from app.errors import MapError
 
 FORMAT = "vpr-map"
-VERSION = 2  # 2: the generation also holds the pose points (app.maps.pose_points)
-READABLE_VERSIONS = (1, 2)
+VERSION = 3  # 2: + the pose points (app.maps.pose_points); 3: + whole-image descriptors
+READABLE_VERSIONS = (1, 2, 3)
 MANIFEST = "manifest.json"
 GEN_ARRAYS = (
     "image_ids",  # (M,) int64 image ids covered, in storage order
@@ -49,6 +49,12 @@ POSE_ARRAYS = (
     "pose_obs_point",  # (O,) int64 index into pose_points3d; sorted by (image id, point)
     "pose_obs_image",  # (O,) int64 image id
     "pose_obs_kp",  # (O,) int32 keypoint index in that image's features
+)
+# Arrays of version-3 generations (app.maps.global_desc), rows aligned with image_ids.
+GLOBAL_ARRAYS = (
+    "global_hog",  # (M, 3780) float32 unit rows: HOG of each photo's thumbnail
+    "vlad_words",  # (K, D) float32 VLAD vocabulary (K = 0: too few descriptors to learn it)
+    "global_vlad",  # (M, K * D) float32 unit rows
 )
 
 
@@ -161,9 +167,10 @@ def load_arrays(map_dir: Path, base: str) -> dict[str, np.ndarray]:
 
 
 def load_optional_arrays(map_dir: Path, base: str) -> dict[str, np.ndarray]:
-    """Arrays a generation may lack (written by later versions): the pose points."""
+    """Arrays a generation may lack (written by later versions): the pose points and the
+    whole-image descriptors."""
     out = {}
-    for name in POSE_ARRAYS:
+    for name in (*POSE_ARRAYS, *GLOBAL_ARRAYS):
         p = Path(map_dir) / base / f"{name}.npy"
         if p.is_file():
             try:

@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from app.errors import MapError
-from app.maps.generation import GEN_ARRAYS, INDEX_FILE, MANIFEST, POSE_ARRAYS
+from app.maps.generation import GEN_ARRAYS, GLOBAL_ARRAYS, INDEX_FILE, MANIFEST, POSE_ARRAYS
 
 BASE_NAME = re.compile(r"gen-\d{6,}")
 CRC = re.compile(r"[0-9a-f]{8}")
@@ -52,10 +52,24 @@ POSE_LAYOUT: dict[str, tuple[tuple[Any, ...], str, str]] = {
 }
 assert set(POSE_LAYOUT) == set(POSE_ARRAYS)
 
+# The whole-image descriptors of version-3 generations (app.maps.global_desc): "H" is the HOG
+# length, "K" the vocabulary size, "V" = K * D the VLAD length.
+GLOBAL_LAYOUT: dict[str, tuple[tuple[Any, ...], str, str]] = {
+    "global_hog": (("H",), "float32", "M"),
+    "vlad_words": (("D",), "float32", "K"),
+    "global_vlad": (("V",), "float32", "M"),
+}
+assert set(GLOBAL_LAYOUT) == set(GLOBAL_ARRAYS)
+
 
 def generation_files(manifest: dict[str, Any]) -> list[str]:
     """Every file of the manifest's base generation, relative to the map directory."""
-    names = [*GEN_ARRAYS, *(POSE_ARRAYS if int(manifest.get("version", 1)) >= 2 else ())]
+    version = int(manifest.get("version", 1))
+    names = [
+        *GEN_ARRAYS,
+        *(POSE_ARRAYS if version >= 2 else ()),
+        *(GLOBAL_ARRAYS if version >= 3 else ()),
+    ]
     base = manifest["base"]
     return [f"{base}/{name}.npy" for name in names] + [f"{base}/{INDEX_FILE}"]
 
@@ -122,9 +136,16 @@ def check_generation(
         layout.update(POSE_LAYOUT)
         sizes["P2"] = len(arrays["pose_points3d"])
         sizes["O2"] = len(arrays["pose_obs_point"])
+    dims = {"D": dim}
+    if "global_hog" in arrays:
+        from app.maps.global_desc import HOG_DIM
+
+        layout.update(GLOBAL_LAYOUT)
+        sizes["K"] = len(arrays["vlad_words"])
+        dims |= {"H": HOG_DIM, "V": sizes["K"] * dim}
     for name, (tail, dtype, length) in layout.items():
         a = arrays[name]
-        shape = (sizes[length], *(dim if t == "D" else t for t in tail))
+        shape = (sizes[length], *(dims.get(t, t) if isinstance(t, str) else t for t in tail))
         if a.shape != shape or a.dtype != np.dtype(dtype):
             raise MapError(
                 f"{folder / (name + '.npy')}: {a.dtype} {a.shape}, expected {dtype} {shape} "

@@ -12,7 +12,15 @@ from scipy.spatial import cKDTree
 
 from app.maps import index as fx
 from app.maps.extract import ImageFeatures
-from app.maps.generation import GEN_ARRAYS, INDEX_FILE, describe_files, fsync_dir, save_array
+from app.maps.generation import (
+    GEN_ARRAYS,
+    GLOBAL_ARRAYS,
+    INDEX_FILE,
+    describe_files,
+    fsync_dir,
+    save_array,
+)
+from app.maps.global_desc import HOG_DIM, train_vocabulary, vlad_many
 
 POINT_RADIUS_PX = 3.0  # an observation takes the descriptor of a keypoint this close
 
@@ -95,6 +103,7 @@ def write_generation(
         "obs_xy": np.asarray(points[3], np.float32).reshape(-1, 2),
     }
     assert set(arrays) == set(GEN_ARRAYS)
+    arrays |= global_arrays(entries, desc)
     for key, arr in arrays.items():
         save_array(out / f"{key}.npy", arr)
     ids = np.arange(len(desc), dtype=np.int64)
@@ -106,5 +115,23 @@ def write_generation(
     with open(out / INDEX_FILE, "rb+") as f:
         os.fsync(f.fileno())
     fsync_dir(out)
-    rels = [f"{name}/{k}.npy" for k in GEN_ARRAYS] + [f"{name}/{INDEX_FILE}"]
+    rels = [f"{name}/{k}.npy" for k in (*GEN_ARRAYS, *GLOBAL_ARRAYS)] + [f"{name}/{INDEX_FILE}"]
     return describe_files(Path(map_dir), rels)
+
+
+def global_arrays(
+    entries: list[tuple[int, ImageFeatures]], descriptors: np.ndarray
+) -> dict[str, np.ndarray]:
+    """The whole-image descriptors of a generation (``app.maps.global_desc``): each image's
+    HOG (a zero row where its stored features predate HOG), a VLAD vocabulary learnt from all
+    ``descriptors`` (N, D) and each image's VLAD over it."""
+    hog = np.zeros((len(entries), HOG_DIM), np.float32)
+    for n, (_, f) in enumerate(entries):
+        if f.hog is not None and np.asarray(f.hog).shape == (HOG_DIM,):
+            hog[n] = f.hog
+    words = train_vocabulary(descriptors)
+    return {
+        "global_hog": hog,
+        "vlad_words": words,
+        "global_vlad": vlad_many([f.descriptors for _, f in entries], words),
+    }

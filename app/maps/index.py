@@ -23,7 +23,7 @@ import numpy as np
 
 from app.errors import MapError
 
-ANN_THRESHOLD = 200_000  # descriptors; below it exact search is fast enough
+ANN_THRESHOLD = 20_000  # descriptors; below it exact search is fast enough
 DEFAULT_NPROBE = 8
 HNSW_M = 16
 HNSW_EF_CONSTRUCTION = 40
@@ -131,22 +131,35 @@ def extend_index(index: Any, descriptors: np.ndarray, ids: np.ndarray) -> faiss.
 
 
 def search(
-    index: faiss.Index, queries: np.ndarray, k: int, exclude: np.ndarray | None = None
+    index: faiss.Index,
+    queries: np.ndarray,
+    k: int,
+    exclude: np.ndarray | None = None,
+    ef_search: int | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """(dist (Q, k) float32 squared L2, ids (Q, k) int64; -1 past the end), skipping ``exclude``."""
+    """(dist (Q, k) float32 squared L2, ids (Q, k) int64; -1 past the end), skipping ``exclude``.
+
+    ef_search: an HNSW index's candidate list for this search only (default the index's own;
+    the index object is shared between threads, so it is never changed).
+    """
     q = np.ascontiguousarray(queries, np.float32)
-    if exclude is None or len(exclude) == 0:
+    ix: Any = index
+    hnsw = isinstance(index, faiss.IndexHNSW)
+    if (exclude is None or len(exclude) == 0) and not (hnsw and ef_search):
         dist, ids = index.search(q, k)
         return dist, ids
+    kw: dict[str, Any] = {}
+    if exclude is not None and len(exclude):
+        batch = faiss.IDSelectorBatch(np.ascontiguousarray(exclude, np.int64))
+        kw["sel"] = faiss.IDSelectorNot(batch)
     params: Any
-    sel = faiss.IDSelectorNot(faiss.IDSelectorBatch(np.ascontiguousarray(exclude, np.int64)))
     if isinstance(index, faiss.IndexIVF):
-        params = faiss.SearchParametersIVF(sel=sel, nprobe=index.nprobe)  # type: ignore[call-arg]
-    elif isinstance(index, faiss.IndexHNSW):
+        params = faiss.SearchParametersIVF(nprobe=ix.nprobe, **kw)  # type: ignore[call-arg]
+    elif hnsw:
         hnsw_params: Any = getattr(faiss, "SearchParametersHNSW")  # noqa: B009 (not in stubs)
-        params = hnsw_params(sel=sel, efSearch=index.hnsw.efSearch)
+        params = hnsw_params(efSearch=int(ef_search or ix.hnsw.efSearch), **kw)
     else:
-        params = faiss.SearchParameters(sel=sel)  # type: ignore[call-arg]
+        params = faiss.SearchParameters(**kw)
     dist, ids = index.search(q, k, params=params)
     return dist, ids
 

@@ -145,14 +145,21 @@ class ReferenceMap(Protocol):
 
     def features(self, image_id: int) -> Features: ...
 
+    def image_features(self, image_id: int) -> Any:
+        """The stored ``app.maps.extract.ImageFeatures`` of one image (with its HOG)."""
+        ...
+
     def observed_points(self, image_id: int) -> np.ndarray:
         """(n,) int64 indices into points3d of the points this photo observes."""
         ...
 
-    def search(self, descriptors: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+    def search(
+        self, descriptors: np.ndarray, k: int, ef_search: int | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
         """FAISS k-NN over all reference descriptors.
 
-        descriptors: (Q, D) float32. Returns (dist (Q, k) float32 squared L2,
+        descriptors: (Q, D) float32; ef_search: an HNSW index's candidate list for this search
+        (default the map's). Returns (dist (Q, k) float32 squared L2,
         ids (Q, k) int64 global descriptor ids, -1 where fewer than k exist).
         """
         ...

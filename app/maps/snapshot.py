@@ -18,6 +18,7 @@ from app.maps import db
 from app.maps import index as fx
 from app.maps import pose_points as pose
 from app.maps.extract import KEYPOINT_FIELDS, ExtractConfig, ImageFeatures
+from app.maps.global_desc import vlad
 from app.maps.model import ImageRecord
 
 
@@ -137,6 +138,44 @@ class Map:
         self.point_descriptors: np.ndarray | None = pd if self.points3d is not None else None
         self._obs_point, self._obs_image, self._obs_xy = obs_point, obs_image, obs_xy
         self._init_pose_points(parent)
+        self._init_globals(order, hist_of, parent)
+
+    def _init_globals(
+        self, order: list[db.ImageRow], base_row: dict[int, int], parent: Map | None
+    ) -> None:
+        """Whole-image descriptors by row (``app.maps.global_desc``): ``global_hog`` (M, H)
+        and ``global_vlad`` (M, V) float32 unit rows, ``vlad_words`` (K, D); each None when
+        the map lacks it (generations before version 3; HOG also when a photo's stored
+        features predate it: then no photo's HOG is used)."""
+        ba = self._base.arrays
+        self.global_hog: np.ndarray | None = None
+        self.global_vlad: np.ndarray | None = None
+        self.vlad_words: np.ndarray | None = None
+        self._base_row = base_row
+        self._delta_vlad: dict[int, np.ndarray] = {}
+        if "global_hog" not in ba:
+            return
+        words = np.asarray(ba["vlad_words"], np.float32)
+        delta = dict(self._delta)
+        known = parent._delta_vlad if parent is not None else {}
+        hog = np.zeros((len(order), ba["global_hog"].shape[1]), np.float32)
+        vl = np.zeros((len(order), ba["global_vlad"].shape[1]), np.float32)
+        for n, r in enumerate(order):
+            f = delta.get(r.id)
+            if f is None:
+                hog[n] = ba["global_hog"][base_row[r.id]]
+                vl[n] = ba["global_vlad"][base_row[r.id]]
+                continue
+            if f.hog is not None and f.hog.shape == hog.shape[1:]:
+                hog[n] = f.hog
+            if len(words):
+                if r.id not in known:
+                    known = {**known, r.id: vlad(f.descriptors, words)}
+                vl[n] = self._delta_vlad.setdefault(r.id, known[r.id])
+        has_hog = len(order) > 0 and bool(np.all(np.linalg.norm(hog, axis=1) > 0))
+        self.global_hog = hog if has_hog else None
+        if len(words):
+            self.vlad_words, self.global_vlad = words, vl
 
     def _init_pose_points(self, parent: Map | None) -> None:
         """``pose_points``: the base generation's, then those of each image added since."""
@@ -193,7 +232,15 @@ class Map:
             histogram=self.histograms[self._row_index[int(image_id)]],
             width=row.width,
             height=row.height,
+            hog=self._base_hog(int(image_id)),
         )
+
+    def _base_hog(self, image_id: int) -> np.ndarray | None:
+        a = self._base.arrays
+        if "global_hog" not in a:
+            return None
+        hog = np.asarray(a["global_hog"][self._base_row[image_id]])
+        return hog if float(np.linalg.norm(hog)) > 0 else None
 
     def features(self, image_id: int) -> Any:
         """``app.features.Features`` of a stored image (strongest first, as extracted)."""
@@ -213,9 +260,11 @@ class Map:
         lo, hi = np.searchsorted(self._obs_image, [image_id, image_id + 1])
         return np.asarray(self._obs_point[lo:hi], np.int64), self._obs_xy[lo:hi]
 
-    def search(self, descriptors: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+    def search(
+        self, descriptors: np.ndarray, k: int, ef_search: int | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
         q = np.ascontiguousarray(descriptors, np.float32).reshape(-1, self.dim)
-        res = fx.search(self._base.index, q, k, self._excluded)
+        res = fx.search(self._base.index, q, k, self._excluded, ef_search)
         if self._delta_index is not None:
             res = fx.merge_knn(res, fx.search(self._delta_index, q, k, self._excluded), k)
         return res

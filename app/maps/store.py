@@ -39,6 +39,7 @@ def load_feature_file(map_dir: Path, image_id: int, expected_hash: str) -> Image
         **{k: a[k] for k in (*KEYPOINT_FIELDS, "histogram")},
         width=int(a["shape"][1]),
         height=int(a["shape"][0]),
+        hog=a.get("hog"),  # absent from feature files written before version 3
     )
 
 

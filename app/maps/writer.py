@@ -27,7 +27,13 @@ import numpy as np
 from app.errors import Conflict, InvalidSource, NoFeaturesError, NotFound
 from app.maps import db
 from app.maps import index as fx
-from app.maps.extract import ExtractConfig, ImageFeatures, ProgressFn, describe_gray
+from app.maps.extract import (
+    ExtractConfig,
+    ImageFeatures,
+    ProgressFn,
+    describe_gray,
+    resolve_working_width,
+)
 from app.maps.generation import VERSION, atomic_write_bytes, read_manifest, write_manifest
 from app.maps.generation_swap import rebuild_lock, stage_generation, swap_in
 from app.maps.generation_write import point_descriptors, write_generation
@@ -273,7 +279,11 @@ class MapWriter:
         with self._rebuild_guard():
             with self._locked() as snap:  # the current state on disk
                 pass
-            config = config or snap.extract_config
+            config = resolve_working_width(
+                config or snap.extract_config,
+                [r.width for r in snap._rows.values()],
+                sum(r.fx is not None and r.qw is not None for r in snap._rows.values()),
+            )
             ids = [int(i) for i in snap.image_ids]
             paths = [self.path / snap._rows[i].image_file for i in ids]
             feats = extract_all(paths, config, workers, progress, bar)

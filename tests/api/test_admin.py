@@ -87,6 +87,9 @@ def test_add_then_localize_finds_it(live: Any, admin: httpx.Client, client: http
     assert best["position"] == {"x": 1.5, "y": -2.25, "z": 0.75}
     # durable: a fresh load of the map directory has it
     assert open_map(live.map_dir).image(new_id).name == "added-25.png"
+    # the photo was registered 44 m from where it was taken: later tests of the shared map
+    # would find its place ambiguous
+    assert admin.delete(f"/admin/references/{new_id}").status_code == 200
 
 
 def test_delete_reference(live: Any, admin: httpx.Client) -> None:

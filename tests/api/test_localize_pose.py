@@ -112,12 +112,14 @@ def test_admin_add_checks_intrinsics(live: Any, admin: httpx.Client) -> None:
     assert r.status_code == 422 and "fx, fy, cx, cy" in r.json()["detail"]
 
 
-def test_pose_false_is_the_retrieval_answer_alone(live: Any, client: httpx.Client) -> None:
+def test_pose_false_skips_only_the_pose(live: Any, client: httpx.Client) -> None:
+    """Without the pose the answer is place recognition's: the same references in the same
+    order, with their two-view (fundamental-matrix) inliers instead of PnP ones."""
     data = live.jpeg(live.held_out[1])
     off = _post(client, data, pose="false").json()
     on = _post(client, data).json()
     assert off["pose"] is None and off["pose_reason"] == "not sought (pose=false)"
-    assert all(m["inliers"] is None for m in off["matches"])
+    assert off["localized"] is True and off["matches"][0]["inliers"] >= 15
     assert [m["image_id"] for m in off["matches"]] == [m["image_id"] for m in on["matches"]]
     assert off["n_features"] <= on["n_features"]  # fewer keypoints described without pose
 

@@ -44,8 +44,10 @@ def test_answer_fields(live: Any, client: httpx.Client) -> None:
     assert [m["rank"] for m in body["matches"]] == [1, 2, 3, 4, 5, 6]
     m = body["matches"][0]
     assert set(m) == {
-        "rank", "image_id", "name", "label", "score", "position", "orientation", "inliers"
+        "rank", "image_id", "name", "label", "score", "position", "orientation", "inliers",
+        "confidence",
     }  # fmt: skip
+    assert 0.5 < m["confidence"] <= 1.0
     assert set(m["position"]) == {"x", "y", "z"} and len(m["orientation"]) == 4
     assert [a["n"] for a in body["averages"]] == [1, 2, 3, 4]
     xs = [mm["position"]["x"] for mm in body["matches"][:3]]
@@ -54,8 +56,9 @@ def test_answer_fields(live: Any, client: httpx.Client) -> None:
     assert body["averages"][est["n"] - 1]["position"] == est["position"]
     assert est["method"] in {"best", "mean_top2", "mean_top3", "mean_top4"}
     t = body["timing_ms"]
-    assert set(t) == {"decode", "features", "search", "pose", "total"}
-    assert t["total"] >= t["decode"] + t["features"] + t["search"] + t["pose"] - 1e-6
+    assert set(t) == {"decode", "features", "search", "verify", "pose", "total"}
+    parts = t["decode"] + t["features"] + t["search"] + t["verify"] + t["pose"]
+    assert t["total"] >= parts - 1e-6
     assert body["map"]["name"] == "api-small" and body["map"]["generation"] >= 1
 
 

@@ -50,7 +50,18 @@ def test_localize_a_map_photo(small_map_dir: Path) -> None:
     assert result.localized and result.reason is None
     assert [m.rank for m in result.matches] == [1, 2, 3, 4, 5, 6]
     assert result.matches[0].image_id == rec.id
-    assert all(a.score >= b.score for a, b in zip(result.matches, result.matches[1:], strict=False))
+    # recognition's order: the verified winner, then the other verified references by their
+    # two-view inliers; each keeps its raw votes as score and gets a confidence
+    ev = result.evidence
+    assert ev is not None and ev.reference_ids[ev.winner] == rec.id
+    two_view = dict(zip(ev.reference_ids[ev.shortlist].tolist(), ev.inliers.tolist(), strict=True))
+    counts = [two_view[m.image_id] for m in result.matches[1:]]
+    assert counts == sorted(counts, reverse=True)
+    row = {int(i): n for n, i in enumerate(ev.reference_ids)}
+    assert all(m.score == ev.votes[row[m.image_id]] for m in result.matches)
+    top = result.matches[0].confidence
+    assert top is not None and 0.5 < top <= 1.0
+    assert all(m.confidence is None or 0.0 <= m.confidence <= 1.0 for m in result.matches)
     assert [a.n for a in result.averages] == [1, 2, 3, 4]
     top2 = np.mean([m.position for m in result.matches[:2]], axis=0)
     np.testing.assert_allclose(result.averages[1].position, top2)
@@ -81,8 +92,8 @@ def test_flat_photo_is_refused_for_too_few_features(small_map_dir: Path) -> None
     assert result.reason is not None and "too few features" in result.reason
 
 
-def test_unrelated_photo_is_refused_for_too_few_matches(small_map_dir: Path) -> None:
-    """Seeded blobs share no structure with the scene: no reference reaches min_matches."""
+def test_unrelated_photo_is_refused_as_unverified(small_map_dir: Path) -> None:
+    """Seeded blobs share no structure with the scene: no reference verifies geometrically."""
     ref_map = open_map(small_map_dir)
     rng = np.random.default_rng(3)
     img = np.zeros((240, 320), np.uint8)
@@ -92,8 +103,9 @@ def test_unrelated_photo_is_refused_for_too_few_matches(small_map_dir: Path) -> 
     result = localize(ref_map, img, min_matches=12, min_features=5)
     assert result.n_features >= 5
     assert not result.localized, result.matches[0].score
-    assert result.reason is not None and "enough matches" in result.reason
+    assert result.reason is not None and "place the map does not cover" in result.reason
     assert result.estimate is None and result.averages == ()
+    assert result.matches and all((m.confidence or 0.0) < 0.5 for m in result.matches)
 
 
 def test_unknown_backend_is_a_value_error(small_map_dir: Path) -> None:

@@ -11,7 +11,7 @@ import pytest
 from app.errors import MapError
 from app.maps.cameras import project
 from app.maps.default import is_current
-from app.maps.generation import MANIFEST, POSE_ARRAYS
+from app.maps.generation import GLOBAL_ARRAYS, MANIFEST, POSE_ARRAYS, VERSION
 from app.maps.pose_build import row_camera
 from app.maps.pose_points import added_path, mean_descriptors
 from app.maps.store import open_map
@@ -41,7 +41,7 @@ def _check_points(m, mean: bool = True) -> None:
 
 def test_a_map_of_full_cameras_has_pose_points(small_map: Path) -> None:
     m = open_map(small_map)
-    assert m.manifest["version"] == 2
+    assert m.manifest["version"] == VERSION
     assert all(f"{m._base.name}/{n}.npy" in m.manifest["files"] for n in POSE_ARRAYS)
     _check_points(m)
     counts = m.pose_points.observed_count()
@@ -66,7 +66,7 @@ def test_an_altered_pose_array_is_refused(map_copy: Path) -> None:
 def test_a_version_1_map_still_opens_without_pose_points(map_copy: Path) -> None:
     m = open_map(map_copy)
     manifest = json.loads((map_copy / MANIFEST).read_text())
-    for name in POSE_ARRAYS:
+    for name in (*POSE_ARRAYS, *GLOBAL_ARRAYS):
         (map_copy / m._base.name / f"{name}.npy").unlink()
         del manifest["files"][f"{m._base.name}/{name}.npy"]
     manifest["version"] = 1
@@ -75,12 +75,15 @@ def test_a_version_1_map_still_opens_without_pose_points(map_copy: Path) -> None
     old = open_map(map_copy)
     assert len(old.pose_points) == 0 and len(old.image_ids) == len(m.image_ids)
     assert not is_current(map_copy, "d1")  # a default map this old is built again
-    manifest["version"] = 2
+    manifest["version"] = VERSION - 1
+    (map_copy / MANIFEST).write_text(json.dumps(manifest))
+    assert not is_current(map_copy, "d1")  # nor one without the whole-image descriptors
+    manifest["version"] = VERSION
     (map_copy / MANIFEST).write_text(json.dumps(manifest))
     assert is_current(map_copy, "d1") and not is_current(map_copy, "d2")
-    manifest["version"] = 3
+    manifest["version"] = VERSION + 1
     (map_copy / MANIFEST).write_text(json.dumps(manifest))
-    with pytest.raises(MapError, match="version 3"):
+    with pytest.raises(MapError, match=f"version {VERSION + 1}"):
         open_map(map_copy)
 
 

@@ -53,6 +53,7 @@ def reference_out(rec: ImageRecord) -> dict[str, Any]:
         "position": {"x": float(p[0]), "y": float(p[1]), "z": float(p[2])},
         "orientation": None if rec.orientation is None else [float(v) for v in rec.orientation],
         "sequence": int(rec.sequence),
+        "round": int(rec.round),
         "n_keypoints": int(rec.n_keypoints),
         "width": int(rec.width),
         "height": int(rec.height),
@@ -143,6 +144,15 @@ async def add_reference(
     sequence: Annotated[
         int, Form(ge=0, le=MAX_INT64, description="acquisition number; 0 = unknown")
     ] = 0,
+    round: Annotated[
+        int,
+        Form(
+            ge=0,
+            le=MAX_INT64,
+            description="acquisition round (condition) of the photo, e.g. a night round of the "
+            "route: place recognition verifies the best references of each round",
+        ),
+    ] = 0,
 ) -> dict[str, Any]:
     """Add a photo with its camera position; answers once the addition is durable.
 
@@ -173,6 +183,7 @@ async def add_reference(
                 intrinsics=intrinsics,
                 name=stored_name,
                 sequence=sequence,
+                round=round,
             )
 
         image_id, new_map = holder.write(operation)

@@ -169,6 +169,7 @@ def to_response(
                 "position": pos(m.position),
                 "orientation": orient(m.orientation),
                 "inliers": m.inliers,
+                "confidence": m.confidence,
             }
             for m in result.matches
         ],
@@ -188,6 +189,7 @@ def to_response(
             "decode": round(decode_ms, 3),
             "features": round(result.timings.features_ms, 3),
             "search": round(result.timings.search_ms, 3),
+            "verify": round(result.timings.verify_ms, 3),
             "pose": round(result.timings.pose_ms, 3),
             "total": round(total_ms, 3),
         },

@@ -1,0 +1,110 @@
+"""Files of ``evaluate places``: report.json, queries.csv, precision_recall.png, report.md."""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+PlaceRow = Any  # app.evaluation.places.PlaceRow (a frozen dataclass; not imported: no loop)
+
+
+def pr_curve(confidence: np.ndarray, correct: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(recall (N,), precision (N,)) after each answer ranked by confidence."""
+    n = max(len(correct), 1)
+    order = np.argsort(-np.asarray(confidence, np.float64), kind="stable")
+    hits = np.asarray(correct, bool)[order]
+    cum = np.cumsum(hits)
+    return cum / n, cum / np.arange(1, len(hits) + 1)
+
+
+def write_csv(path: Path, rows: list[PlaceRow]) -> None:
+    fields = [f.name for f in dataclasses.fields(rows[0])] if rows else ["name"]
+    with open(path, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=fields, lineterminator="\n")
+        w.writeheader()
+        for r in rows:
+            w.writerow(dataclasses.asdict(r))
+
+
+def write_pr(path: Path, rows: list[PlaceRow], report: dict[str, Any]) -> None:
+    """The precision-recall curve of the top match's confidence, and the localized point."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    conf = np.array([r.confidence for r in rows])
+    ok = np.array([r.recognised for r in rows])
+    recall, precision = pr_curve(conf, ok)
+    fig, ax = plt.subplots(figsize=(5.5, 4.5), dpi=100)
+    ax.plot(recall, precision, drawstyle="steps-post", label=f"AUC {report['auc_pr']:.3f}")
+    if report["localized"]:
+        ax.plot(
+            report["localized_correct"] / max(report["n_queries"], 1), report["precision"], "o",
+            color="tab:red", label=f"localized: true ({report['localized']} answers)",
+        )  # fmt: skip
+    ax.axhline(0.98, color="grey", linestyle=":", linewidth=1)
+    ax.set_xlim(0, 1.0)
+    ax.set_ylim(0, 1.02)
+    ax.set_xlabel("recall (share of all queries answered right)")
+    ax.set_ylabel("precision")
+    ax.set_title("queries ranked by the top match's confidence")
+    ax.grid(alpha=0.3)
+    ax.legend(loc="lower left")
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def write_markdown(
+    path: Path, report: dict[str, Any], rows: list[PlaceRow], meta: dict[str, Any]
+) -> None:
+    prec = report["precision"]
+    lines = [
+        f"# Place recognition: {meta['map']}",
+        "",
+        f"{report['n_queries']} queries against {meta['images']} references (backend "
+        f"{meta['backend']}); a query is recognised when the top match lies within "
+        f"{meta['tolerance']:g} map units of its true position.",
+        "",
+        "| recall@1 | recall@5 | localized | of which right | precision | AUC-PR | ms / query |",
+        "|---|---|---|---|---|---|---|",
+        f"| {report['recall_at_1']:.3f} | {report['recall_at_5']:.3f} | {report['localized']} "
+        f"| {report['localized_correct']} | {'-' if prec is None else f'{prec:.3f}'} "
+        f"| {report['auc_pr']:.3f} | {report['query_ms_median']:.0f} |",
+        "",
+        "`precision_recall.png`: queries ranked by the top match's confidence; the red point "
+        "is the service's own decision (`localized: true`). `queries.csv`: one row per query.",
+    ]
+    wrong = [r for r in rows if r.localized and not r.recognised]
+    if wrong:
+        lines += ["", "Answers given as `localized: true` that were wrong:", ""]
+        lines += [
+            f"- {r.name}: answered {r.top1} ({r.distance:.3g} map units off, {r.inliers} "
+            f"inliers, confidence {r.confidence:.2f})"
+            for r in wrong[:20]
+        ]
+    path.write_text("\n".join(lines) + "\n")
+
+
+def write_outputs(
+    out: Path,
+    report: dict[str, Any],
+    rows: list[PlaceRow],
+    ref_map: Any,
+    tolerance: float,
+    backend: str,
+) -> list[str]:
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "report.json").write_text(json.dumps(report, indent=1) + "\n")
+    write_csv(out / "queries.csv", rows)
+    write_pr(out / "precision_recall.png", rows, report)
+    meta = {"map": ref_map.name, "images": len(ref_map.image_ids), "backend": backend,
+            "tolerance": tolerance}  # fmt: skip
+    write_markdown(out / "report.md", report, rows, meta)
+    return ["report.json", "queries.csv", "precision_recall.png", "report.md"]

@@ -1,0 +1,284 @@
+"""Place recognition of one query photo: which reference shows the same place, verified.
+
+The pipeline (measured on the GardensPoint dev half by day and by night, README.md "Place
+recognition"):
+
+1. The query is prepared and described as the map's photos were (``app.maps.extract``); its
+   strongest ``query_descriptors`` are searched once over all reference descriptors (k-NN,
+   ``knn`` neighbours each, the map's FAISS index).
+2. Appearance (``app.localize.fusion``): ratio-test votes per reference from that search, the
+   cosine of VLAD and of HOG with each reference (when the map stores them), z-scored and
+   summed.
+3. Verification (``app.localize.verify``): the ``shortlist`` best references of each condition
+   (``round``) are checked by fundamental-matrix RANSAC on the matches the k-NN search already
+   found, in the map's working pixels; the reference with most inliers wins, appearance
+   breaking ties.
+4. Decision (``app.localize.decision``): localized when the winner's inliers are well above
+   what chance gives and no far-away reference verifies nearly as well; a confidence 0..1.
+
+Everything the decision saw is kept in ``Evidence``, over all references: a caller that
+follows a robot over many frames can weigh it itself.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+import weakref
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from app.localize.decision import Decision, DecisionConfig, confidence_of, decide, place_radius
+from app.localize.fusion import fuse, shortlist
+from app.localize.verify import MIN_MATCHES, fundamental_inliers, knn_putatives, one_to_one
+from app.maps.extract import ImageFeatures, map_extract_config
+from app.maps.global_desc import vlad
+from app.maps.model import ReferenceMap
+from app.maps.photo_prep import to_working_pixels
+
+
+@dataclass(frozen=True)
+class RecognitionConfig:
+    """Parameters of place recognition.
+
+    query_descriptors: the query's strongest N searched; knn: neighbours per descriptor;
+    vote_ratio, match_ratio: Lowe's ratio (distances) of a vote and of a putative match (0.8:
+    day-night pairs of descriptors lie farther apart than day-day ones; 0.7 loses most);
+    shortlist: references verified per condition; ef_search: the candidate list of an HNSW
+    map index for this search (None: the map's own; 32 keeps 99 % of the two nearest
+    neighbours on a GardensPoint map, where the map's 8, made for the paper's voting, keeps
+    96 % and loses 0.08 of night recall); ransac_threshold: the epipolar distance of
+    an inlier as a fraction of the working width (2 px at 640); use_vlad, use_hog: the
+    whole-image cues (when the map has them); decision: ``DecisionConfig``.
+    """
+
+    query_descriptors: int = 1000
+    knn: int = 16
+    vote_ratio: float = 0.8
+    match_ratio: float = 0.8
+    shortlist: int = 10
+    ef_search: int | None = 32
+    ransac_threshold: float = 2.0 / 640.0
+    use_vlad: bool = True
+    use_hog: bool = True
+    decision: DecisionConfig = field(default_factory=DecisionConfig)
+
+    def __post_init__(self) -> None:
+        if self.query_descriptors < 1 or self.knn < 2 or self.shortlist < 1:
+            raise ValueError("query_descriptors and shortlist must be >= 1, knn >= 2")
+        for name in ("vote_ratio", "match_ratio"):
+            if not 0.0 < getattr(self, name) < 1.0:
+                raise ValueError(f"{name} must be in (0, 1), got {getattr(self, name)}")
+        if not 0.0 < self.ransac_threshold < 0.1:
+            raise ValueError(f"ransac_threshold must be in (0, 0.1), got {self.ransac_threshold}")
+
+
+@dataclass(frozen=True)
+class Evidence:
+    """What one frame says about every reference of the map (aligned with reference_ids).
+
+    reference_ids (R,) int64 image ids in map row order; conditions (R,) int64 their round;
+    votes (R,) float64 ratio-test votes; vlad, hog (R,) float64 cosines or None when the map
+    lacks them; fused (R,) float64 summed z-scores; shortlist (S,) int64 indices into
+    reference_ids, verified, best fused first; inliers (S,) int64 their fundamental-matrix
+    inliers; winner: index into reference_ids of the answer (-1: none); second_inliers: the
+    most inliers of a shortlisted reference farther than ``radius`` (map units) from it
+    (``app.localize.place_calibration.place_radius``).
+    """
+
+    reference_ids: np.ndarray
+    conditions: np.ndarray
+    votes: np.ndarray
+    vlad: np.ndarray | None
+    hog: np.ndarray | None
+    fused: np.ndarray
+    shortlist: np.ndarray
+    inliers: np.ndarray
+    winner: int
+    second_inliers: int
+    radius: float
+
+
+@dataclass(frozen=True)
+class Recognition:
+    """The evidence, the decision (its ``winner`` indexes the shortlist), the references in
+    answer order (R,) int64 indices (the winner, the other verified ones by inliers, then
+    the rest by appearance), a confidence per reference (R,) float64 (NaN: not verified) and
+    the milliseconds of the search (with the fusion) and of the verification."""
+
+    evidence: Evidence
+    decision: Decision
+    order: np.ndarray
+    confidences: np.ndarray
+    search_ms: float
+    verify_ms: float
+
+
+@dataclass(frozen=True)
+class _References:
+    image_ids: np.ndarray
+    row_of_image: np.ndarray  # image id -> row (-1: not a reference)
+    positions: np.ndarray
+    conditions: np.ndarray
+    widths: np.ndarray
+    spacing: float
+    hog: np.ndarray | None
+    vlad: np.ndarray | None
+    words: np.ndarray | None
+    working_width: int | None
+
+
+_REFS: weakref.WeakKeyDictionary[object, _References] = weakref.WeakKeyDictionary()
+_REFS_LOCK = threading.Lock()
+
+
+def reference_spacing(positions: np.ndarray) -> float:
+    """The median distance from each distinct reference position to the nearest other one
+    (inf with fewer than two distinct positions): rounds of one route share their spacing."""
+    distinct = np.unique(np.round(np.asarray(positions, np.float64), 9), axis=0)
+    if len(distinct) < 2:
+        return float("inf")
+    d, _ = cKDTree(distinct).query(distinct, k=2)
+    return float(np.median(d[:, 1]))
+
+
+def references(ref_map: ReferenceMap) -> _References:
+    """The map's references as recognition reads them, made once per snapshot."""
+    with _REFS_LOCK:
+        refs = _REFS.get(ref_map)
+    if refs is not None:
+        return refs
+    ids = np.asarray(ref_map.image_ids, np.int64)
+    records = [ref_map.image(int(i)) for i in ids]
+    top = int(max(ids.max(initial=0), np.asarray(ref_map.desc_image).max(initial=0)))
+    row_of = np.full(top + 2, -1, np.int64)
+    row_of[ids] = np.arange(len(ids))
+    positions = np.asarray(ref_map.positions, np.float64).reshape(-1, 3)
+    refs = _References(
+        image_ids=ids,
+        row_of_image=row_of,
+        positions=positions,
+        conditions=np.array([r.round for r in records], np.int64),
+        widths=np.array([r.width for r in records], np.int64),
+        spacing=reference_spacing(positions),
+        hog=getattr(ref_map, "global_hog", None),
+        vlad=getattr(ref_map, "global_vlad", None),
+        words=getattr(ref_map, "vlad_words", None),
+        working_width=map_extract_config(ref_map).working_width or None,
+    )
+    with _REFS_LOCK:
+        _REFS[ref_map] = refs
+    return refs
+
+
+def recognize(
+    ref_map: ReferenceMap, query: ImageFeatures, config: RecognitionConfig | None = None
+) -> Recognition:
+    """Recognise the place of a query's features (``app.maps.extract.describe_upload``,
+    strongest first, pixels of the photo) among the map's references."""
+    cfg = config or RecognitionConfig()
+    refs = references(ref_map)
+    radius = place_radius(ref_map.meta, refs.spacing, cfg.decision.radius_spacings)
+    n = len(refs.image_ids)
+    t0 = time.perf_counter()
+    desc = np.ascontiguousarray(query.descriptors[: cfg.query_descriptors], np.float32)
+    rows, cand_of, dids, d1, votes = _search(ref_map, refs, desc, cfg)
+    vlad_sim = hog_sim = None
+    if cfg.use_vlad and refs.vlad is not None and refs.words is not None and len(desc):
+        vlad_sim = refs.vlad @ vlad(desc, refs.words).astype(np.float64)
+    if cfg.use_hog and refs.hog is not None and query.hog is not None:
+        hog_sim = refs.hog @ np.asarray(query.hog, np.float64)
+    fused = fuse([votes, vlad_sim, hog_sim])
+    cand = shortlist(fused, refs.conditions, cfg.shortlist)
+    t1 = time.perf_counter()
+    inliers = _verify(ref_map, refs, query, cand, rows, cand_of, dids, d1, cfg)
+    t2 = time.perf_counter()
+    decision = decide(inliers, np.arange(len(cand)), refs.positions[cand], radius, cfg.decision)
+    winner = int(cand[decision.winner]) if decision.winner >= 0 else -1
+    evidence = Evidence(
+        refs.image_ids, refs.conditions, votes, vlad_sim, hog_sim, fused, cand, inliers,
+        winner, decision.second, radius,
+    )  # fmt: skip
+    order, conf = _answer_order(fused, cand, inliers, decision, refs.positions, radius, cfg, n)
+    return Recognition(evidence, decision, order, conf, (t1 - t0) * 1e3, (t2 - t1) * 1e3)
+
+
+def _search(
+    ref_map: ReferenceMap, refs: _References, desc: np.ndarray, cfg: RecognitionConfig
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(query rows, reference indices, descriptor ids, squared distances) of the putative
+    matches, sorted by reference, and the votes (R,) float64, from one k-NN search."""
+    n = len(refs.image_ids)
+    if len(desc) == 0 or n == 0:
+        e = np.zeros(0, np.int64)
+        return e, e, e, np.zeros(0), np.zeros(n)
+    dist, ids = ref_map.search(desc, cfg.knn, cfg.ef_search)
+    image = np.where(ids >= 0, np.asarray(ref_map.desc_image)[np.maximum(ids, 0)], -1)
+    owner = np.where(image >= 0, refs.row_of_image[np.maximum(image, 0)], -1)
+    rows, cand_of, dids, d1 = knn_putatives(dist, ids, owner, cfg.match_ratio)
+    voted = cand_of if cfg.vote_ratio == cfg.match_ratio else None
+    if voted is None:
+        voted = knn_putatives(dist, ids, owner, cfg.vote_ratio)[1]
+    votes = np.bincount(voted, minlength=n).astype(np.float64)
+    return rows, cand_of, dids, d1, votes
+
+
+def _verify(
+    ref_map: ReferenceMap,
+    refs: _References,
+    query: ImageFeatures,
+    cand: np.ndarray,
+    rows: np.ndarray,
+    cand_of: np.ndarray,
+    dids: np.ndarray,
+    d1: np.ndarray,
+    cfg: RecognitionConfig,
+) -> np.ndarray:
+    """(S,) int64 fundamental-matrix inliers of each candidate, from its putative matches."""
+    width = refs.working_width or int(query.width)
+    px = cfg.ransac_threshold * width
+    keypoint = np.asarray(ref_map.desc_keypoint)
+    lo = np.searchsorted(cand_of, cand, side="left")
+    hi = np.searchsorted(cand_of, cand, side="right")
+    out = np.zeros(len(cand), np.int64)
+    for j, c in enumerate(cand):
+        if hi[j] - lo[j] < MIN_MATCHES:
+            continue
+        sl = slice(lo[j], hi[j])
+        keep = one_to_one(rows[sl], dids[sl], d1[sl])
+        image_id = int(refs.image_ids[c])
+        ref_xy = np.asarray(ref_map.features(image_id).xy)[keypoint[dids[sl][keep]]]
+        xa = to_working_pixels(np.asarray(query.xy)[rows[sl][keep]], int(query.width), width)
+        xb = to_working_pixels(ref_xy, int(refs.widths[c]), width)
+        out[j] = fundamental_inliers(xa, xb, px)
+    return out
+
+
+def _answer_order(
+    fused: np.ndarray,
+    cand: np.ndarray,
+    inliers: np.ndarray,
+    decision: Decision,
+    positions: np.ndarray,
+    radius: float,
+    cfg: RecognitionConfig,
+    n: int,
+) -> tuple[np.ndarray, np.ndarray]:
+    """(order (R,), confidences (R,)): see ``Recognition``."""
+    conf = np.full(n, np.nan)
+    pos = positions[cand]
+    for j, c in enumerate(cand):
+        far = np.linalg.norm(pos - pos[j], axis=1) > radius
+        second = int(inliers[far].max()) if far.any() else 0
+        conf[c] = confidence_of(int(inliers[j]), second, cfg.decision)
+    if decision.winner >= 0:
+        conf[cand[decision.winner]] = decision.confidence
+    verified = [int(cand[j]) for j in np.lexsort((np.arange(len(cand)), -inliers))]
+    if decision.winner >= 0:
+        first = int(cand[decision.winner])
+        verified = [first] + [c for c in verified if c != first]
+    rest = np.argsort(-fused, kind="stable")
+    rest = rest[~np.isin(rest, cand)]
+    return np.concatenate([np.array(verified, np.int64), rest]).astype(np.int64), conf

@@ -1,0 +1,118 @@
+"""What ``app.localize.localize`` answers: the matches, the averages, the estimate, timings."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from app.localize.pose import Pose
+
+if TYPE_CHECKING:
+    from app.localize.recognize import Evidence
+    from app.maps.model import ReferenceMap
+
+MAX_AVERAGE = 4  # the paper averages the 1st to the 4th best
+
+
+@dataclass(frozen=True)
+class Match:
+    """One of the top-k references. position: (3,) float64; orientation: (4,) or None;
+    inliers: geometric verification (``app.localize.pose``), None when not verified;
+    confidence: 0..1 that this reference shows the query's place (``app.localize.decision``),
+    None when the backend does not verify its answers."""
+
+    rank: int
+    image_id: int
+    name: str
+    label: str
+    score: float
+    position: np.ndarray
+    orientation: np.ndarray | None
+    inliers: int | None = None
+    confidence: float | None = None
+
+
+@dataclass(frozen=True)
+class Average:
+    """Mean position (3,) float64 of the top n references, and their mean score."""
+
+    n: int
+    position: np.ndarray
+    score: float
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """The selected position (3,) float64; method names the average, n its size."""
+
+    position: np.ndarray
+    method: str
+    n: int
+
+
+@dataclass(frozen=True)
+class Timings:
+    """Milliseconds spent extracting query features, scoring references (for SURF place
+    recognition: the k-NN search and the fusion), verifying the shortlist, and on the pose
+    (2D-3D matching, PnP)."""
+
+    features_ms: float
+    search_ms: float
+    pose_ms: float = 0.0
+    verify_ms: float = 0.0
+
+
+@dataclass(frozen=True)
+class LocalizeResult:
+    """The answer to one query. ``estimate`` is None exactly when ``localized`` is False;
+    ``pose`` is the verified camera pose, or None and ``pose_reason`` says why; ``evidence``
+    is what SURF place recognition saw over every reference (None for other backends)."""
+
+    localized: bool
+    reason: str | None
+    matches: tuple[Match, ...]
+    averages: tuple[Average, ...]
+    estimate: Estimate | None
+    timings: Timings
+    n_features: int
+    backend: str
+    pose: Pose | None = None
+    pose_reason: str | None = None
+    evidence: Evidence | None = None
+
+
+def average_method(n: int) -> str:
+    """Name of the average of the top n positions ('best' for n = 1)."""
+    return "best" if n == 1 else f"mean_top{n}"
+
+
+def top_averages(positions: np.ndarray, scores: np.ndarray) -> tuple[Average, ...]:
+    """Averages of the first 1..min(4, K) rows of (K, 3) positions and (K,) scores."""
+    n_max = min(MAX_AVERAGE, positions.shape[0])
+    return tuple(
+        Average(n, positions[:n].mean(axis=0), float(scores[:n].mean()))
+        for n in range(1, n_max + 1)
+    )
+
+
+def selected_average(ref_map: ReferenceMap, backend: str = "surf") -> int:
+    """The n calibrated for ``backend`` in the map's meta (``app.localize.calibration``); SURF
+    falls back to the older ``average_selection`` key; 1 if none."""
+    meta = ref_map.meta or {}
+    cal = meta.get("calibration")
+    entry = cal.get("backends", {}).get(backend) if isinstance(cal, dict) else None
+    sel = entry.get("average_selection") if isinstance(entry, dict) else None
+    if sel is None and backend == "surf":
+        sel = meta.get("average_selection")
+    if isinstance(sel, dict) and isinstance(sel.get("n"), int) and 1 <= sel["n"] <= MAX_AVERAGE:
+        return int(sel["n"])
+    return 1
+
+
+def rank(scores: np.ndarray, higher_is_better: bool, k: int) -> np.ndarray:
+    """(min(k, R),) int64 indices of the k best scores; ties broken by index (map order)."""
+    key = -scores if higher_is_better else scores
+    order = np.argsort(key, kind="stable")
+    return order[: min(k, scores.size)]
