@@ -1,9 +1,10 @@
 """`python -m app bench http`: end-to-end latency and throughput of POST /localize over loopback.
 
 Starts a real server (``python -m app serve``) in a subprocess on a free loopback port unless
-``--url`` is given, sends 640x480 JPEG frames from C concurrent keep-alive clients, and prints
-p50/p95/p99 latency, throughput and the error count, and times the same frames in process
-(SURF extraction alone, and the search) so the HTTP and search overhead shows as a ratio.
+``--url`` is given, sends 640x480 (``--keep-size``: their own size) JPEG frames from C
+concurrent keep-alive clients, and prints p50/p95/p99 latency, throughput and the error count,
+and times the same frames in process (SURF alone with the paper's settings, as OpenCV's SURF
+would run, and the search) so the HTTP and search overhead shows as a ratio.
 On a shared machine the load drifts within seconds, so the run is split into ``--rounds``
 rounds, each timing the frames in process and then sending its share of the requests: the
 ratio compares figures taken side by side. The server's own ``timing_ms`` (features,
@@ -35,8 +36,9 @@ def free_port() -> int:
         return int(s.getsockname()[1])
 
 
-def load_frames(folder: Path, n: int) -> list[bytes]:
-    """Up to n JPEG frames (640x480, quality 90) from the images of a folder, evenly spread."""
+def load_frames(folder: Path, n: int, keep_size: bool = False) -> list[bytes]:
+    """Up to n JPEG frames (640x480, or their own size with ``keep_size``; quality 90) from
+    the images of a folder, evenly spread."""
     paths = sorted(p for p in folder.rglob("*") if p.suffix.lower() in (".png", ".jpg", ".jpeg"))
     if not paths:
         raise SystemExit(f"no images found under {folder}; pass --frames DIR")
@@ -46,7 +48,8 @@ def load_frames(folder: Path, n: int) -> list[bytes]:
         img = cv2.imread(str(p), cv2.IMREAD_COLOR)
         if img is None:
             continue
-        img = cv2.resize(img, FRAME_SIZE, interpolation=cv2.INTER_AREA)
+        if not keep_size:
+            img = cv2.resize(img, FRAME_SIZE, interpolation=cv2.INTER_AREA)
         ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, 90])
         if ok:
             frames.append(buf.tobytes())
@@ -154,12 +157,15 @@ class InProcess:
         self.search_ms: list[float] = []
 
     def time_frames(self) -> None:
-        from app.features import detect_and_describe
+        from app.features import SurfConfig, detect_and_describe
         from app.localize import localize
 
+        # the baseline: SURF alone as OpenCV's runs it (the paper's settings: Hessian 400,
+        # with orientation, every keypoint) on the frame as sent
+        paper = SurfConfig(hessian_threshold=400.0)
         for g in self.grays:
             t0 = time.perf_counter()
-            detect_and_describe(g, self.ref_map.config)
+            detect_and_describe(g, paper)
             self.surf_ms.append((time.perf_counter() - t0) * 1e3)
             self.search_ms.append(localize(self.ref_map, g).timings.search_ms)
 
@@ -181,6 +187,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--duration", type=float, default=None, help="run S seconds instead")
     parser.add_argument("--n-frames", type=int, default=20, help="distinct frames to cycle")
     parser.add_argument(
+        "--keep-size", action="store_true", help="send the frames at their own size, not 640x480"
+    )
+    parser.add_argument(
         "--rounds", type=int, default=3, help="alternations of in-process timing and requests"
     )
 
@@ -197,7 +206,7 @@ def main(args: argparse.Namespace) -> int:
 
         source = open_map(map_dir).meta.get("source")
         frames_dir = Path(source) if source else map_dir
-    frames = load_frames(frames_dir, args.n_frames)
+    frames = load_frames(frames_dir, args.n_frames, args.keep_size)
     proc = None
     url = args.url
     if url is None:
@@ -225,7 +234,8 @@ def main(args: argparse.Namespace) -> int:
             proc.wait(timeout=30)
     pct = {q: float(np.percentile(lat, q)) if lat else float("nan") for q in (50, 95, 99)}
     n = len(lat) + errors
-    print(f"map {map_dir}  frames {len(frames)} x 640x480 JPEG  concurrency {args.concurrency}")
+    size = "own-size" if args.keep_size else "640x480"
+    print(f"map {map_dir}  frames {len(frames)} x {size} JPEG  concurrency {args.concurrency}")
     print(f"requests {n}  errors {errors}  wall {wall:.1f} s  throughput {len(lat) / wall:.2f} /s")
     print(f"latency ms  p50 {pct[50]:.1f}  p95 {pct[95]:.1f}  p99 {pct[99]:.1f}")
     print(f"in-process  SURF {surf_ms:.1f} ms  search {search_ms:.1f} ms (medians)")

@@ -67,7 +67,7 @@ def _extract_flags(p: argparse.ArgumentParser, defaults: bool) -> None:
         "--index",
         choices=["auto", "flat", "hnsw", "ivf"],
         default="auto",
-        help="FAISS index: exact (flat), HNSW, IVF, or by size (auto: flat up to 20k "
+        help="FAISS index: exact (flat), HNSW, IVF, or by size (auto: flat below 2k "
         "descriptors, then HNSW)",
     )
     p.add_argument("--quiet", action="store_true", help="no progress bar")

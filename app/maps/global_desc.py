@@ -56,7 +56,12 @@ def vlad(descriptors: np.ndarray, vocabulary: np.ndarray) -> np.ndarray:
         # nearest word by squared distance; |x|^2 is the same for every word of a row
         score = x @ vocabulary.T - 0.5 * np.sum(vocabulary**2, axis=1)
         word = np.argmax(score, axis=1)
-        np.add.at(v, word, x - vocabulary[word])
+        # per word: the sum of its descriptors minus count x the word (one matrix product;
+        # np.add.at over 1000 rows costs ~30 ms)
+        onehot = np.zeros((k, len(x)), np.float64)
+        onehot[word, np.arange(len(x))] = 1.0
+        counts = onehot.sum(axis=1)
+        v = onehot @ x.astype(np.float64) - counts[:, None] * vocabulary.astype(np.float64)
     v /= np.linalg.norm(v, axis=1, keepdims=True) + 1e-12
     v = np.sign(v) * np.sqrt(np.abs(v))
     flat = v.reshape(-1)

@@ -79,7 +79,9 @@ def test_extend_does_not_mutate_original() -> None:
 
 
 def test_choose_spec() -> None:
-    assert fx.choose_spec(1000).kind == "flat"
+    assert fx.choose_spec(fx.ANN_THRESHOLD - 1).kind == "flat"
+    assert fx.choose_spec(fx.ANN_THRESHOLD).kind == "hnsw"
+    assert fx.choose_spec(20_000).kind == "hnsw"  # a 20-photo map: exact search is too slow
     assert fx.choose_spec(480_000).kind == "hnsw"
     ivf = fx.choose_spec(480_000, "ivf")
     assert ivf.kind == "ivf" and ivf.nlist & (ivf.nlist - 1) == 0 and ivf.nprobe > 0
