@@ -47,9 +47,12 @@ class RecognitionConfig:
     vote_ratio, match_ratio: Lowe's ratio (distances) of a vote and of a putative match (0.8:
     day-night pairs of descriptors lie farther apart than day-day ones; 0.7 loses most);
     shortlist: references verified per condition; ef_search: the candidate list of an HNSW
-    map index for this search (None: the map's own; 32 keeps 99 % of the two nearest
-    neighbours on a GardensPoint map, where the map's 8, made for the paper's voting, keeps
-    96 % and loses 0.08 of night recall); ransac_threshold: the epipolar distance of
+    map index for this search (None: the map's own 8, made for the paper's voting). 16 on a
+    graph built with efConstruction 100 keeps 97.7 % of the two nearest neighbours of a
+    100k-descriptor GardensPoint map in ~18 ms for 1000 descriptors (32: 99 %, ~28 ms);
+    measured R@1 16 vs 32 on the dev half: day_left -> day_right 0.92 / 0.93,
+    day_left -> night_right 0.53 / 0.57, day_right -> night_right 0.82 / 0.81;
+    ransac_threshold: the epipolar distance of
     an inlier as a fraction of the working width (2 px at 640); use_vlad, use_hog: the
     whole-image cues (when the map has them); decision: ``DecisionConfig``.
     """
@@ -59,7 +62,7 @@ class RecognitionConfig:
     vote_ratio: float = 0.8
     match_ratio: float = 0.8
     shortlist: int = 10
-    ef_search: int | None = 32
+    ef_search: int | None = 16
     ransac_threshold: float = 2.0 / 640.0
     use_vlad: bool = True
     use_hog: bool = True
@@ -79,16 +82,22 @@ class RecognitionConfig:
 class Evidence:
     """What one frame says about every reference of the map (aligned with reference_ids).
 
-    reference_ids (R,) int64 image ids in map row order; conditions (R,) int64 their round;
+    reference_ids (R,) int64 image ids in map row order; positions (R, 3) float64 their camera
+    centres; conditions (R,) int64 their round;
     votes (R,) float64 ratio-test votes; vlad, hog (R,) float64 cosines or None when the map
     lacks them; fused (R,) float64 summed z-scores; shortlist (S,) int64 indices into
     reference_ids, verified, best fused first; inliers (S,) int64 their fundamental-matrix
     inliers; winner: index into reference_ids of the answer (-1: none); second_inliers: the
     most inliers of a shortlisted reference farther than ``radius`` (map units) from it
     (``app.localize.place_calibration.place_radius``).
+
+    A caller that follows a robot over many frames (a sequence filter) reads the shortlist as
+    plain arrays: ``shortlisted_ids`` (S,) image ids, ``shortlisted_positions`` (S, 3),
+    ``shortlisted_fused`` (S,) and ``inliers`` (S,).
     """
 
     reference_ids: np.ndarray
+    positions: np.ndarray
     conditions: np.ndarray
     votes: np.ndarray
     vlad: np.ndarray | None
@@ -99,6 +108,21 @@ class Evidence:
     winner: int
     second_inliers: int
     radius: float
+
+    @property
+    def shortlisted_ids(self) -> np.ndarray:
+        """(S,) int64 image ids of the verified references, best fused first."""
+        return np.asarray(self.reference_ids[self.shortlist], np.int64)
+
+    @property
+    def shortlisted_positions(self) -> np.ndarray:
+        """(S, 3) float64 camera centres of the verified references."""
+        return np.asarray(self.positions[self.shortlist], np.float64)
+
+    @property
+    def shortlisted_fused(self) -> np.ndarray:
+        """(S,) float64 fused appearance scores of the verified references."""
+        return np.asarray(self.fused[self.shortlist], np.float64)
 
 
 @dataclass(frozen=True)
@@ -198,8 +222,8 @@ def recognize(
     decision = decide(inliers, np.arange(len(cand)), refs.positions[cand], radius, cfg.decision)
     winner = int(cand[decision.winner]) if decision.winner >= 0 else -1
     evidence = Evidence(
-        refs.image_ids, refs.conditions, votes, vlad_sim, hog_sim, fused, cand, inliers,
-        winner, decision.second, radius,
+        refs.image_ids, refs.positions, refs.conditions, votes, vlad_sim, hog_sim, fused,
+        cand, inliers, winner, decision.second, radius,
     )  # fmt: skip
     order, conf = _answer_order(fused, cand, inliers, decision, refs.positions, radius, cfg, n)
     return Recognition(evidence, decision, order, conf, (t1 - t0) * 1e3, (t2 - t1) * 1e3)

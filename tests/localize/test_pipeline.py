@@ -54,7 +54,11 @@ def test_localize_a_map_photo(small_map_dir: Path) -> None:
     # two-view inliers; each keeps its raw votes as score and gets a confidence
     ev = result.evidence
     assert ev is not None and ev.reference_ids[ev.winner] == rec.id
-    two_view = dict(zip(ev.reference_ids[ev.shortlist].tolist(), ev.inliers.tolist(), strict=True))
+    two_view = dict(zip(ev.shortlisted_ids.tolist(), ev.inliers.tolist(), strict=True))
+    assert ev.shortlisted_fused.shape == ev.inliers.shape == (len(ev.shortlist),)
+    np.testing.assert_allclose(
+        ev.shortlisted_positions[0], ref_map.image(int(ev.shortlisted_ids[0])).position
+    )
     counts = [two_view[m.image_id] for m in result.matches[1:]]
     assert counts == sorted(counts, reverse=True)
     row = {int(i): n for n, i in enumerate(ev.reference_ids)}
