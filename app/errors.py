@@ -63,3 +63,8 @@ class Conflict(VprError):
     def __init__(self, message: str, job_id: str | None = None) -> None:
         super().__init__(message)
         self.job_id = job_id
+
+
+class MapReadOnly(Conflict):
+    """A write was asked of a map served read-only (VPR_MAP_READ_ONLY, or a folder that
+    cannot be written)."""

@@ -22,6 +22,9 @@ explicitly (tests and ``create_app(settings=...)`` do).
 | VPR_MAX_QUEUE         | 4       | localize requests waiting for a turn; beyond: 503          |
 | VPR_READ_TIMEOUT_S    | 30      | deadline for a request's headers, and again for its body   |
 | VPR_MAX_COORDINATE    | 1e6     | largest accepted absolute x, y, z of an added reference    |
+| VPR_MAP_READ_ONLY     | false   | serve the map read-only (also when its folder is not       |
+|                       |         | writable): SQLite opened immutable, admin writes 409       |
+| VPR_HOST, VPR_PORT    | 127.0.0.1, 8000 | address `serve` binds (its --host/--port win)      |
 """
 
 from __future__ import annotations
@@ -67,6 +70,11 @@ class Settings(BaseSettings):
     max_coordinate: float = Field(
         default=1e6, gt=0, description="largest absolute reference coordinate (map units)"
     )
+    map_read_only: bool = Field(
+        default=False, description="serve the map read-only (also when it is not writable)"
+    )
+    host: str = Field(default="127.0.0.1", description="address `serve` binds")
+    port: int = Field(default=8000, ge=0, le=65535, description="port `serve` binds")
 
     @property
     def max_upload_bytes(self) -> int:

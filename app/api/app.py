@@ -35,7 +35,9 @@ def create_app(settings: Settings | None = None, ref_map: ReferenceMap | None = 
     ``settings.map`` (or the embedded default map) in the background, answering /ready 503
     meanwhile."""
     settings = settings or get_settings()
-    holder = MapHolder(settings.map, ref_map, max_side=settings.max_side)
+    holder = MapHolder(
+        settings.map, ref_map, max_side=settings.max_side, read_only=settings.map_read_only
+    )
     metrics = Metrics()
     workers = Workers(settings.inflight_limit)
 

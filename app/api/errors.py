@@ -15,6 +15,7 @@ validation errors add ``errors`` with FastAPI's per-field list.
 | MapNotReady                             | 503    |
 | Overloaded (VPR_MAX_INFLIGHT + QUEUE)   | 503    |
 | Conflict (a rebuild is running)         | 409    |
+| MapReadOnly (admin write, read-only map) | 409   |
 | MapError (map on disk damaged)          | 503    |
 | NoFeaturesError                         | 422    |
 | ValueError from the core (bad argument) | 422    |

@@ -10,6 +10,10 @@ one rebuild at a time (``begin_rebuild`` raises Conflict with the running job's 
 Loading, in the background: leftovers of a crash (orphan generation folders) are removed,
 the map is opened and checked (``app.maps.store.open_map``), and ``warm_up`` runs one real
 localize of one of its photos; only then does the state turn ``ready``.
+
+A map served read-only (VPR_MAP_READ_ONLY, or a folder this process cannot write) is opened
+with SQLite immutable; nothing in its folder is created, removed or changed (no crash
+leftovers removed either), and every write raises ``MapReadOnly`` (409).
 """
 
 from __future__ import annotations
@@ -23,7 +27,7 @@ from typing import Any, TypeVar
 
 import numpy as np
 
-from app.errors import Conflict, MapError, MapNotReady
+from app.errors import Conflict, MapError, MapNotReady, MapReadOnly
 from app.maps.model import ReferenceMap
 
 log = logging.getLogger("app.api")
@@ -79,12 +83,20 @@ class MapHolder:
         path: Path | None = None,
         ref_map: ReferenceMap | None = None,
         max_side: int | None = None,
+        read_only: bool = False,
     ) -> None:
         self._map = ref_map
         self.path = Path(ref_map.path) if ref_map is not None else path
         self.state = "ready" if ref_map is not None else "loading"
         self.error: str | None = None
         self.max_side = max_side
+        self.forced_read_only = read_only
+        # why writes are refused (None: the map can be written); known once the map is found
+        self.read_only: str | None = "VPR_MAP_READ_ONLY is set" if read_only else None
+        if ref_map is not None:
+            from app.maps.store import read_only_reason
+
+            self.read_only = read_only_reason(ref_map.path, read_only)
         self.warm_up_result: dict[str, Any] | None = None
         self._lock = threading.Lock()  # the writer's creation, the rebuild claim
         self._writer: Any = None
@@ -107,15 +119,20 @@ class MapHolder:
     def _load(self) -> None:
         try:
             from app.maps.generation_swap import remove_orphans
-            from app.maps.store import open_map
+            from app.maps.store import open_map, read_only_reason
 
-            if self.path is None:
+            if self.path is None and self.forced_read_only:
+                from app.maps.default import default_map_dir
+
+                self.path = default_map_dir()  # served as it is: never built nor rebuilt
+            elif self.path is None:
                 from app.localize.prepare import ensure_default_map
 
                 self.path = Path(ensure_default_map())
-            if (self.path / "manifest.json").is_file():
+            self.read_only = read_only_reason(self.path, self.forced_read_only)
+            if self.read_only is None and (self.path / "manifest.json").is_file():
                 remove_orphans(self.path)
-            ref_map = open_map(self.path)
+            ref_map = open_map(self.path, read_only=self.read_only is not None)
             self.warm_up_result = warm_up(ref_map, self.max_side)
         except Exception as exc:
             self.state, self.error = "failed", str(exc)
@@ -141,9 +158,18 @@ class MapHolder:
         return self._rebuild_job
 
     # -- writing -----------------------------------------------------------------------
+    def require_writable(self) -> None:
+        """Raise MapReadOnly (409) when the served map is read-only."""
+        if self.read_only is not None:
+            raise MapReadOnly(
+                f"map is read-only ({self.read_only}); admin writes are refused: serve a "
+                "writable copy of the map to edit it"
+            )
+
     def writer(self) -> Any:
-        """The map's ``MapWriter`` (made on first use)."""
+        """The map's ``MapWriter`` (made on first use); MapReadOnly on a read-only map."""
         self.get()  # refuse writes before the map is there
+        self.require_writable()
         with self._lock:
             if self._writer is None:
                 from app.maps.writer import MapWriter
@@ -163,6 +189,7 @@ class MapHolder:
     def begin_rebuild(self, submit: Callable[[], Any]) -> Any:
         """Claim the one rebuild slot and start its job (``submit() -> job``); Conflict with
         the running job's id when a rebuild is already running."""
+        self.require_writable()
         with self._lock:
             if self._rebuild_job is not None:
                 raise Conflict(

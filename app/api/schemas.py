@@ -218,3 +218,5 @@ class Ready(BaseModel):
     generation: int | None = None
     images: int | None = None
     descriptors: int | None = None
+    read_only: bool | None = None
+    pid: int | None = None

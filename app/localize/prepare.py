@@ -8,10 +8,12 @@ the command line, the admin API and the embedded default map.
 from __future__ import annotations
 
 import fcntl
+import os
 import shutil
 from pathlib import Path
 from typing import Any
 
+from app.errors import MapError
 from app.localize.calibration import calibrate_map
 from app.maps.build import build_map
 from app.maps.default import INDEX_DIR, is_current, read_recipe, recipe_digest
@@ -54,6 +56,12 @@ def ensure_default_map(
     out = index_dir / recipe.get("name", "default")
     if is_current(out, digest):
         return out
+    if not os.access(index_dir, os.W_OK):
+        raise MapError(
+            f"{out}: the default map is missing or built from another recipe, and "
+            f"{index_dir} cannot be written; build it with `python -m app map default` where "
+            "it can be, or serve another map (VPR_MAP)"
+        )
     with open(index_dir / ".default.lock", "a+") as lock:
         fcntl.flock(lock.fileno(), fcntl.LOCK_EX)
         if is_current(out, digest):  # built by another process while we waited

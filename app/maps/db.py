@@ -84,17 +84,44 @@ def row_digest(row: ImageRow) -> str:
     return hashlib.blake2b(text.encode(), digest_size=16).hexdigest()
 
 
-def connect(map_dir: Path, create: bool = False) -> sqlite3.Connection:
-    """Open the map database; ``create`` makes the schema, otherwise it must exist."""
+def connect(map_dir: Path, create: bool = False, read_only: bool = False) -> sqlite3.Connection:
+    """Open the map database; ``create`` makes the schema, otherwise it must exist.
+
+    ``read_only`` opens it for reading only, without creating any file beside it (see
+    ``connect_read_only``).
+    """
     path = Path(map_dir) / DB_NAME
     if not create and not path.is_file():
         raise MapError(f"{path}: map database missing; is {map_dir} a map directory?")
+    if read_only:
+        return connect_read_only(path)
     conn = sqlite3.connect(path, isolation_level=None, check_same_thread=False)
     conn.execute("PRAGMA journal_mode=WAL")
     conn.execute("PRAGMA synchronous=FULL")  # a committed add survives power loss / SIGKILL
     if create:
         conn.executescript(SCHEMA)
     return conn
+
+
+def connect_read_only(path: Path) -> sqlite3.Connection:
+    """A read-only connection to a map database on a volume that may not be writable.
+
+    Opened ``immutable``: SQLite takes no lock and creates no ``-wal`` or ``-shm`` file. A
+    ``-wal`` file with content holds committed changes not yet in the database (an add
+    acknowledged just before a crash): then the database is opened ``mode=ro`` instead, which
+    reads them, and needs the ``-shm`` file to exist or the folder to be writable.
+    """
+    wal = path.with_name(path.name + "-wal")
+    pending = wal.is_file() and wal.stat().st_size > 0
+    uri = f"{path.resolve().as_uri()}?mode=ro" + ("" if pending else "&immutable=1")
+    try:
+        return sqlite3.connect(uri, uri=True, isolation_level=None, check_same_thread=False)
+    except sqlite3.OperationalError as exc:
+        raise MapError(
+            f"{path}: cannot be opened read-only ({exc}); {wal.name} holds changes not yet in "
+            "the database: open the map once where it can be written (`python -m app map "
+            "info`) to fold them in"
+        ) from exc
 
 
 def read_images(conn: sqlite3.Connection) -> list[ImageRow]:

@@ -28,6 +28,12 @@ def read_recipe(index_dir: Path) -> dict[str, Any]:
     return recipe
 
 
+def default_map_dir(index_dir: Path | None = None) -> Path:
+    """Where the default map is (or will be) built: ``index/<recipe name>``."""
+    index_dir = Path(index_dir) if index_dir is not None else INDEX_DIR
+    return index_dir / str(read_recipe(index_dir).get("name", "default"))
+
+
 def recipe_digest(recipe: dict[str, Any]) -> str:
     text = json.dumps(recipe, sort_keys=True).encode()
     return hashlib.blake2b(text, digest_size=8).hexdigest()

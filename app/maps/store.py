@@ -6,11 +6,15 @@ row (its own digest), then heals what a crash between steps may have left: image
 committed to SQLite after the persisted generation are appended from their feature files, and
 images of the generation no longer in SQLite are excluded from search. Writes go through
 ``app.maps.writer.MapWriter``, which returns new snapshots.
+
+A map folder that cannot be written (a read-only volume), or one the caller says to treat so,
+is opened read-only: SQLite immutable, nothing created or changed in the folder.
 """
 
 from __future__ import annotations
 
 import io
+import os
 import sqlite3
 from pathlib import Path
 from typing import Any
@@ -55,12 +59,24 @@ def load_base(map_dir: Path, manifest: dict[str, Any], verify: bool = True) -> B
     return Base(name, arrays, index)
 
 
-def read_database(map_dir: Path) -> tuple[list[db.ImageRow], list[int]]:
+def read_only_reason(map_dir: Path | str, forced: bool = False) -> str | None:
+    """Why the map at ``map_dir`` must be served read-only, or None when it can be written:
+    ``forced`` (VPR_MAP_READ_ONLY), or a folder or database this process cannot write (a
+    read-only volume, another owner's files)."""
+    if forced:
+        return "VPR_MAP_READ_ONLY is set"
+    for p in (Path(map_dir), Path(map_dir) / db.DB_NAME):
+        if p.exists() and not os.access(p, os.W_OK):
+            return f"{p} cannot be written"
+    return None
+
+
+def read_database(map_dir: Path, read_only: bool = False) -> tuple[list[db.ImageRow], list[int]]:
     """(image rows, points fingerprint) of ``map.sqlite``, checked by SQLite's quick_check;
     MapError naming the file when it is missing, not a database or damaged."""
     path = Path(map_dir) / db.DB_NAME
     try:
-        conn = db.connect(map_dir)
+        conn = db.connect(map_dir, read_only=read_only)
         try:
             problems = [r[0] for r in conn.execute("PRAGMA quick_check").fetchall()]
             if problems != ["ok"]:
@@ -84,12 +100,18 @@ def read_database(map_dir: Path) -> tuple[list[db.ImageRow], list[int]]:
     return rows, fingerprint
 
 
-def open_map(path: Path | str, verify: bool = True) -> Map:
-    """Load and validate a map directory; raises MapError saying what is wrong."""
+def open_map(path: Path | str, verify: bool = True, read_only: bool | None = None) -> Map:
+    """Load and validate a map directory; raises MapError saying what is wrong.
+
+    ``read_only``: open SQLite read-only and immutable (None: when ``read_only_reason`` finds
+    the folder cannot be written).
+    """
     map_dir = Path(path)
+    if read_only is None:
+        read_only = read_only_reason(map_dir) is not None
     manifest = read_manifest(map_dir)
     base = load_base(map_dir, manifest, verify)
-    rows, fingerprint = read_database(map_dir)
+    rows, fingerprint = read_database(map_dir, read_only)
     a = base.arrays
     if fingerprint != db.fingerprint_arrays(
         a["points3d"], a["obs_point"], a["obs_image"], a["obs_xy"]

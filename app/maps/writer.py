@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from app.errors import Conflict, InvalidSource, NoFeaturesError, NotFound
+from app.errors import Conflict, InvalidSource, MapReadOnly, NoFeaturesError, NotFound
 from app.maps import db
 from app.maps import index as fx
 from app.maps.extract import ExtractConfig, ImageFeatures, ProgressFn, describe_gray
@@ -41,7 +41,7 @@ from app.maps.records import (
     unit_quaternion,
 )
 from app.maps.snapshot import Map
-from app.maps.store import load_base, open_map
+from app.maps.store import load_base, open_map, read_only_reason
 
 MIN_KEYPOINTS = 10
 COMPACT_FRACTION = 0.25  # compact when added + removed descriptors exceed this share of base
@@ -53,6 +53,9 @@ class MapWriter:
 
     def __init__(self, path: Path | str) -> None:
         self.path = Path(path)
+        reason = read_only_reason(self.path)
+        if reason is not None:
+            raise MapReadOnly(f"map is read-only ({reason}); it cannot be edited")
         self._lock = threading.Lock()
         self._snap = open_map(self.path)
         self._rebuilding = False

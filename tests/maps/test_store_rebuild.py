@@ -13,8 +13,9 @@ import numpy as np
 import pytest
 
 from app.errors import Conflict, InvalidSource
+from app.maps import db
 from app.maps.generation_swap import remove_orphans
-from app.maps.store import open_map
+from app.maps.store import open_map, read_only_reason
 from app.maps.writer import MapWriter
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -133,12 +134,41 @@ def test_sigkill_during_a_rebuild_leaves_a_consistent_map_and_no_orphan(tiny_cop
     assert not list(map_copy.glob(".building-*"))
 
 
-@pytest.mark.skipif(os.geteuid() == 0, reason="root writes read-only folders anyway")
-def test_a_read_only_map_keeps_its_leftovers(map_copy: Path) -> None:
+def tree_state(folder: Path) -> dict[str, tuple[int, int]]:
+    """{relative path: (size, mtime in ns)} of everything below ``folder``, folders included."""
+    return {
+        str(p.relative_to(folder)): (p.stat().st_size if p.is_file() else -1, p.stat().st_mtime_ns)
+        for p in [folder, *folder.rglob("*")]
+    }
+
+
+def test_a_map_opened_read_only_changes_nothing_in_its_folder(map_copy: Path) -> None:
+    """A read-only volume's map (forced here: root may write anywhere): no leftover removed,
+    no -wal/-shm or lock file made, no file touched, and it answers searches."""
     (map_copy / "gen-000099").mkdir()
-    os.chmod(map_copy, 0o555)
+    (map_copy / "images" / ".0001.png.tmp4242").write_bytes(b"half")
+    before = tree_state(map_copy)
+    assert read_only_reason(map_copy) is None  # writable: only the setting makes it read-only
+    assert read_only_reason(map_copy, forced=True) == "VPR_MAP_READ_ONLY is set"
+    snap = open_map(map_copy, read_only=True)
+    q = snap.image_features(int(snap.image_ids[3])).descriptors
+    dist, ids = snap.search(q, 2)
+    assert np.mean(snap.desc_image[ids[:, 0]] == snap.image_ids[3]) > 0.9  # its own photo
+    assert tree_state(map_copy) == before
+    assert not list(map_copy.glob("map.sqlite-*")) and not list(map_copy.glob(".*.lock"))
+
+
+def test_a_read_only_open_reads_changes_still_in_the_write_ahead_log(map_copy: Path) -> None:
+    """A -wal file with committed rows (a crash before SQLite folded them in) is read, not
+    ignored as an immutable open would."""
+    writer = db.connect(map_copy)
+    writer.execute("PRAGMA wal_autocheckpoint=0")
+    writer.execute("UPDATE images SET label = 'moved' WHERE id = 1")  # committed, in the WAL
     try:
-        assert remove_orphans(map_copy) == []
-        assert (map_copy / "gen-000099").is_dir()
+        assert (map_copy / "map.sqlite-wal").stat().st_size > 0
+        conn = db.connect(map_copy, read_only=True)
+        label = conn.execute("SELECT label FROM images WHERE id = 1").fetchone()[0]
+        conn.close()
+        assert label == "moved"
     finally:
-        os.chmod(map_copy, 0o755)
+        writer.close()

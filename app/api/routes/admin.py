@@ -38,6 +38,7 @@ _AUTH = {
     401: {"model": ErrorResponse, "description": "missing or wrong token"},
     403: {"model": ErrorResponse, "description": "admin disabled (set VPR_ADMIN_TOKEN)"},
 }
+_READ_ONLY = {"model": ErrorResponse, "description": "the map is read-only"}
 _FLOAT = {"allow_inf_nan": False}
 MAX_INT64 = 2**63 - 1  # SQLite's INTEGER
 STORED_AS_SENT = {"JPEG", "PNG", "BMP", "TIFF", "WEBP", "PPM"}  # read back by OpenCV as is
@@ -118,7 +119,12 @@ def upload_name(filename: str | None) -> str:
     status_code=201,
     response_model=ReferenceCreated,
     operation_id="add_reference",
-    responses={**_AUTH, 400: {"model": ErrorResponse}, 422: {"model": ErrorResponse}},  # type: ignore[dict-item]
+    responses={
+        **_AUTH,  # type: ignore[dict-item]
+        400: {"model": ErrorResponse},
+        409: _READ_ONLY,
+        422: {"model": ErrorResponse},
+    },
 )
 async def add_reference(
     _: AdminDep,
@@ -146,6 +152,7 @@ async def add_reference(
     photo larger than the working size (VPR_MAX_SIDE) is stored at working size, as grey PNG.
     During a rebuild the addition applies to the live map and is carried into the new one.
     """
+    holder.require_writable()  # 409 before the photo is read and described
     position, orientation = checked_pose(x, y, z, [qw, qx, qy, qz], settings.max_coordinate)
     data = await image.read()
     stored_name = normalise_name(name) if name is not None else upload_name(image.filename)
@@ -185,7 +192,7 @@ async def add_reference(
     "/references/{image_id}",
     response_model=Deleted,
     operation_id="delete_reference",
-    responses={**_AUTH, 404: {"model": ErrorResponse}},  # type: ignore[dict-item]
+    responses={**_AUTH, 404: {"model": ErrorResponse}, 409: _READ_ONLY},  # type: ignore[dict-item]
 )
 def delete_reference(
     _: AdminDep, holder: HolderDep, image_id: Annotated[int, PathParam(ge=0, le=MAX_INT64)]
@@ -201,7 +208,10 @@ def delete_reference(
     status_code=202,
     response_model=JobAccepted,
     operation_id="rebuild_index",
-    responses={**_AUTH, 409: {"model": ErrorResponse, "description": "a rebuild is running"}},  # type: ignore[dict-item]
+    responses={
+        **_AUTH,  # type: ignore[dict-item]
+        409: {"model": ErrorResponse, "description": "a rebuild is running, or map read-only"},
+    },
 )
 def rebuild_index(_: AdminDep, holder: HolderDep, jobs: JobsDep, ref_map: MapDep) -> dict[str, str]:
     """Re-extract every reference in the background; localize keeps serving the old map,

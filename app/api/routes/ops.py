@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from typing import Any
 
 from fastapi import APIRouter, Request, Response
@@ -27,7 +28,8 @@ def health() -> dict[str, str]:
     responses={503: {"model": Ready, "description": "map loading or failed"}},
 )
 def ready(holder: HolderDep) -> Any:
-    """200 once a map is loaded and serving; 503 while it loads (or if loading failed)."""
+    """200 once a map is loaded, its kernels compiled and one of its photos localized; 503
+    while it loads (or if loading failed). ``pid`` names the worker process that answered."""
     try:
         ref_map = holder.get()
     except Exception:
@@ -39,6 +41,8 @@ def ready(holder: HolderDep) -> Any:
         "generation": int(ref_map.generation),
         "images": int(len(ref_map.image_ids)),
         "descriptors": int(ref_map.descriptors.shape[0]),
+        "read_only": holder.read_only is not None,
+        "pid": os.getpid(),
     }
 
 
