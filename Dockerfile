@@ -38,24 +38,13 @@ COPY index ./index
 # PIP_CONSTRAINT also reaches the isolated environment that builds the editable wheel.
 RUN PIP_CONSTRAINT=/srv/vpr/constraints.txt pip install --no-deps -e .
 
-# Render the default scene and build its map now, so the container serves at once; then load
-# it and localize one photo the way the server does, so the kernels a query needs are compiled
-# into the numba cache and the modules it imports have their bytecode: the first request after
-# /ready is then as fast as the others. The service user owns only what it writes: the maps
-# and the kernel cache.
+# Render the default scene and build its map now, so the container serves at once; then
+# `python -m app warm` starts the service once and localizes a map photo: every kernel a query
+# needs is in the numba cache and the modules a start and a request import have their
+# bytecode, so the first request after /ready is as fast as the others. The service user owns
+# only what it writes: the maps and the kernel cache.
 RUN python -m app map default \
-    && PYTHONDONTWRITEBYTECODE= python -c "\
-import time; \
-from fastapi.testclient import TestClient; \
-from app.api.app import create_app; \
-from app.settings import Settings; \
-client = TestClient(create_app(Settings())).__enter__(); \
-states = (client.get('/ready').json()['status'] for _ in range(600)); \
-state = next((s for s in states if s != 'loading' or time.sleep(0.5)), 'loading'); \
-assert state == 'ready', f'map {state}'; \
-image = open('index/default/images/0101.png', 'rb').read(); \
-client.post('/localize', files={'image': ('0101.png', image, 'image/png')}).raise_for_status(); \
-client.__exit__(None, None, None)" \
+    && PYTHONDONTWRITEBYTECODE= python -m app warm \
     && chown -R vpr:vpr /srv/vpr/index /home/vpr/.cache
 
 USER vpr
@@ -64,4 +53,5 @@ EXPOSE 8000
 HEALTHCHECK --interval=30s --timeout=5s --start-period=60s --retries=3 \
     CMD python -c "import os, urllib.request as u; u.urlopen('http://127.0.0.1:' + os.environ.get('VPR_PORT', '8000') + '/ready', timeout=4)" || exit 1
 
-CMD ["sh", "-c", "exec python -m app serve --host \"$VPR_HOST\" --port \"$VPR_PORT\""]
+# The address comes from VPR_HOST and VPR_PORT (app/settings.py).
+CMD ["python", "-m", "app", "serve"]

@@ -8,8 +8,9 @@ lock only to swap its new generation in, so adds and removes made during it answ
 one rebuild at a time (``begin_rebuild`` raises Conflict with the running job's id).
 
 Loading, in the background: leftovers of a crash (orphan generation folders) are removed,
-the map is opened and checked (``app.maps.store.open_map``), and ``warm_up`` runs one real
-localize of one of its photos; only then does the state turn ``ready``.
+the map is opened and checked (``app.maps.store.open_map``), and ``app.api.warm.warm_up``
+makes every SURF kernel ready and runs one real localize of one of its photos; only then does
+the state turn ``ready``.
 
 A map served read-only (VPR_MAP_READ_ONLY, or a folder this process cannot write) is opened
 with SQLite immutable; nothing in its folder is created, removed or changed (no crash
@@ -20,59 +21,15 @@ from __future__ import annotations
 
 import logging
 import threading
-import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any, TypeVar
-
-import numpy as np
 
 from app.errors import Conflict, MapError, MapNotReady, MapReadOnly
 from app.maps.model import ReferenceMap
 
 log = logging.getLogger("app.api")
 T = TypeVar("T")
-
-WARM_UP_PHOTOS = 3  # map photos tried, in map order, before a synthetic picture
-
-
-def warm_up(ref_map: ReferenceMap, max_side: int | None = None) -> dict[str, Any]:
-    """Localize one of the map's own photos against it, as a request would (decoded from its
-    file at working size), so that a map that loads but cannot answer is never served.
-
-    Falls back to a seeded synthetic picture when no photo file of the map can be read (the
-    pipeline still runs end to end). Returns {"photo", "localized", "ms"}; raises MapError
-    naming the map and the photo when the localize fails.
-    """
-    from app.api.uploads import decode_image
-    from app.localize import localize
-
-    gray, photo = None, "(synthetic picture)"
-    for image_id in np.asarray(ref_map.image_ids)[:WARM_UP_PHOTOS]:
-        rec = ref_map.image(int(image_id))
-        path = Path(ref_map.path) / "images" / rec.name
-        try:
-            gray = decode_image(path.read_bytes(), 1 << 62, max_side)
-        except (OSError, ValueError) as exc:
-            log.warning("warm-up: map photo %s unreadable (%s)", path, exc)
-            continue
-        photo = rec.name
-        break
-    if gray is None:
-        rng = np.random.default_rng(0)
-        gray = (rng.random((480, 640)) * 255).astype(np.uint8)
-    t0 = time.perf_counter()
-    try:
-        result = localize(ref_map, gray, k=1)
-    except Exception as exc:
-        raise MapError(
-            f"{ref_map.path}: the map loaded but localizing its photo {photo} failed: {exc}"
-        ) from exc
-    ms = (time.perf_counter() - t0) * 1e3
-    if not result.localized and photo != "(synthetic picture)":
-        log.warning("warm-up: map photo %s did not localize on its own map (%s)", photo,
-                    result.reason)  # fmt: skip
-    return {"photo": photo, "localized": bool(result.localized), "ms": round(ms, 1)}
 
 
 class MapHolder:
@@ -133,6 +90,8 @@ class MapHolder:
             if self.read_only is None and (self.path / "manifest.json").is_file():
                 remove_orphans(self.path)
             ref_map = open_map(self.path, read_only=self.read_only is not None)
+            from app.api.warm import warm_up
+
             self.warm_up_result = warm_up(ref_map, self.max_side)
         except Exception as exc:
             self.state, self.error = "failed", str(exc)

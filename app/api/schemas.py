@@ -220,3 +220,4 @@ class Ready(BaseModel):
     descriptors: int | None = None
     read_only: bool | None = None
     pid: int | None = None
+    warm_up: dict[str, Any] | None = None

@@ -1,4 +1,7 @@
-"""`python -m app serve [--map MAPDIR] [--host 127.0.0.1] [--port 8000]`: run the API."""
+"""`python -m app serve [--map MAPDIR] [--host HOST] [--port PORT]`: run the API.
+
+The address defaults to VPR_HOST and VPR_PORT (127.0.0.1:8000); the flags win over them.
+"""
 
 from __future__ import annotations
 
@@ -14,8 +17,10 @@ from app.settings import Settings
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--map", help="map directory (default: VPR_MAP, else the default map)")
-    parser.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1)")
-    parser.add_argument("--port", type=int, default=8000, help="port (default 8000)")
+    parser.add_argument(
+        "--host", default=None, help="address to bind (default VPR_HOST, else 127.0.0.1)"
+    )
+    parser.add_argument("--port", type=int, default=None, help="port (default VPR_PORT, else 8000)")
     parser.add_argument(
         "--workers", type=int, default=None, help="worker processes (default VPR_WORKERS or 1)"
     )
@@ -56,8 +61,8 @@ def main(args: argparse.Namespace) -> int:
     uvicorn.run(
         "app.api.serve:app_from_env",
         factory=True,
-        host=args.host,
-        port=args.port,
+        host=args.host or settings.host,
+        port=settings.port if args.port is None else args.port,
         workers=workers,
         log_level=level.lower(),
         access_log=False,  # our middleware writes one JSON line per request

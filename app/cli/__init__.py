@@ -21,6 +21,10 @@ from typing import Any
 # (group, command) -> (module, one-line help). A group of None is a top-level command.
 COMMANDS: dict[tuple[str | None, str], tuple[str, str]] = {
     (None, "serve"): ("app.api.serve", "serve the localization API with uvicorn"),
+    (None, "warm"): (
+        "app.api.warm",
+        "fill the kernel and bytecode caches: start the service once, localize one photo",
+    ),
     (None, "openapi"): ("app.api.openapi_cmd", "write the OpenAPI spec (openapi/openapi.json)"),
     (None, "evaluate"): ("app.cli.evaluate", "run the paper's SURF / ICP-BP / EMD comparison"),
     ("map", "build"): ("app.cli.maps:build", "build a map from a folder, .mat, COLMAP or Bundler"),

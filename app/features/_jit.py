@@ -3,6 +3,7 @@
 Kernels are cached on disk (``cache=True``). Numba writes the cache beside the sources, or
 under ``NUMBA_CACHE_DIR`` when set; when no cache location is writable the kernels are
 compiled in memory instead, so a read-only install still works (only slower to start).
+``kernel_stats`` tells how many of the kernels compiled in this process came from the cache.
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ from typing import Any
 import numba
 
 _WORKQUEUE_LOCK = threading.Lock()
+_KERNELS: list[Any] = []  # every dispatcher made by ``jit``
 
 
 def jit(parallel: bool = False) -> Callable[[Callable[..., Any]], Any]:
@@ -22,11 +24,27 @@ def jit(parallel: bool = False) -> Callable[[Callable[..., Any]], Any]:
 
     def wrap(func: Callable[..., Any]) -> Any:
         try:
-            return numba.njit(cache=True, parallel=parallel, nogil=True)(func)
+            kernel = numba.njit(cache=True, parallel=parallel, nogil=True)(func)
         except RuntimeError:  # no writable cache locator
-            return numba.njit(cache=False, parallel=parallel, nogil=True)(func)
+            kernel = numba.njit(cache=False, parallel=parallel, nogil=True)(func)
+        _KERNELS.append(kernel)
+        return kernel
 
     return wrap
+
+
+def kernel_stats() -> dict[str, int]:
+    """Kernels made ready in this process so far: {"ready", "from_cache", "compiled"}.
+
+    One count per compiled type signature of a kernel (kernels that others call are
+    compiled into their callers and not counted). ``compiled`` > 0 after start-up means the
+    on-disk cache was cold or stale (another CPU, other sources): a first start paid it.
+    """
+    ready = hits = 0
+    for kernel in _KERNELS:
+        ready += len(kernel.signatures)
+        hits += sum(kernel.stats.cache_hits.values())
+    return {"ready": ready, "from_cache": hits, "compiled": ready - hits}
 
 
 def max_threads() -> int:

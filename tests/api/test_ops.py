@@ -2,11 +2,15 @@
 
 from __future__ import annotations
 
+import argparse
+import json
+import os
 import time
 from pathlib import Path
 from typing import Any
 
 import httpx
+import pytest
 from fastapi.testclient import TestClient
 
 from app.api.app import create_app
@@ -22,6 +26,28 @@ def test_ready_reports_the_map(live: Any, client: httpx.Client) -> None:
     body = client.get("/ready").json()
     assert body["status"] == "ready" and body["map"] == "api-small"
     assert body["images"] >= 50 and body["descriptors"] > 1000
+    assert body["read_only"] is False and body["pid"] == os.getpid()  # served in this process
+
+
+def test_ready_means_kernels_ready_and_a_photo_localized(client: httpx.Client) -> None:
+    warm = client.get("/ready").json()["warm_up"]
+    assert warm["localized"] is True and warm["photo"].endswith(".png")
+    kernels = warm["kernels"]
+    assert kernels["ready"] >= 5  # Hessian responses, maxima, refinement, orientation, descriptors
+    assert kernels["from_cache"] + kernels["compiled"] == kernels["ready"]
+
+
+def test_warm_starts_the_service_once_and_localizes_a_photo(
+    api_map_dir: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from app.api.warm import main
+
+    code = main(argparse.Namespace(map=api_map_dir, timeout=300))
+    out = json.loads(capsys.readouterr().out)
+    assert code == 0 and out["ready"]["status"] == "ready"
+    assert out["ready"]["map"] == "api-small" and out["ready"]["warm_up"]["localized"]
+    assert out["first_request"]["status"] == 200
+    assert out["first_request"]["photo"] == out["ready"]["warm_up"]["photo"]
 
 
 def test_metrics_count_requests_per_route(live: Any, client: httpx.Client) -> None:

@@ -43,6 +43,7 @@ def ready(holder: HolderDep) -> Any:
         "descriptors": int(ref_map.descriptors.shape[0]),
         "read_only": holder.read_only is not None,
         "pid": os.getpid(),
+        "warm_up": holder.warm_up_result,
     }
 
 
