@@ -20,6 +20,7 @@ LAYERS: dict[str, int] = {
     "app.errors": 0,
     "app.settings": 0,
     "app.jobs": 0,
+    "app.progress": 0,
     "app.features": 1,
     "app.scene": 1,
     "app.maps": 2,

@@ -82,12 +82,14 @@ def cmd_build(args: argparse.Namespace) -> int:
     from app.localize.prepare import prepare_map
     from app.maps.extract import ExtractConfig
     from app.maps.importers import load_source
+    from app.progress import Reporter
 
     t0 = time.perf_counter()
     source = load_source(args.source, args.format)
     snap = prepare_map(
         source,
         args.out,
+        report=Reporter(bar=not args.quiet),
         config=_config(args, ExtractConfig()),
         workers=args.workers,
         bar=not args.quiet,

@@ -8,28 +8,38 @@ the command line, the admin API and the embedded default map.
 from __future__ import annotations
 
 import fcntl
+import logging
 import os
 import shutil
+import time
 from pathlib import Path
 from typing import Any
 
 from app.errors import MapError
 from app.localize.calibration import calibrate_map
 from app.maps.build import build_map
-from app.maps.default import INDEX_DIR, is_current, read_recipe, recipe_digest
+from app.maps.default import INDEX_DIR, RECIPE, is_current, read_recipe, recipe_digest
 from app.maps.extract import ExtractConfig, ProgressFn
 from app.maps.importers import load_source
 from app.maps.model import MapSource
 from app.maps.snapshot import Map
 from app.maps.writer import MapWriter
+from app.progress import Reporter, both, duration
 from app.scene import render_scene
 
 
-def prepare_map(source: MapSource, out: Path | str, **build_options: Any) -> Map:
-    """``app.maps.build.build_map(source, out, **build_options)``, then calibrated."""
+def prepare_map(
+    source: MapSource, out: Path | str, report: Reporter | None = None, **build_options: Any
+) -> Map:
+    """``app.maps.build.build_map(source, out, **build_options)``, then calibrated (with a
+    line from ``report`` when it starts and when it is done)."""
     build_map(source, out, **build_options)
     writer = MapWriter(out)
+    report = report or Reporter()
+    t0 = time.monotonic()
+    report.note("calibrate: the average of the top 1..4 on the map's own photos (Table 6)")
     calibrate_map(writer)
+    report.note(f"calibrate: done in {duration(time.monotonic() - t0)}")
     return writer.snapshot
 
 
@@ -41,14 +51,18 @@ def rebuild_map(writer: MapWriter, **rebuild_options: Any) -> Map:
 
 
 def ensure_default_map(
-    index_dir: Path | None = None, progress: ProgressFn | None = None, bar: bool = False
+    index_dir: Path | None = None,
+    progress: ProgressFn | None = None,
+    bar: bool = False,
+    log: logging.Logger | None = None,
 ) -> Path:
     """Path of the default map, building it first when missing or built from another recipe.
 
     The recipe renders the synthetic ``paper`` scene (no download) and builds its map. Two
     processes racing to build it are serialised by an ``flock`` on ``index/.default.lock``;
     the second finds the finished map and reuses it. ``progress(done, total)`` reports photos
-    extracted (rendering comes first, unreported).
+    extracted. Every stage (render, extract, index, calibrate) reports its counts and the time
+    left: as tqdm bars with ``bar``, as lines in ``log`` (every 10 % or 5 s) otherwise.
     """
     index_dir = Path(index_dir) if index_dir is not None else INDEX_DIR
     recipe = read_recipe(index_dir)
@@ -62,27 +76,35 @@ def ensure_default_map(
             f"{index_dir} cannot be written; build it with `python -m app map default` where "
             "it can be, or serve another map (VPR_MAP)"
         )
+    report = Reporter(bar=bar, log=log, label="default map: ")
     with open(index_dir / ".default.lock", "a+") as lock:
         fcntl.flock(lock.fileno(), fcntl.LOCK_EX)
         if is_current(out, digest):  # built by another process while we waited
             return out
+        t0 = time.monotonic()
+        report.note(f"building {out} from {index_dir / RECIPE} (once): render, extract, index")
         scene_dir = index_dir / f".{out.name}-scene"
         shutil.rmtree(scene_dir, ignore_errors=True)
         scene = recipe.get("scene", {})
-        render_scene(scene_dir, scene.get("preset", "paper"), int(scene.get("seed", 0)), bar)
         try:
+            render = report.stage("render", "photo")
+            render_scene(scene_dir, scene.get("preset", "paper"), int(scene.get("seed", 0)),
+                         on_progress=render and render.start())  # fmt: skip
             source = load_source(scene_dir, recipe.get("format"))
             source.meta.update({"recipe_digest": digest, "recipe": recipe})
+            extract = report.stage("extract", "photo")
             prepare_map(
                 source,
                 out,
+                report=report,
                 config=ExtractConfig.from_json(recipe.get("extract", {})),
-                progress=progress,
-                bar=bar,
+                progress=both(progress, extract and extract.start()),
+                index_progress=report.stage("index", "descriptor"),
                 index_kind=recipe.get("index", "auto"),
                 overwrite=True,
                 name=recipe.get("name", "default"),
             )
         finally:
             shutil.rmtree(scene_dir, ignore_errors=True)  # the map keeps its photos (links)
+        report.note(f"built in {duration(time.monotonic() - t0)}")
     return out

@@ -22,6 +22,7 @@ from app.maps.model import MapSource
 from app.maps.records import feature_bytes, gen_name, make_row, new_manifest
 from app.maps.snapshot import Map
 from app.maps.store import open_map
+from app.progress import Stage
 
 
 def _place_image(src: Path, dst: Path) -> None:
@@ -75,9 +76,12 @@ def build_map(
     index_kind: str = "auto",
     overwrite: bool = False,
     name: str | None = None,
+    index_progress: ProgressFn | None = None,
 ) -> Map:
     """Extract every photo of ``source`` and write a map at ``out``; returns its snapshot.
 
+    ``progress`` / ``index_progress`` (done, total) report photos extracted and descriptors
+    indexed; ``bar`` draws a bar for each stage (unless its callback is given).
     Storage only: the localizer's calibrations are made by ``app.localize.prepare.prepare_map``.
     """
     out = Path(out)
@@ -120,7 +124,11 @@ def build_map(
             raise MapError("images gave descriptors of different lengths; check SURF settings")
         pdesc = point_descriptors(len(points[0]), dim, dict(entries), *points[1:4])
         spec = fx.choose_spec(sum(len(f.xy) for f in feats), index_kind)
-        files = write_generation(tmp, gen_name(1), entries, dim, spec, pdesc, points)
+        if index_progress is None and bar:
+            index_progress = Stage("index", "descriptor", bar=True)
+        files = write_generation(
+            tmp, gen_name(1), entries, dim, spec, pdesc, points, progress=index_progress
+        )
         label = name or source.name or out.name
         manifest = new_manifest(label, 1, config, spec, dim, files, dict(source.meta))
         write_manifest(tmp, manifest)

@@ -11,7 +11,7 @@ from __future__ import annotations
 import dataclasses
 import multiprocessing as mp
 import os
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
@@ -21,8 +21,7 @@ import cv2
 import numpy as np
 
 from app.errors import InvalidImage, InvalidSource
-
-ProgressFn = Callable[[int, int], None]
+from app.progress import ProgressFn
 
 # Map defaults, chosen for the service: ~1000 strongest keypoints keep a 478-photo map near
 # 0.5 M descriptors (fast to load and to search) while leaving hundreds per photo for matching.

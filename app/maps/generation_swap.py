@@ -31,6 +31,7 @@ from app.maps.generation import atomic_write_bytes, bytes_digest, read_manifest
 from app.maps.generation_write import point_descriptors, write_generation
 from app.maps.records import BUILDING_PREFIX, cleanup, feature_bytes, gen_name
 from app.maps.snapshot import Map
+from app.progress import ProgressFn
 
 log = logging.getLogger(__name__)
 
@@ -87,8 +88,10 @@ def stage_generation(
     entries: list[tuple[int, ImageFeatures]],
     config: ExtractConfig,
     index_kind: str,
+    progress: ProgressFn | None = None,
 ) -> Staged:
-    """Write the generation of ``entries`` (image id, features) with ``snap``'s 3D points."""
+    """Write the generation of ``entries`` (image id, features) with ``snap``'s 3D points;
+    ``progress(done, total)`` reports the descriptors indexed."""
     folder = f"{BUILDING_PREFIX}{uuid.uuid4().hex[:12]}"
     dim = entries[0][1].descriptors.shape[1] if entries else snap.dim
     spec = fx.choose_spec(sum(len(f.xy) for _, f in entries), index_kind)
@@ -99,7 +102,9 @@ def stage_generation(
     pdesc = point_descriptors(len(pts), dim, dict(entries), obs_point, obs_image, obs_xy)
     points = (pts, obs_point, obs_image, obs_xy)
     try:
-        files = write_generation(map_dir, folder, entries, dim, spec, pdesc, points)
+        files = write_generation(
+            map_dir, folder, entries, dim, spec, pdesc, points, progress=progress
+        )
     except BaseException:
         shutil.rmtree(map_dir / folder, ignore_errors=True)
         raise

@@ -13,6 +13,7 @@ from scipy.spatial import cKDTree
 from app.maps import index as fx
 from app.maps.extract import ImageFeatures
 from app.maps.generation import GEN_ARRAYS, INDEX_FILE, describe_files, fsync_dir, save_array
+from app.progress import ProgressFn
 
 POINT_RADIUS_PX = 3.0  # an observation takes the descriptor of a keypoint this close
 
@@ -59,11 +60,13 @@ def write_generation(
     point_desc: np.ndarray,
     points: tuple[np.ndarray, ...],
     reuse: tuple[Any, int] | None = None,
+    progress: ProgressFn | None = None,
 ) -> dict[str, dict[str, Any]]:
     """Write ``map_dir/name/`` for ``entries`` (image id, features); returns its file table.
 
     ``reuse`` = (index, n) extends an existing index whose first n ids are entries' first n
     descriptors (compaction after additions only) instead of building it from scratch.
+    ``progress(done, total)`` reports the descriptors indexed.
     """
     out = Path(map_dir) / name
     if out.exists():
@@ -101,7 +104,7 @@ def write_generation(
     if reuse is not None and reuse[1] <= len(desc):
         index = fx.extend_index(reuse[0], desc[reuse[1] :], ids[reuse[1] :])
     else:
-        index = fx.build_index(desc, ids, spec)
+        index = fx.build_index(desc, ids, spec, progress=progress)
     fx.write_index(index, out / INDEX_FILE)
     with open(out / INDEX_FILE, "rb+") as f:
         os.fsync(f.fileno())

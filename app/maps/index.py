@@ -14,6 +14,8 @@ Distances are squared L2 throughout, the quantity SURF matching thresholds (Bay 
 from __future__ import annotations
 
 import math
+import threading
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -28,6 +30,7 @@ DEFAULT_NPROBE = 8
 HNSW_M = 16
 HNSW_EF_CONSTRUCTION = 40
 HNSW_EF_SEARCH = 8
+PROGRESS_POLL_S = 0.5  # how often a long HNSW build reports its progress
 
 
 @dataclass(frozen=True)
@@ -79,9 +82,17 @@ def choose_spec(n: int, kind: str = "auto") -> IndexSpec:
 
 
 def build_index(
-    descriptors: np.ndarray, ids: np.ndarray, spec: IndexSpec, seed: int = 0
+    descriptors: np.ndarray,
+    ids: np.ndarray,
+    spec: IndexSpec,
+    seed: int = 0,
+    progress: Callable[[int, int], None] | None = None,
 ) -> faiss.Index:
-    """An index over (N, D) float32 descriptors with int64 ``ids``."""
+    """An index over (N, D) float32 descriptors with int64 ``ids``.
+
+    ``progress(done, total)`` reports descriptors added (HNSW: linked into the graph, while
+    it is built; the others at the end).
+    """
     x = np.ascontiguousarray(descriptors, np.float32)
     d = x.shape[1]
     index: Any
@@ -104,9 +115,49 @@ def build_index(
         ivf.train(sample)
         ivf.nprobe = spec.nprobe
         index = ivf
-    if len(x):
+    if len(x) and progress is not None and isinstance(index, faiss.IndexHNSW):
+        _add_reporting(index, x, progress)
+    elif len(x):
         _add(index, x, ids)
+    if progress is not None:
+        progress(len(x), len(x))
     return index
+
+
+def _add_reporting(index: Any, x: np.ndarray, progress: Callable[[int, int], None]) -> None:
+    """``index.add(x)`` on an empty HNSW index, reporting the nodes linked so far.
+
+    FAISS adds all nodes in one call (adding in parts gives a worse graph: recall@2 0.96
+    instead of 0.98 at efSearch 8 on the paper map, the parts being photos in order), and
+    releases the GIL meanwhile: the add runs on a thread while this one counts the nodes whose
+    first level-0 link is set, once the graph's tables are allocated (they are not resized
+    after that, so reading them is safe; a count read mid-write is merely off by a few).
+    """
+    n = len(x)
+    failed: list[BaseException] = []
+
+    def run() -> None:
+        try:
+            index.add(x)
+        except BaseException as exc:  # noqa: BLE001 - re-raised on the calling thread
+            failed.append(exc)
+
+    thread = threading.Thread(target=run, name="hnsw-add", daemon=True)
+    thread.start()
+    hnsw = index.hnsw
+    while thread.is_alive():
+        thread.join(PROGRESS_POLL_S)
+        offsets, neighbors = hnsw.offsets, hnsw.neighbors
+        if not thread.is_alive() or offsets.size() != n + 1:
+            continue
+        starts = faiss.rev_swig_ptr(offsets.data(), n + 1)
+        if neighbors.size() != int(starts[n]):
+            continue  # the neighbour table is not allocated yet
+        links = faiss.rev_swig_ptr(neighbors.data(), int(starts[n]))
+        linked = int(np.count_nonzero(links[starts[:n].astype(np.int64)] != -1))
+        progress(min(linked, n - 1), n)
+    if failed:
+        raise failed[0]
 
 
 def _add(index: Any, x: np.ndarray, ids: np.ndarray) -> None:

@@ -42,6 +42,7 @@ from app.maps.records import (
 )
 from app.maps.snapshot import Map
 from app.maps.store import load_base, open_map, read_only_reason
+from app.progress import Stage
 
 MIN_KEYPOINTS = 10
 COMPACT_FRACTION = 0.25  # compact when added + removed descriptors exceed this share of base
@@ -277,7 +278,8 @@ class MapWriter:
             paths = [self.path / snap._rows[i].image_file for i in ids]
             feats = extract_all(paths, config, workers, progress, bar)
             entries = list(zip(ids, feats, strict=True))
-            staged = stage_generation(self.path, snap, entries, config, index_kind)
+            bar_of_index = Stage("index", "descriptor", bar=True) if bar else None
+            staged = stage_generation(self.path, snap, entries, config, index_kind, bar_of_index)
             try:
                 with self._locked() as live:
                     m, rows, delta = swap_in(self.path, live, staged, ids, self._next_manifest)

@@ -15,6 +15,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from app.progress import ProgressFn
 from app.scene import write as scene_write
 from app.scene.config import SceneCamera, SceneConfig, SceneSummary, get_preset, scene_cameras
 from app.scene.geometry import church_faces, intrinsics
@@ -101,13 +102,15 @@ def render_scene(
     seed: int = 0,
     progress: bool = False,
     workers: int | None = None,
+    on_progress: ProgressFn | None = None,
 ) -> SceneSummary:
     """Render a preset into ``out`` (images, poses, intrinsics, 3D points, observations).
 
     Photos are rendered in parallel by a process pool of ``workers`` (default: every core;
     1 renders in this process). The output is the same for the same preset and seed, whatever
     the number of workers. ``scene.json`` is written last, so its presence marks a complete
-    scene; an earlier scene in ``out`` is replaced.
+    scene; an earlier scene in ``out`` is replaced. ``progress`` draws a bar;
+    ``on_progress(done, total)`` is called after each photo.
     """
     config = get_preset(preset)
     if not isinstance(seed, int) or seed < 0:
@@ -127,22 +130,26 @@ def render_scene(
 
         bar = tqdm(total=len(cams), desc=f"scene {preset}", unit="photo")
     job = _Job(world, config, seed, str(image_dir))
+
+    def rendered(r: tuple[int, np.ndarray, np.ndarray]) -> None:
+        results.append(r)
+        if bar is not None:
+            bar.update()
+        if on_progress is not None:
+            on_progress(len(results), len(cams))
+
     if n_workers == 1:
         _init_worker(job, single_thread=False)
         try:
             for r in map(_render_one, cams):
-                results.append(r)
-                if bar is not None:
-                    bar.update()
+                rendered(r)
         finally:
             _init_worker(None, single_thread=False)
     else:
         ctx = mp.get_context("spawn")  # fork would inherit OpenCV's thread pool and hang
         with ctx.Pool(n_workers, initializer=_init_worker, initargs=(job,)) as pool:
             for r in pool.imap_unordered(_render_one, cams, chunksize=4):
-                results.append(r)
-                if bar is not None:
-                    bar.update()
+                rendered(r)
     if bar is not None:
         bar.close()
     t_render = time.perf_counter() - t0 - t_world

@@ -171,3 +171,28 @@ def test_default_map_is_built_once_even_when_raced(tmp_path: Path) -> None:
     assert not list(tmp_path.glob(".default-scene*"))  # the rendered scene was cleaned up
     assert ensure_default_map(tmp_path) == path
     assert (path / "manifest.json").stat().st_ino == mine
+
+
+def test_the_default_map_logs_every_stage_with_counts_and_time_left(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    import logging
+
+    from app.localize.prepare import ensure_default_map
+
+    recipe = json.loads((ROOT / "index" / "default.json").read_text())
+    recipe["scene"] = {"preset": "small", "seed": 0}
+    recipe["extract"]["max_keypoints"] = 200
+    (tmp_path / "default.json").write_text(json.dumps(recipe))
+    with caplog.at_level(logging.INFO, logger="vpr-test"):
+        ensure_default_map(tmp_path, log=logging.getLogger("vpr-test"))
+    lines = [r.getMessage() for r in caplog.records if r.name == "vpr-test"]
+    assert lines[0].startswith("default map: building ")
+    for stage, unit, total in (("render", "photo", 60), ("extract", "photo", 60)):
+        mine = [line for line in lines if line.startswith(f"default map: {stage}: ")]
+        assert len(mine) >= 3 and mine[-1].startswith(f"default map: {stage}: {total} {unit}s done")
+        assert any(f"/{total} {unit}s (" in m and " left" in m for m in mine)  # counts, time left
+    index = [line for line in lines if line.startswith("default map: index: ")]
+    assert index[-1].endswith("s") and " descriptors done in " in index[-1]
+    assert any(line.startswith("default map: calibrate: done in ") for line in lines)
+    assert lines[-1].startswith("default map: built in ")

@@ -85,3 +85,19 @@ def test_choose_spec() -> None:
     assert ivf.kind == "ivf" and ivf.nlist & (ivf.nlist - 1) == 0 and ivf.nprobe > 0
     with pytest.raises(ValueError, match="valid kinds: auto, flat, hnsw, ivf"):
         fx.choose_spec(10, "lsh")
+
+
+def test_hnsw_build_reports_the_nodes_linked_while_it_runs(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(fx, "PROGRESS_POLL_S", 0.005)
+    x = _clustered(30000, 12, 8)
+    q = _clustered(300, 12, 9)
+    seen: list[tuple[int, int]] = []
+    spec = fx.IndexSpec("hnsw", m=16, ef_search=128)
+    index = fx.build_index(x, np.arange(len(x)), spec, progress=lambda d, t: seen.append((d, t)))
+    assert index.ntotal == len(x) and seen[-1] == (len(x), len(x))
+    done = [d for d, _ in seen]
+    assert len(seen) >= 3 and done == sorted(done) and 0 < done[-2] < len(x)  # counts rose
+    exact = fx.search(fx.build_index(x, np.arange(len(x)), fx.IndexSpec("flat")), q, 2)[1]
+    quiet = fx.build_index(x, np.arange(len(x)), spec)
+    recall = fx.recall_at_k(fx.search(index, q, 2)[1], exact)
+    assert recall > 0.75 and recall >= fx.recall_at_k(fx.search(quiet, q, 2)[1], exact) - 0.02

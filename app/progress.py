@@ -1,0 +1,153 @@
+"""Progress of long work, stage by stage: a tqdm bar on a terminal, log lines in a server.
+
+A ``Stage`` is a progress callback ``stage(done, total)`` for one named stage of some work
+(render, extract, index). On the command line it draws a tqdm bar (counts, rate, time left);
+in a server it logs a line at the first report, then every ``every_fraction`` of the work or
+every ``every_s`` seconds, whichever comes first, with the counts, the rate and an estimate of
+the time left, and a last line when the stage is done. ``Reporter`` makes the stages of one
+piece of work alike.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+ProgressFn = Callable[[int, int], None]
+
+EVERY_FRACTION = 0.1
+EVERY_S = 5.0
+
+
+def duration(seconds: float) -> str:
+    """A person's reading of a duration: '8 s', '2 min 05 s', '1 h 03 min'."""
+    s = max(0, round(seconds))
+    if s < 60:
+        return f"{s} s"
+    if s < 3600:
+        return f"{s // 60} min {s % 60:02d} s"
+    return f"{s // 3600} h {s % 3600 // 60:02d} min"
+
+
+class Stage:
+    """Reports one stage's ``done`` of ``total`` (called as a ``ProgressFn``).
+
+    The clock starts at ``start()`` or else at the first report, so a stage may be made
+    before its work starts; the rate and the time left are measured from the first report on
+    (what comes before it, such as starting worker processes, is not a rate).
+    """
+
+    def __init__(
+        self,
+        name: str,
+        unit: str = "item",
+        bar: bool = False,
+        log: logging.Logger | None = None,
+        label: str = "",
+        every_fraction: float = EVERY_FRACTION,
+        every_s: float = EVERY_S,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        self.name, self.unit, self.label = name, unit, label
+        self.clock = clock
+        self.bar, self.log = bar, log
+        self.every_fraction, self.every_s = every_fraction, every_s
+        self._t0: float | None = None
+        self._t_first: float | None = None
+        self._done0 = 0
+        self._last_t = 0.0
+        self._last_done = 0
+        self._tq: Any = None
+        self.finished = False
+
+    def start(self) -> Stage:
+        """Start the clock now (the work begins); returns the stage."""
+        if self._t0 is None:
+            self._t0 = self.clock()
+        return self
+
+    def __call__(self, done: int, total: int) -> None:
+        if self.finished:
+            return
+        now = self.clock()
+        first = self._t_first is None
+        if first:
+            self._t_first, self._done0, self._last_t = now, done, now
+            if self._t0 is None:
+                self._t0 = now
+        if self.bar:
+            self._draw(done, total)
+        if self.log is not None:
+            step = max(1, int(self.every_fraction * total))
+            end = done >= total
+            due = done - self._last_done >= step or now - self._last_t >= self.every_s
+            if first or end or due:
+                self.log.info("%s", self.line(done, total, now))
+                self._last_t, self._last_done = now, done
+        if done >= total:
+            self.finished = True
+            if self._tq is not None:
+                self._tq.close()
+
+    def _draw(self, done: int, total: int) -> None:
+        if self._tq is None:
+            from tqdm import tqdm
+
+            self._tq = tqdm(total=total, desc=self.name, unit=self.unit)
+        self._tq.update(done - self._tq.n)
+
+    def line(self, done: int, total: int, now: float | None = None) -> str:
+        """'extract: 96/478 photos (20 %), 3.9 photos/s, about 1 min 38 s left'."""
+        now = self.clock() if now is None else now
+        head = f"{self.label}{self.name}:"
+        if done >= total:
+            elapsed = now - (self._t0 if self._t0 is not None else now)
+            return f"{head} {total} {self.unit}s done in {duration(elapsed)}"
+        pct = 100 * done // max(total, 1)
+        text = f"{head} {done}/{total} {self.unit}s ({pct} %)"
+        since = now - (self._t_first if self._t_first is not None else now)
+        rate = (done - self._done0) / since if since > 0 else 0.0
+        if rate > 0:
+            left = (total - done) / rate
+            text += f", {rate:.1f} {self.unit}s/s, about {duration(left)} left"
+        return text
+
+
+@dataclass(frozen=True)
+class Reporter:
+    """Makes the ``Stage`` of each step of one piece of work: bars, log lines, or nothing."""
+
+    bar: bool = False
+    log: logging.Logger | None = None
+    label: str = ""
+
+    def stage(self, name: str, unit: str) -> Stage | None:
+        """A stage reporting as this reporter does; None when it reports nowhere."""
+        if not self.bar and self.log is None:
+            return None
+        return Stage(name, unit, self.bar, self.log, self.label)
+
+    def note(self, text: str) -> None:
+        """One line about a step without counts (on stderr with bars, else in the log)."""
+        if self.log is not None:
+            self.log.info("%s%s", self.label, text)
+        elif self.bar:
+            import sys
+
+            print(f"{self.label}{text}", file=sys.stderr, flush=True)
+
+
+def both(*fns: ProgressFn | None) -> ProgressFn | None:
+    """One progress callback calling each of ``fns`` that is not None (None if none is)."""
+    live = [f for f in fns if f is not None]
+    if not live:
+        return None
+
+    def call(done: int, total: int) -> None:
+        for f in live:
+            f(done, total)
+
+    return call
