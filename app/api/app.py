@@ -53,6 +53,7 @@ def create_app(settings: Settings | None = None, ref_map: ReferenceMap | None = 
         holder.start_loading()
         # read by app.api.protocol.DeadlineH11Protocol, on each connection of this worker
         yield {STATE_TIMEOUT: settings.read_timeout_s, STATE_CALLBACK: on_read_timeout}
+        holder.stop()
         workers.shutdown()
 
     api = FastAPI(

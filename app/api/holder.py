@@ -12,6 +12,11 @@ the map is opened and checked (``app.maps.store.open_map``), and ``app.api.warm_
 makes every SURF kernel ready and runs one real localize of one of its photos; only then does
 the state turn ``ready``.
 
+Several worker processes serve one map: each watches its ``manifest.json`` (a stat every
+``RELOAD_POLL_S``) and, when another process wrote a newer generation, loads it in the
+background (``app.maps.store.reopen``: the rows and added images only, unless the base
+generation changed) while requests keep the snapshot they have; then the newer one is served.
+
 A map served read-only (VPR_MAP_READ_ONLY, or a folder this process cannot write) is opened
 with SQLite immutable; nothing in its folder is created, removed or changed (no crash
 leftovers removed either), and every write raises ``MapReadOnly`` (409).
@@ -20,7 +25,9 @@ leftovers removed either), and every write raises ``MapReadOnly`` (409).
 from __future__ import annotations
 
 import logging
+import os
 import threading
+import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any, TypeVar
@@ -30,6 +37,9 @@ from app.maps.model import ReferenceMap
 
 log = logging.getLogger("app.api")
 T = TypeVar("T")
+
+RELOAD_POLL_S = 0.2  # how often each worker looks for generations other processes wrote
+RELOAD_RETRY_S = 2.0  # after a failed reload (files mid-replacement, a damaged write)
 
 
 class MapHolder:
@@ -59,10 +69,18 @@ class MapHolder:
         self._writer: Any = None
         self._rebuild_job: str | None = None
         self._thread: threading.Thread | None = None
+        self._swap = threading.Lock()  # replacing the served snapshot
+        self._seen: tuple[int, int, int] | None = None  # manifest stat last looked at
+        self._stop = threading.Event()
+        self._watcher: threading.Thread | None = None
 
     # -- loading -----------------------------------------------------------------------
     def start_loading(self) -> None:
-        """Load the map in a background thread (the default map is built when none given)."""
+        """Load the map in a background thread (the default map is built when none given),
+        and watch it for generations written by other processes."""
+        if self._watcher is None:
+            self._watcher = threading.Thread(target=self._watch, name="map-watch", daemon=True)
+            self._watcher.start()
         if self._map is not None or self._thread is not None:
             return
         self._thread = threading.Thread(target=self._load, name="map-loader", daemon=True)
@@ -100,6 +118,59 @@ class MapHolder:
         self._map, self.state = ref_map, "ready"
         log.info("map %s loaded (generation %s); warm-up %s", ref_map.name, ref_map.generation,
                  self.warm_up_result)  # fmt: skip
+
+    def stop(self) -> None:
+        """Stop watching the map (the server is shutting down)."""
+        self._stop.set()
+
+    def _watch(self) -> None:
+        while not self._stop.wait(RELOAD_POLL_S):
+            try:
+                self.refresh()
+            except Exception as exc:  # noqa: BLE001 - keep serving the loaded snapshot
+                log.warning("map %s: a newer generation could not be loaded (%s); serving "
+                            "generation %s, retrying", self.path, exc,
+                            getattr(self._map, "generation", None))  # fmt: skip
+                self._stop.wait(RELOAD_RETRY_S)
+
+    def refresh(self) -> bool:
+        """Serve the generation on disk when another process wrote a newer one; True when
+        the served snapshot was replaced. One stat of the manifest when nothing changed."""
+        from app.maps.generation import MANIFEST, read_manifest
+        from app.maps.snapshot import Map
+
+        current = self._map
+        if not isinstance(current, Map) or self.path is None:
+            return False  # loading, or a map given in memory
+
+        try:
+            st = os.stat(self.path / MANIFEST)
+        except OSError:
+            return False
+        seen = (st.st_ino, st.st_mtime_ns, st.st_size)
+        if seen == self._seen:
+            return False
+        swapped = False
+        if int(read_manifest(self.path)["generation"]) > current.generation:
+            from app.maps.store import reopen
+
+            t0 = time.perf_counter()
+            fresh = reopen(current, read_only=self.read_only is not None)
+            swapped = self._serve(fresh)
+            if swapped:
+                log.info("map %s: serving generation %s, written by another process "
+                         "(loaded in %.0f ms)", fresh.name, fresh.generation,
+                         1e3 * (time.perf_counter() - t0))  # fmt: skip
+        self._seen = seen
+        return swapped
+
+    def _serve(self, snap: Any) -> bool:
+        """Serve ``snap`` unless a newer generation is served already; True when served."""
+        with self._swap:
+            if self._map is not None and snap.generation < self._map.generation:
+                return False
+            self._map = snap
+            return True
 
     # -- reading -----------------------------------------------------------------------
     def get(self) -> ReferenceMap:
@@ -143,7 +214,7 @@ class MapHolder:
         try:
             return operation(writer)
         finally:
-            self._map = writer.snapshot  # the newest, whichever write finished last
+            self._serve(writer.snapshot)  # the newest, whichever write finished last
 
     def begin_rebuild(self, submit: Callable[[], Any]) -> Any:
         """Claim the one rebuild slot and start its job (``submit() -> job``); Conflict with

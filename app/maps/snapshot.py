@@ -7,6 +7,7 @@ descriptors in order. Snapshots are made by ``app.maps.store.open_map`` (loading
 
 from __future__ import annotations
 
+import threading
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -245,6 +246,7 @@ class _Buffer:
     def __init__(self, buffer: np.ndarray, used: int) -> None:
         self.buffer = buffer
         self.used = used
+        self.lock = threading.Lock()  # a write and a reload may append from two threads
 
 
 def _grow_descriptors(
@@ -263,10 +265,11 @@ def _grow_descriptors(
         ids, pids = [i for i, _ in delta], [i for i, _ in parent._delta]
         if ids == pids:
             return g  # same rows (a removal of a base image, new meta)
-        if ids[:-1] == pids and g.used == parent.n_descriptors and need <= len(g.buffer):
-            g.buffer[g.used : need] = extra[-1]  # past every older snapshot's rows
-            g.used = need
-            return g
+        with g.lock:
+            if ids[:-1] == pids and g.used == parent.n_descriptors and need <= len(g.buffer):
+                g.buffer[g.used : need] = extra[-1]  # past every older snapshot's rows
+                g.used = need
+                return g
     buf = np.empty((need + max(50_000, nb // 4) + 4096, dim), np.float32)
     buf[:nb] = base
     start = nb

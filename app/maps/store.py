@@ -71,14 +71,18 @@ def read_only_reason(map_dir: Path | str, forced: bool = False) -> str | None:
     return None
 
 
-def read_database(map_dir: Path, read_only: bool = False) -> tuple[list[db.ImageRow], list[int]]:
+def read_database(
+    map_dir: Path, read_only: bool = False, whole: bool = True
+) -> tuple[list[db.ImageRow], list[int]]:
     """(image rows, points fingerprint) of ``map.sqlite``, checked by SQLite's quick_check;
-    MapError naming the file when it is missing, not a database or damaged."""
+    MapError naming the file when it is missing, not a database or damaged. ``whole=False``
+    reads and checks the image rows only (no quick_check, no fingerprint: an empty list)."""
     path = Path(map_dir) / db.DB_NAME
     try:
         conn = db.connect(map_dir, read_only=read_only)
         try:
-            problems = [r[0] for r in conn.execute("PRAGMA quick_check").fetchall()]
+            check = "PRAGMA quick_check" if whole else "SELECT 'ok'"
+            problems = [r[0] for r in conn.execute(check).fetchall()]
             if problems != ["ok"]:
                 lines = "\n".join(problems).splitlines()
                 more = f"; and {len(lines) - 3} more" if len(lines) > 3 else ""
@@ -87,7 +91,7 @@ def read_database(map_dir: Path, read_only: bool = False) -> tuple[list[db.Image
                     "backup or build the map again"
                 )
             rows = db.read_images(conn)
-            fingerprint = db.points_fingerprint(conn)
+            fingerprint = db.points_fingerprint(conn) if whole else []
         finally:
             conn.close()
     except sqlite3.Error as exc:
@@ -120,12 +124,46 @@ def open_map(path: Path | str, verify: bool = True, read_only: bool | None = Non
             f"{map_dir / db.DB_NAME}: points/observations tables differ from "
             f"{manifest['base']}/ (edited outside the map tools); build the map again"
         )
+    return _snapshot(map_dir, manifest, rows, base)
+
+
+def _snapshot(
+    map_dir: Path,
+    manifest: dict[str, Any],
+    rows: list[db.ImageRow],
+    base: Base,
+    parent: Map | None = None,
+) -> Map:
+    """The snapshot of ``rows`` over ``base``: images added since the base (listed in the
+    manifest, or committed but not yet listed) with their features, read from their files
+    unless ``parent`` holds them already under the same checksum."""
     in_base = {int(i) for i in base.arrays["image_ids"]}
     delta_ids = [int(i) for i in manifest["delta_images"] if int(i) not in in_base]
     by_id = {r.id: r for r in rows}
     listed = in_base | set(delta_ids)
     delta_ids += sorted(i for i in by_id if i not in listed)  # committed but not yet persisted
-    delta = [
-        (i, load_feature_file(map_dir, i, by_id[i].features_hash)) for i in delta_ids if i in by_id
-    ]
-    return Map(map_dir, manifest, rows, base, delta)
+    known = {} if parent is None else dict(parent._delta)
+    seen = {} if parent is None else {i: r.features_hash for i, r in parent._rows.items()}
+    delta = []
+    for i in (i for i in delta_ids if i in by_id):
+        same = i in known and seen.get(i) == by_id[i].features_hash
+        delta.append(
+            (i, known[i] if same else load_feature_file(map_dir, i, by_id[i].features_hash))
+        )
+    return Map(map_dir, manifest, rows, base, delta, parent=parent)
+
+
+def reopen(snap: Map, read_only: bool | None = None) -> Map:
+    """The map of ``snap`` as it is on disk now, in the time a few rows take to read when
+    only images were added or removed since ``snap`` (a write of another process): its base
+    generation, checked and loaded already, is kept. A full ``open_map`` when the base
+    changed (a rebuild or a compaction).
+    """
+    map_dir = snap.path
+    if read_only is None:
+        read_only = read_only_reason(map_dir) is not None
+    manifest = read_manifest(map_dir)
+    if manifest["base"] != snap._base.name or manifest["files"] != snap.manifest["files"]:
+        return open_map(map_dir, read_only=read_only)
+    rows, _ = read_database(map_dir, read_only, whole=False)
+    return _snapshot(map_dir, manifest, rows, snap._base, parent=snap)

@@ -41,7 +41,7 @@ from app.maps.records import (
     unit_quaternion,
 )
 from app.maps.snapshot import Map
-from app.maps.store import load_base, open_map, read_only_reason
+from app.maps.store import load_base, open_map, read_only_reason, reopen
 from app.progress import Stage
 
 MIN_KEYPOINTS = 10
@@ -72,7 +72,7 @@ class MapWriter:
             fcntl.flock(lockf.fileno(), fcntl.LOCK_EX)
             try:
                 if read_manifest(self.path)["generation"] != self._snap.generation:
-                    self._snap = open_map(self.path)  # another process wrote meanwhile
+                    self._snap = reopen(self._snap)  # another process wrote meanwhile
                 yield self._snap
             finally:
                 fcntl.flock(lockf.fileno(), fcntl.LOCK_UN)

@@ -153,3 +153,34 @@ def test_keypoint_fields_are_those_of_features() -> None:
     from app.maps.extract import KEYPOINT_FIELDS
 
     assert tuple(f.name for f in dataclasses.fields(Features)) == KEYPOINT_FIELDS
+
+
+def test_reopen_follows_another_writer_and_keeps_the_loaded_base(
+    map_copy: Path, small_scene: Path
+) -> None:
+    """A reader (another worker) picks up adds and removes of a writer (another process)
+    over the base it loaded, and a compaction's new base in full."""
+    from app.maps.store import reopen
+
+    reader = open_map(map_copy)
+    writer = MapWriter(map_copy)
+    photo = small_scene / "images" / "0010.png"
+    added = writer.add(photo, (1.0, 2.0, 3.0), name="again.png")
+    new_id = int(added.image_ids[added.image_ids > reader.image_ids.max()][0])
+    seen = reopen(reader)
+    assert seen.generation == added.generation and seen._base is reader._base  # not reloaded
+    _same_map(seen, open_map(map_copy))
+    q = seen.image_features(new_id).descriptors
+    top2 = seen.desc_image[seen.search(q, 2)[1]]  # the photo is in the map twice now
+    assert np.mean((top2 == new_id).any(axis=1)) > 0.9
+    second = writer.add(small_scene / "images" / "0011.png", (0.0, 0.0, 1.0), name="b.png")
+    gone = writer.remove(new_id)  # an added image: the base stays
+    after = reopen(seen)
+    assert after.generation == gone.generation > second.generation
+    assert after._base is reader._base and new_id not in after.image_ids.tolist()
+    _same_map(after, open_map(map_copy))
+    compacted = writer.remove(int(reader.image_ids[0]))  # exact index: compacted at once
+    fresh = reopen(after)
+    assert fresh.generation == compacted.generation and fresh._base.name != reader._base.name
+    _same_map(fresh, open_map(map_copy))
+    assert reopen(fresh).generation == fresh.generation  # nothing new: the same content
