@@ -1,11 +1,14 @@
 """On-disk generations of a map: consolidated arrays + FAISS index, checksummed, atomically swapped.
 
 A generation directory ``gen-NNNNNN/`` holds (all .npy, aligned as documented in
-index/README.md) the descriptors and keypoints of every image it covers, their histograms, the
-3D points' mean descriptors and ``faiss.index``. ``manifest.json`` names the current base
-generation, lists every file's size and CRC-32, and the images added since (whose
-features live in per-image files until the next compaction). Files are written to a temp name,
-fsynced and ``os.replace``d, so a crash leaves either the old or the new manifest.
+index/README.md) the keypoints of every image it covers, their histograms, the 3D points' mean
+descriptors and ``faiss.index``, which also holds the descriptors (from format version 2:
+exact and HNSW indexes keep every vector as it is, in id order, so ``descriptors.npy`` would
+be the same bytes again; it is written only beside an IVF index, and read when present).
+``manifest.json`` names the current base generation, lists every file's size and CRC-32, and
+the images added since (whose features live in per-image files until the next compaction).
+Files are written to a temp name, fsynced and ``os.replace``d, so a crash leaves either the
+old or the new manifest.
 """
 
 from __future__ import annotations
@@ -21,7 +24,8 @@ import numpy as np
 from app.errors import MapError
 
 FORMAT = "vpr-map"
-VERSION = 1
+VERSION = 2  # 2: descriptors.npy only where faiss.index does not hold the vectors as they are
+READABLE_VERSIONS = (1, 2)
 MANIFEST = "manifest.json"
 GEN_ARRAYS = (
     "image_ids",  # (M,) int64 image ids covered, in storage order
@@ -41,6 +45,14 @@ GEN_ARRAYS = (
     "obs_xy",  # (O, 2) float32 OpenCV pixels
 )
 INDEX_FILE = "faiss.index"
+IN_INDEX = "descriptors"  # the array faiss.index may hold instead of a .npy file
+
+
+def stored_arrays(base: str, files: dict[str, Any]) -> tuple[str, ...]:
+    """The GEN_ARRAYS a generation keeps as .npy files: all of them, but the descriptors only
+    when its file table lists ``descriptors.npy`` (otherwise they are read from the index)."""
+    listed = f"{base}/{IN_INDEX}.npy" in files
+    return tuple(a for a in GEN_ARRAYS if a != IN_INDEX or listed)
 
 
 def file_digest(path: Path) -> str:
@@ -127,10 +139,10 @@ def read_manifest(map_dir: Path) -> dict[str, Any]:
         raise MapError(f"{path}: unreadable JSON ({exc}); restore it or rebuild the map") from exc
     if manifest.get("format") != FORMAT:
         raise MapError(f"{path}: format {manifest.get('format')!r}, expected {FORMAT!r}")
-    if manifest.get("version") != VERSION:
+    if manifest.get("version") not in READABLE_VERSIONS:
         raise MapError(
-            f"{path}: format version {manifest.get('version')!r}, this build reads {VERSION}; "
-            "rebuild the map with this version"
+            f"{path}: format version {manifest.get('version')!r}, this build reads "
+            f"{', '.join(map(str, READABLE_VERSIONS))}; rebuild the map with this version"
         )
     for key in ("generation", "base", "files", "extract", "index", "delta_images", "dim"):
         if key not in manifest:
@@ -138,10 +150,12 @@ def read_manifest(map_dir: Path) -> dict[str, Any]:
     return manifest
 
 
-def load_arrays(map_dir: Path, base: str) -> dict[str, np.ndarray]:
-    """The arrays of a generation, memory-mapped (read-only)."""
+def load_arrays(
+    map_dir: Path, base: str, names: tuple[str, ...] = GEN_ARRAYS
+) -> dict[str, np.ndarray]:
+    """The arrays ``names`` of a generation, memory-mapped (read-only)."""
     out = {}
-    for name in GEN_ARRAYS:
+    for name in names:
         p = Path(map_dir) / base / f"{name}.npy"
         try:
             out[name] = np.load(p, mmap_mode="r", allow_pickle=False)

@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from app.errors import MapError
-from app.maps.generation import GEN_ARRAYS, INDEX_FILE, MANIFEST
+from app.maps.generation import GEN_ARRAYS, INDEX_FILE, MANIFEST, stored_arrays
 
 BASE_NAME = re.compile(r"gen-\d{6,}")
 CRC = re.compile(r"[0-9a-f]{8}")
@@ -58,7 +58,8 @@ def check_file_table(map_dir: Path, manifest: dict[str, Any]) -> None:
     files = manifest["files"]
     if not isinstance(files, dict):
         raise MapError(f"{path}: 'files' must map file names to sizes and checksums")
-    wanted = [f"{base}/{name}.npy" for name in GEN_ARRAYS] + [f"{base}/{INDEX_FILE}"]
+    stored = stored_arrays(base, files)
+    wanted = [f"{base}/{name}.npy" for name in stored] + [f"{base}/{INDEX_FILE}"]
     unlisted = [rel for rel in wanted if rel not in files]
     if unlisted:
         raise MapError(
@@ -127,5 +128,5 @@ def check_generation(
     if int(index.d) != dim or int(index.ntotal) != sizes["N"]:
         raise MapError(
             f"{folder / INDEX_FILE}: FAISS index of {index.ntotal} x {index.d}-D vectors, "
-            f"descriptors.npy holds {sizes['N']} x {dim}-D; rebuild the map"
+            f"the generation has {sizes['N']} x {dim}-D descriptors; rebuild the map"
         )

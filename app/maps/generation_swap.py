@@ -27,7 +27,7 @@ from app.errors import Conflict
 from app.maps import db
 from app.maps import index as fx
 from app.maps.extract import ExtractConfig, ImageFeatures, describe_gray, read_gray
-from app.maps.generation import atomic_write_bytes, bytes_digest, read_manifest
+from app.maps.generation import VERSION, atomic_write_bytes, bytes_digest, read_manifest
 from app.maps.generation_write import point_descriptors, write_generation
 from app.maps.records import BUILDING_PREFIX, cleanup, feature_bytes, gen_name
 from app.maps.snapshot import Map
@@ -140,6 +140,7 @@ def swap_in(
         delta.append((image_id, feats))
     m = next_manifest(
         live,
+        version=VERSION,  # the staged generation is written in this version's layout
         base=name,
         files=files,
         delta_images=added,

@@ -12,7 +12,14 @@ from scipy.spatial import cKDTree
 
 from app.maps import index as fx
 from app.maps.extract import ImageFeatures
-from app.maps.generation import GEN_ARRAYS, INDEX_FILE, describe_files, fsync_dir, save_array
+from app.maps.generation import (
+    GEN_ARRAYS,
+    IN_INDEX,
+    INDEX_FILE,
+    describe_files,
+    fsync_dir,
+    save_array,
+)
 from app.progress import ProgressFn
 
 POINT_RADIUS_PX = 3.0  # an observation takes the descriptor of a keypoint this close
@@ -98,8 +105,9 @@ def write_generation(
         "obs_xy": np.asarray(points[3], np.float32).reshape(-1, 2),
     }
     assert set(arrays) == set(GEN_ARRAYS)
-    for key, arr in arrays.items():
-        save_array(out / f"{key}.npy", arr)
+    stored = [k for k in GEN_ARRAYS if k != IN_INDEX or not fx.holds_vectors(spec)]
+    for key in stored:  # the descriptors once: in faiss.index when it keeps them as they are
+        save_array(out / f"{key}.npy", arrays[key])
     ids = np.arange(len(desc), dtype=np.int64)
     if reuse is not None and reuse[1] <= len(desc):
         index = fx.extend_index(reuse[0], desc[reuse[1] :], ids[reuse[1] :])
@@ -109,5 +117,5 @@ def write_generation(
     with open(out / INDEX_FILE, "rb+") as f:
         os.fsync(f.fileno())
     fsync_dir(out)
-    rels = [f"{name}/{k}.npy" for k in GEN_ARRAYS] + [f"{name}/{INDEX_FILE}"]
+    rels = [f"{name}/{k}.npy" for k in stored] + [f"{name}/{INDEX_FILE}"]
     return describe_files(Path(map_dir), rels)

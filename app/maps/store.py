@@ -25,7 +25,15 @@ from app.errors import MapError
 from app.maps import db
 from app.maps import index as fx
 from app.maps.extract import KEYPOINT_FIELDS, ImageFeatures
-from app.maps.generation import INDEX_FILE, file_digest, load_arrays, read_manifest, verify_files
+from app.maps.generation import (
+    IN_INDEX,
+    INDEX_FILE,
+    file_digest,
+    load_arrays,
+    read_manifest,
+    stored_arrays,
+    verify_files,
+)
 from app.maps.generation_check import check_file_table, check_generation
 from app.maps.snapshot import Base, Map
 
@@ -53,8 +61,16 @@ def load_base(map_dir: Path, manifest: dict[str, Any], verify: bool = True) -> B
     if verify:
         verify_files(map_dir, manifest["files"])
     name = manifest["base"]
-    arrays = load_arrays(map_dir, name)
+    arrays = load_arrays(map_dir, name, stored_arrays(name, manifest["files"]))
     index = fx.read_index(map_dir / name / INDEX_FILE, fx.IndexSpec.from_json(manifest["index"]))
+    if IN_INDEX not in arrays:  # format 2: the index holds them (checksummed with it)
+        vectors = fx.stored_vectors(index)
+        if vectors is None:
+            raise MapError(
+                f"{map_dir / name / INDEX_FILE}: a {type(index).__name__} does not hold the "
+                f"descriptors as they are, and {IN_INDEX}.npy is not in {name}/; rebuild the map"
+            )
+        arrays[IN_INDEX] = vectors
     check_generation(map_dir, manifest, arrays, index)
     return Base(name, arrays, index)
 

@@ -28,7 +28,7 @@ from app.errors import Conflict, InvalidSource, MapReadOnly, NoFeaturesError, No
 from app.maps import db
 from app.maps import index as fx
 from app.maps.extract import ExtractConfig, ImageFeatures, ProgressFn, describe_gray
-from app.maps.generation import atomic_write_bytes, read_manifest, write_manifest
+from app.maps.generation import VERSION, atomic_write_bytes, read_manifest, write_manifest
 from app.maps.generation_swap import rebuild_lock, stage_generation, swap_in
 from app.maps.generation_write import point_descriptors, write_generation
 from app.maps.records import (
@@ -321,6 +321,7 @@ class MapWriter:
         files = write_generation(self.path, name, entries, dim, spec, pdesc, points, reuse)
         m = self._next_manifest(
             snap,
+            version=VERSION,  # the new generation is written in this version's layout
             base=name,
             files=files,
             delta_images=[],

@@ -184,3 +184,50 @@ def test_reopen_follows_another_writer_and_keeps_the_loaded_base(
     assert fresh.generation == compacted.generation and fresh._base.name != reader._base.name
     _same_map(fresh, open_map(map_copy))
     assert reopen(fresh).generation == fresh.generation  # nothing new: the same content
+
+
+def test_descriptors_are_stored_once_in_the_index(map_copy: Path, small_map: Path) -> None:
+    import gc
+    import json
+
+    manifest = json.loads((map_copy / "manifest.json").read_text())
+    base = map_copy / manifest["base"]
+    assert manifest["version"] == 2 and not (base / "descriptors.npy").exists()
+    m = open_map(map_copy)
+    desc = m.descriptors
+    assert desc.dtype == np.float32 and desc.shape == (m.n_descriptors, 64)
+    assert not desc.flags.writeable
+    np.testing.assert_allclose(np.linalg.norm(desc[:100], axis=1), 1.0, rtol=1e-5)
+    first = m.image_features(int(m.image_ids[0])).descriptors.copy()
+    del m
+    gc.collect()
+    np.testing.assert_array_equal(desc[: len(first)], first)  # the view keeps its index alive
+
+
+def test_a_version_1_map_is_read_alike_and_rewritten_as_version_2(
+    v1_copy: Path, small_map: Path, small_scene: Path
+) -> None:
+    import json
+
+    old, new = open_map(v1_copy), open_map(small_map)
+    _same_map(old, new)
+    np.testing.assert_array_equal(old.descriptors, new.descriptors)
+    q = new.image_features(int(new.image_ids[5])).descriptors
+    np.testing.assert_array_equal(old.search(q, 2)[1], new.search(q, 2)[1])
+    MapWriter(v1_copy).compact()
+    manifest = json.loads((v1_copy / "manifest.json").read_text())
+    assert manifest["version"] == 2
+    assert not (v1_copy / manifest["base"] / "descriptors.npy").exists()
+    _same_map(open_map(v1_copy), new)
+
+
+def test_an_ivf_generation_keeps_its_descriptors_beside_the_index(map_copy: Path) -> None:
+    import json
+
+    before = open_map(map_copy)
+    MapWriter(map_copy).compact(index_kind="ivf")
+    manifest = json.loads((map_copy / "manifest.json").read_text())
+    assert manifest["index"]["kind"] == "ivf"
+    assert (map_copy / manifest["base"] / "descriptors.npy").is_file()
+    after = open_map(map_copy)
+    np.testing.assert_array_equal(after.descriptors, before.descriptors)

@@ -33,10 +33,10 @@ def test_wrong_dimension_is_refused(map_copy: Path) -> None:
 
 def test_manifest_without_checksums_is_refused(map_copy: Path) -> None:
     m = _manifest(map_copy)
-    desc = map_copy / m["base"] / "descriptors.npy"
-    data = bytearray(desc.read_bytes())
+    kp = map_copy / m["base"] / "kp_xy.npy"
+    data = bytearray(kp.read_bytes())
     data[-100:] = bytes(100)  # garbled, same size
-    desc.write_bytes(bytes(data))
+    kp.write_bytes(bytes(data))
     _write_manifest(map_copy, {**m, "files": {}})
     with pytest.raises(MapError, match=r"manifest\.json: no checksum for .*image_ids\.npy"):
         open_map(map_copy)
@@ -64,9 +64,11 @@ def test_base_outside_the_map_is_refused(map_copy: Path, base: str, words: str) 
     ],
 )
 def test_arrays_that_disagree_are_refused_even_with_fresh_checksums(
-    map_copy: Path, array: str, bad: object
+    v1_copy: Path, array: str, bad: object
 ) -> None:
-    """As if edited by a tool that also rewrote the file table: shapes still catch it."""
+    """As if edited by a tool that also rewrote the file table: shapes still catch it (on a
+    version-1 map, which has descriptors.npy beside the index)."""
+    map_copy = v1_copy
     m = _manifest(map_copy)
     path = map_copy / m["base"] / f"{array}.npy"
     np.save(path, bad(np.load(path)))  # type: ignore[operator]

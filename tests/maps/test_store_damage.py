@@ -24,7 +24,18 @@ def test_truncated_faiss_file_is_refused(map_copy: Path) -> None:
         open_map(map_copy)
 
 
-def test_altered_descriptor_file_is_refused(map_copy: Path) -> None:
+def test_altered_index_file_is_refused(map_copy: Path) -> None:
+    """The descriptors live in faiss.index: one byte changed there is caught by its CRC."""
+    path = _base(map_copy) / "faiss.index"
+    data = bytearray(path.read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    path.write_bytes(bytes(data))
+    with pytest.raises(MapError, match=r"faiss\.index: crc32 .* \(file altered\)"):
+        open_map(map_copy)
+
+
+def test_altered_descriptor_file_of_a_version_1_map_is_refused(v1_copy: Path) -> None:
+    map_copy = v1_copy
     path = _base(map_copy) / "descriptors.npy"
     data = bytearray(path.read_bytes())
     data[-7] ^= 0xFF  # same size, one byte changed
@@ -54,7 +65,7 @@ def test_edited_observation_is_refused(map_copy: Path) -> None:
 @pytest.mark.parametrize(
     ("change", "message"),
     [
-        ({"version": 99}, "format version 99, this build reads 1"),
+        ({"version": 99}, "format version 99, this build reads 1, 2"),
         ({"format": "other"}, "format 'other', expected 'vpr-map'"),
     ],
 )
