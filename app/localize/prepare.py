@@ -89,7 +89,8 @@ def ensure_default_map(
         try:
             render = report.stage("render", "photo")
             render_scene(scene_dir, scene.get("preset", "paper"), int(scene.get("seed", 0)),
-                         on_progress=render and render.start())  # fmt: skip
+                         on_progress=render and render.start(),
+                         gray=bool(scene.get("gray", False)))  # fmt: skip
             source = load_source(scene_dir, recipe.get("format"))
             source.meta.update({"recipe_digest": digest, "recipe": recipe})
             extract = report.stage("extract", "photo")

@@ -30,6 +30,7 @@ class _Job:
     config: SceneConfig
     seed: int
     image_dir: str
+    gray: bool = False
 
 
 _JOB: _Job | None = None
@@ -61,6 +62,8 @@ def _render_one(cam: SceneCamera) -> tuple[int, np.ndarray, np.ndarray]:
     img, fid = render_view(job.world, K, cam.R_cw, cam.position, cfg.width, cfg.height)
     rng = np.random.default_rng([job.seed, 3, cam.sequence])  # one stream per photo
     photo = develop(img, rng, cfg.exposure, cfg.noise, cfg.blur)
+    if job.gray:  # what SURF reads, a third of the bytes (BGR to grey as app.features does)
+        photo = cv2.cvtColor(photo, cv2.COLOR_BGR2GRAY)
     path = os.path.join(job.image_dir, cam.name)
     if not cv2.imwrite(path, photo):
         raise OSError(f"could not write {path}; check the disk and the folder's permissions")
@@ -103,6 +106,7 @@ def render_scene(
     progress: bool = False,
     workers: int | None = None,
     on_progress: ProgressFn | None = None,
+    gray: bool = False,
 ) -> SceneSummary:
     """Render a preset into ``out`` (images, poses, intrinsics, 3D points, observations).
 
@@ -110,7 +114,8 @@ def render_scene(
     1 renders in this process). The output is the same for the same preset and seed, whatever
     the number of workers. ``scene.json`` is written last, so its presence marks a complete
     scene; an earlier scene in ``out`` is replaced. ``progress`` draws a bar;
-    ``on_progress(done, total)`` is called after each photo.
+    ``on_progress(done, total)`` is called after each photo. ``gray`` writes 8-bit grey
+    photos instead of BGR (the grey SURF reads from the BGR ones, at a third of the size).
     """
     config = get_preset(preset)
     if not isinstance(seed, int) or seed < 0:
@@ -129,7 +134,7 @@ def render_scene(
         from tqdm import tqdm
 
         bar = tqdm(total=len(cams), desc=f"scene {preset}", unit="photo")
-    job = _Job(world, config, seed, str(image_dir))
+    job = _Job(world, config, seed, str(image_dir), gray)
 
     def rendered(r: tuple[int, np.ndarray, np.ndarray]) -> None:
         results.append(r)

@@ -295,3 +295,18 @@ def test_an_earlier_scene_is_replaced_not_mixed(tmp_path: Path) -> None:
     images = _prepare_out(tmp_path)
     assert images == tmp_path / "images" and not any(images.iterdir())
     assert not (tmp_path / "scene.json").exists()  # absent until the new scene is complete
+
+
+def test_grey_photos_are_the_grey_surf_reads_from_the_colour_ones(
+    small_scene_dir: Path, tmp_path: Path
+) -> None:
+    from app.features import to_gray
+
+    render_scene(tmp_path, "small", seed=0, gray=True)
+    for name in ("0001.png", "0030.png", "0060.png"):
+        grey = cv2.imread(str(tmp_path / "images" / name), cv2.IMREAD_UNCHANGED)
+        colour = cv2.imread(str(small_scene_dir / "images" / name), cv2.IMREAD_UNCHANGED)
+        assert grey.ndim == 2 and colour.ndim == 3
+        np.testing.assert_array_equal(grey, to_gray(colour))
+    size = sum(p.stat().st_size for p in (tmp_path / "images").iterdir())
+    assert size < 0.5 * sum(p.stat().st_size for p in (small_scene_dir / "images").iterdir())
