@@ -48,7 +48,15 @@ def main(args: argparse.Namespace) -> int:
 
 
 def _run(args: argparse.Namespace) -> int:
+    import importlib.util
+
     from tqdm import tqdm
+
+    if importlib.util.find_spec("matplotlib") is None:
+        raise ValueError(
+            "the comparison draws its figures with matplotlib, which this install leaves out; "
+            "pip install 'vpr-localize[figures]'"
+        )
 
     from app.evaluation import run_comparison
     from app.maps.store import open_map

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import importlib
+import importlib.util
 import uuid
 from pathlib import Path
 from typing import Annotated, Any
@@ -260,6 +261,12 @@ def compare_backends(
         run_comparison = evaluation.run_comparison
     except (ModuleNotFoundError, AttributeError) as exc:
         raise HTTPException(501, "the backend comparison is not available in this build") from exc
+    if importlib.util.find_spec("matplotlib") is None:  # the image leaves the figures out
+        raise HTTPException(
+            501,
+            "the comparison draws its figures with matplotlib, which this install leaves "
+            "out; install the project with its 'figures' extra to compare here",
+        )
     for name in backends:
         get_backend(name)  # BackendNotImplemented -> 501 now rather than a failed job later
 
