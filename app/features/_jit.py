@@ -1,32 +1,66 @@
 """Compilation of the numeric kernels with numba, and the thread count they use.
 
 Kernels are cached on disk (``cache=True``). Numba writes the cache beside the sources, or
-under ``NUMBA_CACHE_DIR`` when set; when no cache location is writable the kernels are
-compiled in memory instead, so a read-only install still works (only slower to start).
-``kernel_stats`` tells how many of the kernels compiled in this process came from the cache.
+under ``NUMBA_CACHE_DIR`` when set. When no cache location is writable (a read-only image or
+volume) but ``NUMBA_CACHE_DIR`` exists, kernels cached there at build time are loaded from it
+and a kernel it lacks is compiled in memory, never saved (``ReadOnlyCacheLocator``); with no
+cache at all they are compiled in memory, so a read-only install still works (only slower to
+start). ``kernel_stats`` tells how many of the kernels made ready came from the cache.
 """
 
 from __future__ import annotations
 
 import contextlib
+import os
 import threading
 from collections.abc import Callable, Iterator
 from typing import Any
 
 import numba
+from numba.core import caching, config
 
 _WORKQUEUE_LOCK = threading.Lock()
 _KERNELS: list[Any] = []  # every dispatcher made by ``jit``
 
 
+class ReadOnlyCacheLocator(caching.UserProvidedCacheLocator):
+    """``NUMBA_CACHE_DIR`` when it exists but cannot be written: read, never written.
+
+    Numba's own locators want a writable folder; this one is tried after them all (``jit``
+    appends it to numba's list), so it is used only when none of them is.
+    """
+
+    @classmethod
+    def from_function(cls, py_func: Any, py_file: str) -> Any:
+        if not getattr(config, "CACHE_DIR", "") or not os.path.exists(py_file):
+            return None
+        self = cls(py_func, py_file)
+        return self if os.path.isdir(self.get_cache_path()) else None
+
+    def ensure_cache_path(self) -> None:
+        """Nothing to make: this cache is only read."""
+
+
+def _never_save(sig: Any, data: Any) -> None:
+    """What a kernel does with a compilation its read-only cache lacks: keeps it in memory."""
+
+
 def jit(parallel: bool = False) -> Callable[[Callable[..., Any]], Any]:
     """``numba.njit`` with fastmath off, on-disk caching when possible."""
+    locators = caching.CacheImpl._locator_classes
+    if ReadOnlyCacheLocator not in locators:
+        locators.append(ReadOnlyCacheLocator)
 
     def wrap(func: Callable[..., Any]) -> Any:
         try:
             kernel = numba.njit(cache=True, parallel=parallel, nogil=True)(func)
-        except RuntimeError:  # no writable cache locator
+        except RuntimeError:  # no cache locator at all
             kernel = numba.njit(cache=False, parallel=parallel, nogil=True)(func)
+        cache = getattr(kernel, "_cache", None)
+        if isinstance(
+            getattr(getattr(cache, "_impl", None), "locator", None), ReadOnlyCacheLocator
+        ):
+            cache.save_overload = _never_save  # type: ignore[union-attr]
         _KERNELS.append(kernel)
         return kernel
 
