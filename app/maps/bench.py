@@ -52,7 +52,7 @@ def ann_figures(m: Any, repeat: int, n_query_images: int = 3) -> dict[str, Any]:
     Queries are real photos' descriptors; each photo's own rows are held out (exact: not in
     the index; approximate: filtered by id), so neighbours come from the other photos, as for
     a new photo of the same place. The map's own index is swept over its search parameter;
-    the other approximate kind is built for comparison.
+    the other approximate kind is built for comparison, and HNSW over fp16 and 8-bit vectors.
     """
     from app.maps import index as fx
 
@@ -104,7 +104,47 @@ def ann_figures(m: Any, repeat: int, n_query_images: int = 3) -> dict[str, Any]:
             else:
                 index.nprobe = old
         out[kind] = sweep
+    out["hnsw_storage"] = _quantized_hnsw(desc, queries, truth, skip, t_exact, repeat)
     return out
+
+
+def _quantized_hnsw(
+    desc: np.ndarray,
+    queries: list[np.ndarray],
+    truth: list[np.ndarray],
+    skip: np.ndarray,
+    t_exact: float,
+    repeat: int,
+) -> list[dict[str, Any]]:
+    """HNSW (M 16) over float32 vectors against fp16 and 8-bit ones: what the index weighs,
+    its recall@2 and speed at efSearch 8 and 16 (the map keeps float32: see the rows)."""
+    import faiss
+
+    from app.maps import index as fx
+
+    rows = []
+    sample = desc[np.random.default_rng(1).choice(len(desc), min(len(desc), 100_000), False)]
+    for name, qtype in (("float32", None), ("fp16", "QT_fp16"), ("8-bit", "QT_8bit")):
+        index: Any = (
+            faiss.IndexHNSWFlat(desc.shape[1], fx.HNSW_M)
+            if qtype is None
+            else faiss.IndexHNSWSQ(desc.shape[1], getattr(faiss.ScalarQuantizer, qtype), fx.HNSW_M)
+        )
+        index.hnsw.efConstruction = fx.HNSW_EF_CONSTRUCTION
+        index.train(sample)
+        index.add(desc)
+        mib = len(faiss.serialize_index(index)) / 2**20
+        for ef in (8, 16):
+            index.hnsw.efSearch = ef
+            got = [fx.search(index, q, 2, skip)[1] for q in queries]
+            rec = float(np.mean([fx.recall_at_k(g, t) for g, t in zip(got, truth, strict=True)]))
+            t = sum(
+                _median_s(lambda q=q, ix=index: fx.search(ix, q, 2, skip), repeat) for q in queries
+            )
+            rows.append({"vectors": name, "index_mib": round(mib, 1), "ef_search": ef,
+                         "recall_at_2": round(rec, 4), "ms_per_photo": 1000 * t / len(queries),
+                         "speedup": t_exact / t})  # fmt: skip
+    return rows
 
 
 def main(args: argparse.Namespace) -> int:
@@ -172,5 +212,11 @@ def main(args: argparse.Namespace) -> int:
                 f"  {kind} {param} {row['param']:>2}: recall@2 {row['recall_at_2']:.3f}, "
                 f"{row['ms_per_photo']:.1f} ms, x{row['speedup']:.1f} vs exact"
             )
+    for row in a["hnsw_storage"]:
+        print(
+            f"  hnsw {row['vectors']:>7} vectors ({row['index_mib']:.0f} MiB) efSearch "
+            f"{row['ef_search']:>2}: recall@2 {row['recall_at_2']:.3f}, {row['ms_per_photo']:.1f} "
+            f"ms, x{row['speedup']:.1f} vs exact"
+        )
     print(json.dumps(fig, indent=1, default=float))
     return 0
