@@ -20,6 +20,7 @@ ProgressFn = Callable[[int, int], None]
 
 EVERY_FRACTION = 0.1
 EVERY_S = 5.0
+MIN_RATE_S = 1.0  # a rate over less time than this is measured from the stage's start
 
 
 def duration(seconds: float) -> str:
@@ -37,7 +38,8 @@ class Stage:
 
     The clock starts at ``start()`` or else at the first report, so a stage may be made
     before its work starts; the rate and the time left are measured from the first report on
-    (what comes before it, such as starting worker processes, is not a rate).
+    (what comes before it, such as starting worker processes, is not a rate), or from the
+    start while less than ``MIN_RATE_S`` has passed since that report.
     """
 
     def __init__(
@@ -108,8 +110,10 @@ class Stage:
             return f"{head} {total} {self.unit}s done in {duration(elapsed)}"
         pct = 100 * done // max(total, 1)
         text = f"{head} {done}/{total} {self.unit}s ({pct} %)"
-        since = now - (self._t_first if self._t_first is not None else now)
-        rate = (done - self._done0) / since if since > 0 else 0.0
+        since, base = now - (self._t_first if self._t_first is not None else now), self._done0
+        if since < MIN_RATE_S:  # results may come in bursts: measure from the start instead
+            since, base = now - (self._t0 if self._t0 is not None else now), 0
+        rate = (done - base) / since if since > 0 else 0.0
         if rate > 0:
             left = (total - done) / rate
             text += f", {rate:.1f} {self.unit}s/s, about {duration(left)} left"

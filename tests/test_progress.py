@@ -73,3 +73,18 @@ def test_a_started_stage_counts_its_time_from_the_start(caplog: pytest.LogCaptur
     lines = [r.getMessage() for r in caplog.records]
     assert lines[5] == "render: 6/10 photos (60 %), 1.0 photos/s, about 4 s left"
     assert lines[-1] == "render: 10 photos done in 12 s"
+
+
+def test_a_burst_right_after_the_first_report_is_not_taken_for_the_rate(
+    caplog: pytest.LogCaptureFixture,
+) -> None:
+    clock = Clock()
+    stage = Stage("extract", "photo", log=logging.getLogger("t"), clock=clock).start()
+    clock.t += 4.0  # the workers start, then the first photos come at once
+    with caplog.at_level(logging.INFO, logger="t"):
+        stage(1, 60)
+        clock.t += 0.01
+        stage(7, 60)
+    assert caplog.records[1].getMessage() == (
+        "extract: 7/60 photos (11 %), 1.7 photos/s, about 30 s left"  # 7 in 4.01 s
+    )
