@@ -81,19 +81,6 @@ def working_size(width: int, height: int, max_side: int | None) -> tuple[int, in
     return max(1, round(width * s)), max(1, round(height * s))
 
 
-def scale_intrinsics(
-    fx: float, fy: float, cx: float, cy: float, scale: tuple[float, float]
-) -> tuple[float, float, float, float]:
-    """Pinhole intrinsics of the sent photo expressed for its working-size image.
-
-    ``scale`` is ``Photo.scale``. Reduction by pixel area maps a sent pixel coordinate u to
-    (u + 0.5) * s - 0.5 in OpenCV's convention (pixel centres at integers), so focal lengths
-    scale by s and the principal point moves with the same map.
-    """
-    sx, sy = scale
-    return fx * sx, fy * sy, (cx + 0.5) * sx - 0.5, (cy + 0.5) * sy - 0.5
-
-
 def _open(data: bytes, max_pixels: int) -> tuple[Image.Image, ImageHeader]:
     if not data:
         raise InvalidImage("empty image: the request carried no image bytes")

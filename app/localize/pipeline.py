@@ -10,7 +10,9 @@ the map is built, and ``localize`` answers with the average that won there.
 A query is refused (``localized=False`` with a reason, never an invented position) when it has
 fewer than ``min_features`` SURF features or when no reference reaches ``min_matches``
 ratio-test matches (default 12: below that, matches between unrelated photos of a textured
-scene are common enough to mislead).
+scene are common enough to mislead). The other backends judge their own answers
+(``judge_image``, rules and map-calibrated bounds in ``app.backends.refusal``), and their
+estimate uses the average calibrated for them.
 """
 
 from __future__ import annotations
@@ -22,7 +24,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from app.backends.base import Scorer, get_backend
-from app.features import detect_and_describe, to_gray
+from app.backends.refusal import Judged
+from app.features import Features, detect_and_describe, to_gray
+from app.localize.pose import Pose, PoseConfig
+from app.localize.pose_step import pose_step, query_surf_config, with_inliers
 from app.maps.model import ReferenceMap
 
 DEFAULT_MIN_MATCHES = 12
@@ -32,7 +37,8 @@ MAX_AVERAGE = 4  # the paper averages the 1st to the 4th best
 
 @dataclass(frozen=True)
 class Match:
-    """One of the top-k references. position: (3,) float64; orientation: (4,) or None."""
+    """One of the top-k references. position: (3,) float64; orientation: (4,) or None;
+    inliers: geometric verification (``app.localize.pose``), None when not verified."""
 
     rank: int
     image_id: int
@@ -41,6 +47,7 @@ class Match:
     score: float
     position: np.ndarray
     orientation: np.ndarray | None
+    inliers: int | None = None
 
 
 @dataclass(frozen=True)
@@ -63,15 +70,18 @@ class Estimate:
 
 @dataclass(frozen=True)
 class Timings:
-    """Milliseconds spent extracting query features and scoring references."""
+    """Milliseconds spent extracting query features, scoring references, and on the pose
+    (2D-3D matching, PnP, verification)."""
 
     features_ms: float
     search_ms: float
+    pose_ms: float = 0.0
 
 
 @dataclass(frozen=True)
 class LocalizeResult:
-    """The answer to one query. ``estimate`` is None exactly when ``localized`` is False."""
+    """The answer to one query. ``estimate`` is None exactly when ``localized`` is False;
+    ``pose`` is the verified camera pose, or None and ``pose_reason`` says why."""
 
     localized: bool
     reason: str | None
@@ -81,6 +91,8 @@ class LocalizeResult:
     timings: Timings
     n_features: int
     backend: str
+    pose: Pose | None = None
+    pose_reason: str | None = None
 
 
 class _ScorerCache:
@@ -121,9 +133,15 @@ def top_averages(positions: np.ndarray, scores: np.ndarray) -> tuple[Average, ..
     )
 
 
-def selected_average(ref_map: ReferenceMap) -> int:
-    """The n recorded by ``calibrate_average_selection`` in the map's meta (1 if none)."""
-    sel = ref_map.meta.get("average_selection") if ref_map.meta else None
+def selected_average(ref_map: ReferenceMap, backend: str = "surf") -> int:
+    """The n calibrated for ``backend`` in the map's meta (``app.localize.calibration``); SURF
+    falls back to the older ``average_selection`` key; 1 if none."""
+    meta = ref_map.meta or {}
+    cal = meta.get("calibration")
+    entry = cal.get("backends", {}).get(backend) if isinstance(cal, dict) else None
+    sel = entry.get("average_selection") if isinstance(entry, dict) else None
+    if sel is None and backend == "surf":
+        sel = meta.get("average_selection")
     if isinstance(sel, dict) and isinstance(sel.get("n"), int) and 1 <= sel["n"] <= MAX_AVERAGE:
         return int(sel["n"])
     return 1
@@ -143,20 +161,34 @@ def localize(
     backend: str = "surf",
     min_matches: int = DEFAULT_MIN_MATCHES,
     min_features: int = DEFAULT_MIN_FEATURES,
+    intrinsics: np.ndarray | None = None,
+    pose: PoseConfig | None = None,
+    rerank: bool = False,
+    with_pose: bool = True,
 ) -> LocalizeResult:
     """Localize a (H, W) uint8 greyscale photo against ``ref_map``.
 
-    Raises ValueError for an unknown backend or k < 1, BackendUnavailable when the backend
-    cannot run on this map; a photo that cannot be localized is a result, not an error.
+    intrinsics: (4,) fx, fy, cx, cy of the photo in its pixels (None: the map's camera when
+    its references share one); pose: the pose step's parameters; rerank: order the matches
+    by their geometric inliers; with_pose False skips the pose and the verification (the
+    answer of the paper's pipeline alone). Raises ValueError for an unknown backend or k < 1,
+    BackendUnavailable when the backend cannot run on this map; a photo that cannot be
+    localized is a result, not an error.
     """
     if k < 1:
         raise ValueError(f"k must be >= 1, got {k}")
     scorer = _SCORERS.get(ref_map, backend)
+    pose = pose or PoseConfig()
     gray = to_gray(gray)
     t0 = time.perf_counter()
+    judged: Judged | None = None
+    features: Features | None = None  # SURF features of the query, when the backend uses them
     if hasattr(scorer, "score_features"):
         query_config = getattr(scorer, "query_surf_config", None)
-        features = detect_and_describe(gray, query_config() if query_config else ref_map.config)
+        config = query_config() if query_config else ref_map.config
+        if with_pose:
+            config = query_surf_config(config, ref_map, intrinsics, pose)
+        features = detect_and_describe(gray, config)
         n_features = int(features.descriptors.shape[0])
         t1 = time.perf_counter()
         if n_features < min_features:
@@ -171,9 +203,11 @@ def localize(
             )
         scores = scorer.score_features(features)
     else:
-        n_features = -1
         t1 = t0
-        scores = scorer.score_image(gray)
+        judge = getattr(scorer, "judge_image", None)
+        judged = judge(gray) if judge is not None else None
+        scores = judged.scores if judged is not None else scorer.score_image(gray)
+        n_features = judged.n_features if judged is not None else -1
     t2 = time.perf_counter()
     if scores.size == 0:
         return _refused("the map has no reference photos", t0, t1, t2, n_features, backend)
@@ -185,12 +219,20 @@ def localize(
             f"{min_matches}); the photo may show a place the map does not cover"
         )
         return _refused(reason, t0, t1, t2, n_features, backend, matches)
+    if judged is not None and not judged.verdict.ok:
+        shown = matches if judged.scored else ()
+        return _refused(judged.verdict.reason or "", t0, t1, t2, n_features, backend, shown)
+    query = features if with_pose else None
+    geo = pose_step(ref_map, scorer, scores, query, gray.shape, len(top), intrinsics, pose)
+    matches = with_inliers(matches, geo, rerank)
     positions = np.stack([m.position for m in matches])
-    averages = top_averages(positions, scores[top])
-    n = min(selected_average(ref_map), len(averages))
+    averages = top_averages(positions, np.array([m.score for m in matches]))
+    n = min(selected_average(ref_map, backend), len(averages))
     estimate = Estimate(averages[n - 1].position, average_method(n), n)
-    timings = Timings((t1 - t0) * 1e3, (t2 - t1) * 1e3)
-    return LocalizeResult(True, None, matches, averages, estimate, timings, n_features, backend)
+    timings = Timings((t1 - t0) * 1e3, (t2 - t1) * 1e3, geo.ms)
+    return LocalizeResult(
+        True, None, matches, averages, estimate, timings, n_features, backend, geo.pose, geo.reason
+    )
 
 
 def _match(ref_map: ReferenceMap, scorer: Scorer, index: int, r: int, score: float) -> Match:
@@ -210,4 +252,5 @@ def _refused(
     matches: tuple[Match, ...] = (),
 ) -> LocalizeResult:
     timings = Timings((t1 - t0) * 1e3, (t2 - t1) * 1e3)
-    return LocalizeResult(False, reason, matches, (), None, timings, n_features, backend)
+    why = f"not localized: {reason}"
+    return LocalizeResult(False, reason, matches, (), None, timings, n_features, backend, None, why)

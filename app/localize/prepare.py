@@ -15,11 +15,13 @@ import time
 from pathlib import Path
 from typing import Any
 
+from app.backends.refusal import CALIBRATION_KEY, CALIBRATION_VERSION
 from app.errors import MapError
 from app.localize.calibration import calibrate_map
 from app.maps.build import build_map
 from app.maps.default import INDEX_DIR, RECIPE, is_current, read_recipe, recipe_digest
 from app.maps.extract import ExtractConfig, ProgressFn
+from app.maps.generation import read_manifest
 from app.maps.importers import load_source
 from app.maps.model import MapSource
 from app.maps.snapshot import Map
@@ -50,6 +52,14 @@ def rebuild_map(writer: MapWriter, **rebuild_options: Any) -> Map:
     return writer.snapshot
 
 
+def is_calibrated(map_dir: Path) -> bool:
+    """True when the map's manifest holds the current version of the per-backend calibration
+    (``app.localize.calibration``); a map built before it answers without its refusal bounds."""
+    meta = read_manifest(map_dir).get("meta", {})
+    cal = meta.get(CALIBRATION_KEY)
+    return isinstance(cal, dict) and cal.get("version") == CALIBRATION_VERSION
+
+
 def ensure_default_map(
     index_dir: Path | None = None,
     progress: ProgressFn | None = None,
@@ -58,19 +68,24 @@ def ensure_default_map(
 ) -> Path:
     """Path of the default map, building it first when missing or built from another recipe.
 
-    The recipe renders the synthetic ``paper`` scene (no download) and builds its map. Two
+    The recipe renders the synthetic ``paper`` scene (no download) and builds its map; a
+    current map calibrated by an older version is calibrated again (no re-extraction). Two
     processes racing to build it are serialised by an ``flock`` on ``index/.default.lock``;
     the second finds the finished map and reuses it. ``progress(done, total)`` reports photos
-    extracted. Every stage (render, extract, index, calibrate) reports its counts and the time
-    left: as tqdm bars with ``bar``, as lines in ``log`` (every 10 % or 5 s) otherwise.
+    extracted. Every stage (render, extract, index, triangulate, calibrate) reports its counts
+    and the time left: as tqdm bars with ``bar``, as lines in ``log`` (every 10 % or 5 s)
+    otherwise.
     """
     index_dir = Path(index_dir) if index_dir is not None else INDEX_DIR
     recipe = read_recipe(index_dir)
     digest = recipe_digest(recipe)
     out = index_dir / recipe.get("name", "default")
-    if is_current(out, digest):
+    current = is_current(out, digest)
+    if current and is_calibrated(out):
         return out
     if not os.access(index_dir, os.W_OK):
+        if current:  # calibrated by an older version: served without its refusal bounds
+            return out
         raise MapError(
             f"{out}: the default map is missing or built from another recipe, and "
             f"{index_dir} cannot be written; build it with `python -m app map default` where "
@@ -80,9 +95,14 @@ def ensure_default_map(
     with open(index_dir / ".default.lock", "a+") as lock:
         fcntl.flock(lock.fileno(), fcntl.LOCK_EX)
         if is_current(out, digest):  # built by another process while we waited
+            if not is_calibrated(out):  # built before per-backend calibration: add it
+                calibrate_map(MapWriter(out))
             return out
         t0 = time.monotonic()
-        report.note(f"building {out} from {index_dir / RECIPE} (once): render, extract, index")
+        report.note(
+            f"building {out} from {index_dir / RECIPE} (once): render, extract, index, "
+            "triangulate, calibrate"
+        )
         scene_dir = index_dir / f".{out.name}-scene"
         shutil.rmtree(scene_dir, ignore_errors=True)
         scene = recipe.get("scene", {})
@@ -101,6 +121,7 @@ def ensure_default_map(
                 config=ExtractConfig.from_json(recipe.get("extract", {})),
                 progress=both(progress, extract and extract.start()),
                 index_progress=report.stage("index", "descriptor"),
+                pose_progress=report.stage("triangulate", "pair"),
                 index_kind=recipe.get("index", "auto"),
                 overwrite=True,
                 name=recipe.get("name", "default"),

@@ -2,9 +2,10 @@
 
 A generation directory ``gen-NNNNNN/`` holds (all .npy, aligned as documented in
 index/README.md) the keypoints of every image it covers, their histograms, the 3D points' mean
-descriptors and ``faiss.index``, which also holds the descriptors (from format version 2:
-exact and HNSW indexes keep every vector as it is, in id order, so ``descriptors.npy`` would
-be the same bytes again; it is written only beside an IVF index, and read when present).
+descriptors, the pose points (from format version 2) and ``faiss.index``, which also holds
+the descriptors (from format version 3: exact and HNSW indexes keep every vector as it is, in
+id order, so ``descriptors.npy`` would be the same bytes again; it is written only beside an
+IVF index). ``stored_arrays`` is the one list of which arrays a version keeps.
 ``manifest.json`` names the current base generation, lists every file's size and CRC-32, and
 the images added since (whose features live in per-image files until the next compaction).
 Files are written to a temp name, fsynced and ``os.replace``d, so a crash leaves either the
@@ -22,16 +23,19 @@ from typing import Any
 import numpy as np
 
 from app.errors import MapError
+from app.maps.index import VECTOR_KINDS
 
 FORMAT = "vpr-map"
-VERSION = 2  # 2: descriptors.npy only where faiss.index does not hold the vectors as they are
-READABLE_VERSIONS = (1, 2)
+# 2: the generation also holds the pose points (app.maps.pose_points);
+# 3: and the descriptors are stored once, in faiss.index, where it keeps them as they are.
+VERSION = 3
+READABLE_VERSIONS = (1, 2, 3)
 MANIFEST = "manifest.json"
 GEN_ARRAYS = (
     "image_ids",  # (M,) int64 image ids covered, in storage order
     "offsets",  # (M + 1,) int64 start of each image's descriptors
     "histograms",  # (M, 256) float32
-    "descriptors",  # (N, D) float32
+    "descriptors",  # (N, D) float32 (from version 3 in faiss.index, unless IVF)
     "kp_xy",  # (N, 2) float32
     "kp_size",  # (N,) float32
     "kp_angle",  # (N,) float32
@@ -46,13 +50,23 @@ GEN_ARRAYS = (
 )
 INDEX_FILE = "faiss.index"
 IN_INDEX = "descriptors"  # the array faiss.index may hold instead of a .npy file
+# Arrays of version-2 generations, absent from version 1 (app.maps.pose_points reads them).
+POSE_ARRAYS = (
+    "pose_points3d",  # (P, 3) float64
+    "pose_point_descriptors",  # (P, D) float32, unit rows
+    "pose_obs_point",  # (O,) int64 index into pose_points3d; sorted by (image id, point)
+    "pose_obs_image",  # (O,) int64 image id
+    "pose_obs_kp",  # (O,) int32 keypoint index in that image's features
+)
 
 
-def stored_arrays(base: str, files: dict[str, Any]) -> tuple[str, ...]:
-    """The GEN_ARRAYS a generation keeps as .npy files: all of them, but the descriptors only
-    when its file table lists ``descriptors.npy`` (otherwise they are read from the index)."""
-    listed = f"{base}/{IN_INDEX}.npy" in files
-    return tuple(a for a in GEN_ARRAYS if a != IN_INDEX or listed)
+def stored_arrays(version: int, index_kind: str) -> tuple[str, ...]:
+    """The arrays a generation of format ``version`` over an ``index_kind`` index keeps as
+    .npy files: GEN_ARRAYS (from version 3 without the descriptors when the index holds them
+    as they are), then POSE_ARRAYS from version 2."""
+    in_index = version >= 3 and index_kind in VECTOR_KINDS
+    names = tuple(a for a in GEN_ARRAYS if not (in_index and a == IN_INDEX))
+    return names + (POSE_ARRAYS if version >= 2 else ())
 
 
 def file_digest(path: Path) -> str:
@@ -150,9 +164,7 @@ def read_manifest(map_dir: Path) -> dict[str, Any]:
     return manifest
 
 
-def load_arrays(
-    map_dir: Path, base: str, names: tuple[str, ...] = GEN_ARRAYS
-) -> dict[str, np.ndarray]:
+def load_arrays(map_dir: Path, base: str, names: tuple[str, ...]) -> dict[str, np.ndarray]:
     """The arrays ``names`` of a generation, memory-mapped (read-only)."""
     out = {}
     for name in names:

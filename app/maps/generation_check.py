@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from app.errors import MapError
-from app.maps.generation import GEN_ARRAYS, INDEX_FILE, MANIFEST, stored_arrays
+from app.maps.generation import GEN_ARRAYS, INDEX_FILE, MANIFEST, POSE_ARRAYS, stored_arrays
 
 BASE_NAME = re.compile(r"gen-\d{6,}")
 CRC = re.compile(r"[0-9a-f]{8}")
@@ -42,6 +42,32 @@ LAYOUT: dict[str, tuple[tuple[Any, ...], str, str]] = {
 }
 assert set(LAYOUT) == set(GEN_ARRAYS)
 
+# The pose points of version-2 generations (app.maps.pose_points), checked the same way.
+POSE_LAYOUT: dict[str, tuple[tuple[Any, ...], str, str]] = {
+    "pose_points3d": ((3,), "float64", "P2"),
+    "pose_point_descriptors": (("D",), "float32", "P2"),
+    "pose_obs_point": ((), "int64", "O2"),
+    "pose_obs_image": ((), "int64", "O2"),
+    "pose_obs_kp": ((), "int32", "O2"),
+}
+assert set(POSE_LAYOUT) == set(POSE_ARRAYS)
+
+
+def generation_arrays(manifest: dict[str, Any]) -> tuple[str, ...]:
+    """The arrays (.npy files) the manifest's base generation keeps, by its format version
+    and index kind (``app.maps.generation.stored_arrays``)."""
+    index = manifest.get("index")
+    kind = str(index.get("kind")) if isinstance(index, dict) else ""
+    version = manifest.get("version", 1)
+    return stored_arrays(version if isinstance(version, int) else 1, kind)
+
+
+def generation_files(manifest: dict[str, Any]) -> list[str]:
+    """Every file of the manifest's base generation, relative to the map directory."""
+    base = manifest["base"]
+    names = generation_arrays(manifest)
+    return [f"{base}/{name}.npy" for name in names] + [f"{base}/{INDEX_FILE}"]
+
 
 def descriptor_length(extract: dict[str, Any]) -> int:
     """64, or 128 for SURF's extended descriptor (Bay et al. 2008, section 4.1)."""
@@ -58,8 +84,7 @@ def check_file_table(map_dir: Path, manifest: dict[str, Any]) -> None:
     files = manifest["files"]
     if not isinstance(files, dict):
         raise MapError(f"{path}: 'files' must map file names to sizes and checksums")
-    stored = stored_arrays(base, files)
-    wanted = [f"{base}/{name}.npy" for name in stored] + [f"{base}/{INDEX_FILE}"]
+    wanted = generation_files(manifest)
     unlisted = [rel for rel in wanted if rel not in files]
     if unlisted:
         raise MapError(
@@ -101,7 +126,12 @@ def check_generation(
         "P": len(arrays["points3d"]),
         "O": len(arrays["obs_point"]),
     }
-    for name, (tail, dtype, length) in LAYOUT.items():
+    layout = dict(LAYOUT)
+    if "pose_points3d" in arrays:
+        layout.update(POSE_LAYOUT)
+        sizes["P2"] = len(arrays["pose_points3d"])
+        sizes["O2"] = len(arrays["pose_obs_point"])
+    for name, (tail, dtype, length) in layout.items():
         a = arrays[name]
         shape = (sizes[length], *(dim if t == "D" else t for t in tail))
         if a.shape != shape or a.dtype != np.dtype(dtype):
@@ -124,6 +154,12 @@ def check_generation(
         raise MapError(
             f"{folder}: observations must be sorted by image and name one of the "
             f"{sizes['P']} points (obs_image.npy, obs_point.npy); rebuild the map"
+        )
+    pose_point = np.asarray(arrays.get("pose_obs_point", np.zeros(0, np.int64)))
+    if len(pose_point) and (pose_point.min() < 0 or pose_point.max() >= sizes["P2"]):
+        raise MapError(
+            f"{folder / 'pose_obs_point.npy'}: names a point outside the {sizes['P2']} of "
+            "pose_points3d.npy; rebuild the map"
         )
     if int(index.d) != dim or int(index.ntotal) != sizes["N"]:
         raise MapError(

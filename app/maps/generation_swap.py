@@ -29,6 +29,7 @@ from app.maps import index as fx
 from app.maps.extract import ExtractConfig, ImageFeatures, describe_gray, read_gray
 from app.maps.generation import VERSION, atomic_write_bytes, bytes_digest, read_manifest
 from app.maps.generation_write import point_descriptors, write_generation
+from app.maps.pose_build import base_pose_points
 from app.maps.records import BUILDING_PREFIX, cleanup, feature_bytes, gen_name
 from app.maps.snapshot import Map
 from app.progress import ProgressFn
@@ -90,8 +91,9 @@ def stage_generation(
     index_kind: str,
     progress: ProgressFn | None = None,
 ) -> Staged:
-    """Write the generation of ``entries`` (image id, features) with ``snap``'s 3D points;
-    ``progress(done, total)`` reports the descriptors indexed."""
+    """Write the generation of ``entries`` (image id, features) with ``snap``'s 3D points,
+    and its pose points triangulated again from the new features; ``progress(done, total)``
+    reports the descriptors indexed."""
     folder = f"{BUILDING_PREFIX}{uuid.uuid4().hex[:12]}"
     dim = entries[0][1].descriptors.shape[1] if entries else snap.dim
     spec = fx.choose_spec(sum(len(f.xy) for _, f in entries), index_kind)
@@ -105,6 +107,7 @@ def stage_generation(
         files = write_generation(
             map_dir, folder, entries, dim, spec, pdesc, points, progress=progress
         )
+        files |= base_pose_points(map_dir, folder, snap, entries, dim, keep=False)
     except BaseException:
         shutil.rmtree(map_dir / folder, ignore_errors=True)
         raise

@@ -14,11 +14,12 @@ from app.maps import index as fx
 from app.maps.extract import ImageFeatures
 from app.maps.generation import (
     GEN_ARRAYS,
-    IN_INDEX,
     INDEX_FILE,
+    VERSION,
     describe_files,
     fsync_dir,
     save_array,
+    stored_arrays,
 )
 from app.progress import ProgressFn
 
@@ -105,8 +106,10 @@ def write_generation(
         "obs_xy": np.asarray(points[3], np.float32).reshape(-1, 2),
     }
     assert set(arrays) == set(GEN_ARRAYS)
-    stored = [k for k in GEN_ARRAYS if k != IN_INDEX or not fx.holds_vectors(spec)]
-    for key in stored:  # the descriptors once: in faiss.index when it keeps them as they are
+    # this version's layout: the descriptors once, in faiss.index when it keeps them as they
+    # are (the pose arrays are written beside, by app.maps.pose_build)
+    stored = [k for k in stored_arrays(VERSION, spec.kind) if k in GEN_ARRAYS]
+    for key in stored:
         save_array(out / f"{key}.npy", arrays[key])
     ids = np.arange(len(desc), dtype=np.int64)
     if reuse is not None and reuse[1] <= len(desc):

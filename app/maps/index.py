@@ -64,6 +64,9 @@ class IndexSpec:
 
 
 KINDS = ("auto", "flat", "hnsw", "ivf")
+# Kinds that store every vector as it is, in id order (``stored_vectors`` reads them back);
+# IVF groups them by list.
+VECTOR_KINDS = ("flat", "hnsw")
 
 
 def choose_spec(n: int, kind: str = "auto") -> IndexSpec:
@@ -214,12 +217,6 @@ def merge_knn(
     i = np.take_along_axis(ids, order, axis=1)
     d[i < 0] = np.finfo(np.float32).max
     return d, i
-
-
-def holds_vectors(spec: IndexSpec) -> bool:
-    """True when an index of this kind stores every vector as it is, in id order (exact and
-    HNSW: ``stored_vectors`` reads them back); IVF groups them by list."""
-    return spec.kind in ("flat", "hnsw")
 
 
 class _Owned:

@@ -31,10 +31,9 @@ from app.maps.generation import (
     file_digest,
     load_arrays,
     read_manifest,
-    stored_arrays,
     verify_files,
 )
-from app.maps.generation_check import check_file_table, check_generation
+from app.maps.generation_check import check_file_table, check_generation, generation_arrays
 from app.maps.snapshot import Base, Map
 
 
@@ -61,9 +60,9 @@ def load_base(map_dir: Path, manifest: dict[str, Any], verify: bool = True) -> B
     if verify:
         verify_files(map_dir, manifest["files"])
     name = manifest["base"]
-    arrays = load_arrays(map_dir, name, stored_arrays(name, manifest["files"]))
+    arrays = load_arrays(map_dir, name, generation_arrays(manifest))
     index = fx.read_index(map_dir / name / INDEX_FILE, fx.IndexSpec.from_json(manifest["index"]))
-    if IN_INDEX not in arrays:  # format 2: the index holds them (checksummed with it)
+    if IN_INDEX not in arrays:  # from format 3: the index holds them (checksummed with it)
         vectors = fx.stored_vectors(index)
         if vectors is None:
             raise MapError(

@@ -9,8 +9,9 @@ from __future__ import annotations
 import multiprocessing as mp
 import os
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -61,7 +62,7 @@ def _render_one(cam: SceneCamera) -> tuple[int, np.ndarray, np.ndarray]:
     K = intrinsics(cfg.width, cfg.height, cfg.fov_deg)
     img, fid = render_view(job.world, K, cam.R_cw, cam.position, cfg.width, cfg.height)
     rng = np.random.default_rng([job.seed, 3, cam.sequence])  # one stream per photo
-    photo = develop(img, rng, cfg.exposure, cfg.noise, cfg.blur)
+    photo = develop(img, rng, cfg.exposure, cfg.noise, cfg.blur, cfg.gamma, cfg.white_balance)
     if job.gray:  # what SURF reads, a third of the bytes (BGR to grey as app.features does)
         photo = cv2.cvtColor(photo, cv2.COLOR_BGR2GRAY)
     path = os.path.join(job.image_dir, cam.name)
@@ -107,6 +108,7 @@ def render_scene(
     workers: int | None = None,
     on_progress: ProgressFn | None = None,
     gray: bool = False,
+    photometric: dict[str, float] | None = None,
 ) -> SceneSummary:
     """Render a preset into ``out`` (images, poses, intrinsics, 3D points, observations).
 
@@ -116,8 +118,16 @@ def render_scene(
     scene; an earlier scene in ``out`` is replaced. ``progress`` draws a bar;
     ``on_progress(done, total)`` is called after each photo. ``gray`` writes 8-bit grey
     photos instead of BGR (the grey SURF reads from the BGR ones, at a third of the size).
+    ``photometric`` overrides the preset's jitter (keys ``exposure``, ``gamma``,
+    ``white_balance``; 0 turns one off).
     """
     config = get_preset(preset)
+    if photometric:
+        unknown = sorted(set(photometric) - set(config.photometric))
+        if unknown:
+            raise ValueError(f"unknown photometric jitter {unknown}; valid: {config.photometric}")
+        values: dict[str, Any] = {k: float(v) for k, v in photometric.items()}
+        config = replace(config, **values)
     if not isinstance(seed, int) or seed < 0:
         raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
     t0 = time.perf_counter()

@@ -43,7 +43,9 @@ def test_answer_fields(live: Any, client: httpx.Client) -> None:
                          "map"}  # fmt: skip
     assert [m["rank"] for m in body["matches"]] == [1, 2, 3, 4, 5, 6]
     m = body["matches"][0]
-    assert set(m) == {"rank", "image_id", "name", "label", "score", "position", "orientation"}
+    assert set(m) == {
+        "rank", "image_id", "name", "label", "score", "position", "orientation", "inliers"
+    }  # fmt: skip
     assert set(m["position"]) == {"x", "y", "z"} and len(m["orientation"]) == 4
     assert [a["n"] for a in body["averages"]] == [1, 2, 3, 4]
     xs = [mm["position"]["x"] for mm in body["matches"][:3]]
@@ -52,8 +54,8 @@ def test_answer_fields(live: Any, client: httpx.Client) -> None:
     assert body["averages"][est["n"] - 1]["position"] == est["position"]
     assert est["method"] in {"best", "mean_top2", "mean_top3", "mean_top4"}
     t = body["timing_ms"]
-    assert set(t) == {"decode", "features", "search", "total"}
-    assert t["total"] >= t["decode"] + t["features"] + t["search"] - 1e-6
+    assert set(t) == {"decode", "features", "search", "pose", "total"}
+    assert t["total"] >= t["decode"] + t["features"] + t["search"] + t["pose"] - 1e-6
     assert body["map"]["name"] == "api-small" and body["map"]["generation"] >= 1
 
 
@@ -192,18 +194,29 @@ def test_one_json_log_line_per_request(
 
 
 def test_icp_bp_on_a_map_without_3d_points(live: Any, client: httpx.Client) -> None:
-    """The served map has no 3D points: ICP-BP cannot run (422), or is not built (501)."""
+    """The served map has no 3D points: ICP-BP cannot run on it (422, saying why)."""
     r = _post_jpeg(client, live.jpeg(7), backend="icp_bp")
-    assert r.status_code in (422, 501), r.text
-    assert "3D" in r.json()["detail"] or "not built" in r.json()["detail"]
+    assert r.status_code == 422, r.text
+    assert "no 3D points" in r.json()["detail"] and "surf or emd" in r.json()["detail"]
 
 
 def test_emd_backend_ranks_by_distance(live: Any, client: httpx.Client) -> None:
     r = _post_jpeg(client, live.jpeg(7), backend="emd", k=3)
-    if r.status_code == 501:
-        pytest.skip("EMD backend not built")
     body = r.json()
     assert r.status_code == 200 and body["backend"] == "emd" and body["localized"]
     scores = [m["score"] for m in body["matches"]]
     assert scores == sorted(scores)  # distances: lower is better
     assert body["matches"][0]["name"] == "0007.png"  # its own photo, re-encoded as JPEG
+    assert body["estimate"] is not None and body["reason"] is None
+
+
+def test_emd_refuses_a_flat_grey_photo(client: httpx.Client) -> None:
+    """EMD always ranks the references; on a photo unlike all of them it says it cannot tell."""
+    import cv2
+
+    ok, buf = cv2.imencode(".png", np.full((240, 320), 128, np.uint8))
+    r = client.post("/localize?backend=emd", content=buf.tobytes(),
+                    headers={"content-type": "image/png"})  # fmt: skip
+    body = r.json()
+    assert r.status_code == 200 and body["localized"] is False and body["estimate"] is None
+    assert "histogram" in body["reason"]

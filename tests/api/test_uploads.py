@@ -10,8 +10,9 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from app.api.uploads import decode_cost, decode_photo, read_header, scale_intrinsics, working_size
+from app.api.uploads import decode_cost, decode_photo, read_header, working_size
 from app.errors import ImageTooLarge, InvalidImage
+from app.maps.cameras import scale_intrinsics
 
 GRAF = Path(__file__).resolve().parents[1] / "data" / "surf-reference" / "images" / "graf1.png"
 
@@ -68,9 +69,9 @@ def test_intrinsics_follow_the_reduction(ext: str) -> None:
     small[small < 0] = 0
     ys, xs = np.mgrid[: small.shape[0], : small.shape[1]]
     found = (float((xs * small).sum() / small.sum()), float((ys * small).sum() / small.sum()))
-    _, _, cu, cv = scale_intrinsics(1000.0, 1000.0, u, v, photo.scale)
+    _, _, cu, cv = scale_intrinsics(np.array([1000.0, 1000.0, u, v]), photo.scale)
     assert found == pytest.approx((cu, cv), abs=0.15 if ext == ".png" else 0.35)
-    fx, fy, _, _ = scale_intrinsics(1000.0, 1100.0, u, v, photo.scale)
+    fx, fy, _, _ = scale_intrinsics(np.array([1000.0, 1100.0, u, v]), photo.scale)
     assert (fx, fy) == pytest.approx((250.0, 275.0))
 
 

@@ -1,4 +1,4 @@
-"""Fixtures of the map tests: a map in the older format version 1."""
+"""Fixtures of the map tests: maps in the older format versions 1 and 2."""
 
 from __future__ import annotations
 
@@ -9,12 +9,13 @@ import numpy as np
 import pytest
 
 from app.maps import index as fx
-from app.maps.generation import describe_files
+from app.maps.generation import POSE_ARRAYS, describe_files
 
 
-def as_version_1(map_dir: Path) -> Path:
-    """Turn a map into the version-1 layout: descriptors.npy beside faiss.index (the same
-    vectors again), listed in the manifest's file table."""
+def as_version(map_dir: Path, version: int) -> Path:
+    """Turn a map of this version into an older layout, as that version wrote it: 2 has
+    descriptors.npy beside faiss.index (the same vectors again), listed in the manifest's
+    file table; 1 has that too, and no pose points."""
     manifest = json.loads((map_dir / "manifest.json").read_text())
     base = manifest["base"]
     index = fx.read_index(map_dir / base / "faiss.index")
@@ -22,7 +23,11 @@ def as_version_1(map_dir: Path) -> Path:
     assert vectors is not None
     np.save(map_dir / base / "descriptors.npy", np.ascontiguousarray(vectors))
     manifest["files"].update(describe_files(map_dir, [f"{base}/descriptors.npy"]))
-    manifest["version"] = 1
+    if version < 2:
+        for name in POSE_ARRAYS:
+            (map_dir / base / f"{name}.npy").unlink()
+            del manifest["files"][f"{base}/{name}.npy"]
+    manifest["version"] = version
     (map_dir / "manifest.json").write_text(json.dumps(manifest))
     return map_dir
 
@@ -30,4 +35,10 @@ def as_version_1(map_dir: Path) -> Path:
 @pytest.fixture()
 def v1_copy(map_copy: Path) -> Path:
     """A private copy of the small map in format version 1."""
-    return as_version_1(map_copy)
+    return as_version(map_copy, 1)
+
+
+@pytest.fixture()
+def v2_copy(map_copy: Path) -> Path:
+    """A private copy of the small map in format version 2."""
+    return as_version(map_copy, 2)

@@ -11,6 +11,7 @@ from app.errors import InvalidSource, NotFound
 from app.maps.extract import describe_file
 from app.maps.store import open_map
 from app.maps.writer import MapWriter
+from tests.maps.conftest import as_version
 
 
 def _same_map(a, b) -> None:
@@ -192,7 +193,7 @@ def test_descriptors_are_stored_once_in_the_index(map_copy: Path, small_map: Pat
 
     manifest = json.loads((map_copy / "manifest.json").read_text())
     base = map_copy / manifest["base"]
-    assert manifest["version"] == 2 and not (base / "descriptors.npy").exists()
+    assert manifest["version"] == 3 and not (base / "descriptors.npy").exists()
     m = open_map(map_copy)
     desc = m.descriptors
     assert desc.dtype == np.float32 and desc.shape == (m.n_descriptors, 64)
@@ -204,21 +205,52 @@ def test_descriptors_are_stored_once_in_the_index(map_copy: Path, small_map: Pat
     np.testing.assert_array_equal(desc[: len(first)], first)  # the view keeps its index alive
 
 
-def test_a_version_1_map_is_read_alike_and_rewritten_as_version_2(
-    v1_copy: Path, small_map: Path, small_scene: Path
+@pytest.mark.parametrize("version", [1, 2])
+def test_an_older_format_is_read_alike_and_compacted_into_version_3(
+    map_copy: Path, small_map: Path, version: int
 ) -> None:
+    """Version 1: descriptors.npy, no pose points; 2: descriptors.npy and pose points."""
     import json
 
-    old, new = open_map(v1_copy), open_map(small_map)
+    old_dir = as_version(map_copy, version)
+    old, new = open_map(old_dir), open_map(small_map)
     _same_map(old, new)
     np.testing.assert_array_equal(old.descriptors, new.descriptors)
+    assert old.descriptors.base is not None  # read from descriptors.npy (memory-mapped)
     q = new.image_features(int(new.image_ids[5])).descriptors
     np.testing.assert_array_equal(old.search(q, 2)[1], new.search(q, 2)[1])
-    MapWriter(v1_copy).compact()
-    manifest = json.loads((v1_copy / "manifest.json").read_text())
-    assert manifest["version"] == 2
-    assert not (v1_copy / manifest["base"] / "descriptors.npy").exists()
-    _same_map(open_map(v1_copy), new)
+    if version == 1:
+        assert len(old.pose_points) == 0 < len(new.pose_points)
+    else:
+        np.testing.assert_array_equal(old.pose_points.xyz, new.pose_points.xyz)
+        np.testing.assert_array_equal(old.pose_points.obs_kp, new.pose_points.obs_kp)
+    MapWriter(old_dir).compact()
+    manifest = json.loads((old_dir / "manifest.json").read_text())
+    base = manifest["base"]
+    assert manifest["version"] == 3 and not (old_dir / base / "descriptors.npy").exists()
+    assert f"{base}/pose_points3d.npy" in manifest["files"]
+    again = open_map(old_dir)
+    _same_map(again, new)
+    np.testing.assert_array_equal(again.descriptors, new.descriptors)
+    np.testing.assert_array_equal(again.pose_points.xyz, old.pose_points.xyz)
+
+
+def test_a_layout_that_no_version_wrote_is_refused(map_copy: Path) -> None:
+    """The file table must be the one of its version and index kind: a version-2 manifest
+    without descriptors.npy, or a version-3 one listing it beside an HNSW or exact index."""
+    import json
+
+    from app.errors import MapError
+
+    manifest = json.loads((map_copy / "manifest.json").read_text())
+    (map_copy / "manifest.json").write_text(json.dumps({**manifest, "version": 2}))
+    with pytest.raises(MapError, match=r"no checksum for .*descriptors\.npy"):
+        open_map(map_copy)
+    as_version(map_copy, 2)
+    manifest = json.loads((map_copy / "manifest.json").read_text())
+    (map_copy / "manifest.json").write_text(json.dumps({**manifest, "version": 3}))
+    with pytest.raises(MapError, match=r"lists '.*descriptors\.npy', which is not a file"):
+        open_map(map_copy)
 
 
 def test_an_ivf_generation_keeps_its_descriptors_beside_the_index(map_copy: Path) -> None:

@@ -65,7 +65,7 @@ def test_edited_observation_is_refused(map_copy: Path) -> None:
 @pytest.mark.parametrize(
     ("change", "message"),
     [
-        ({"version": 99}, "format version 99, this build reads 1, 2"),
+        ({"version": 99}, "format version 99, this build reads 1, 2, 3"),
         ({"format": "other"}, "format 'other', expected 'vpr-map'"),
     ],
 )

@@ -158,6 +158,71 @@ def test_a_map_opened_read_only_changes_nothing_in_its_folder(map_copy: Path) ->
     assert not list(map_copy.glob("map.sqlite-*")) and not list(map_copy.glob(".*.lock"))
 
 
+# What a server does with a map it finds it cannot write, in a process that really cannot.
+OPEN_UNWRITABLE = """
+import sys
+from app.errors import MapReadOnly
+from app.maps.generation_swap import remove_orphans
+from app.maps.store import open_map, read_only_reason
+from app.maps.writer import MapWriter
+path = sys.argv[1]
+print(read_only_reason(path))
+print(remove_orphans(path))
+snap = open_map(path)
+q = snap.image_features(int(snap.image_ids[3])).descriptors
+ids = snap.search(q, 2)[1]
+print(float((snap.desc_image[ids[:, 0]] == snap.image_ids[3]).mean()))
+try:
+    MapWriter(path)
+except MapReadOnly as exc:
+    print(exc)
+"""
+
+
+def unwritable(folder: Path) -> list[str]:
+    """A command prefix under which ``folder`` (already chmod'ed read-only) cannot be
+    written: nothing for a user other than root; for root, who writes anyway, a read-only
+    bind mount in a private mount namespace (a ``:ro`` volume's EROFS), or where mounting
+    is not allowed, the capabilities that override file modes dropped."""
+    if os.geteuid() != 0:
+        return []
+    if subprocess.run(["unshare", "--mount", "true"], capture_output=True).returncode == 0:
+        script = 'mount --bind "$0" "$0" && mount -o remount,bind,ro "$0" && exec "$@"'
+        return ["unshare", "--mount", "--propagation", "private", "sh", "-c", script, str(folder)]
+    return ["setpriv", "--inh-caps=-all", "--bounding-set=-dac_override,-dac_read_search,-fowner"]
+
+
+def test_a_folder_this_process_cannot_write_is_served_as_it_is(map_copy: Path) -> None:
+    """In a process that cannot write the map's folder: it says so, keeps the leftovers,
+    opens SQLite without a -wal/-shm or lock file, searches, and refuses a writer; nothing
+    in the folder changes."""
+    (map_copy / "gen-000099").mkdir()
+    (map_copy / "images" / ".0001.png.tmp4242").write_bytes(b"half")
+    tree = [map_copy, *map_copy.rglob("*")]
+    for p in tree:
+        p.chmod(0o555 if p.is_dir() else 0o444)
+    try:
+        before = tree_state(map_copy)
+        env = {**os.environ, "PYTHONPATH": str(ROOT), "PYTHONDONTWRITEBYTECODE": "1"}
+        out = subprocess.run(
+            [*unwritable(map_copy), sys.executable, "-c", OPEN_UNWRITABLE, str(map_copy)],
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
+        assert out.returncode == 0, out.stderr
+        reason, removed, own, refused = out.stdout.splitlines()
+        assert reason == f"{map_copy} cannot be written" and removed == "[]"
+        assert float(own) > 0.9  # its own photo
+        assert refused.startswith(f"map is read-only ({map_copy} cannot be written)")
+        assert tree_state(map_copy) == before
+        assert not list(map_copy.glob("map.sqlite-*")) and not list(map_copy.glob(".*.lock"))
+    finally:
+        for p in tree:
+            p.chmod(0o755 if p.is_dir() else 0o644)
+
+
 def test_a_read_only_open_reads_changes_still_in_the_write_ahead_log(map_copy: Path) -> None:
     """A -wal file with committed rows (a crash before SQLite folded them in) is read, not
     ignored as an immutable open would."""

@@ -2,14 +2,12 @@
 
 from __future__ import annotations
 
-import importlib
-import importlib.util
 import uuid
 from pathlib import Path
 from typing import Annotated, Any
 
 import numpy as np
-from fastapi import APIRouter, File, Form, HTTPException, Query, Request, UploadFile
+from fastapi import APIRouter, File, Form, Query, Request, UploadFile
 from fastapi import Path as PathParam
 from fastapi.responses import FileResponse
 from pydantic import BaseModel, Field
@@ -26,9 +24,11 @@ from app.api.schemas import (
 )
 from app.api.uploads import decode_cost, decode_photo, read_header
 from app.api.workers import lower_priority
-from app.backends.base import backend_names, get_backend
+from app.backends.base import backend_names
 from app.errors import InvalidSource, NotFound
+from app.evaluation import check_backends, run_comparison
 from app.jobs import Job
+from app.localize.camera import check_intrinsics
 from app.localize.prepare import rebuild_map
 from app.maps.model import ImageRecord, ReferenceMap
 from app.maps.records import normalise_name, unit_quaternion
@@ -142,6 +142,10 @@ async def add_reference(
     qx: Annotated[float | None, Form(**_FLOAT)] = None,
     qy: Annotated[float | None, Form(**_FLOAT)] = None,
     qz: Annotated[float | None, Form(**_FLOAT)] = None,
+    fx: Annotated[float | None, Form(gt=0, description="focal length x, pixels", **_FLOAT)] = None,
+    fy: Annotated[float | None, Form(gt=0, description="focal length y, pixels", **_FLOAT)] = None,
+    cx: Annotated[float | None, Form(description="principal point x, pixels", **_FLOAT)] = None,
+    cy: Annotated[float | None, Form(description="principal point y, pixels", **_FLOAT)] = None,
     sequence: Annotated[
         int, Form(ge=0, le=MAX_INT64, description="acquisition number; 0 = unknown")
     ] = 0,
@@ -152,8 +156,11 @@ async def add_reference(
     one that would share a file with a reference already in the map is refused (422). A
     photo larger than the working size (VPR_MAX_SIDE) is stored at working size, as grey PNG.
     During a rebuild the addition applies to the live map and is carried into the new one.
+    With the orientation and the intrinsics (fx, fy, cx, cy in pixels of the photo) the photo
+    has a full camera: its 3D points are triangulated with its neighbours' keypoints.
     """
     holder.require_writable()  # 409 before the photo is read and described
+    intrinsics = check_intrinsics((fx, fy, cx, cy))
     position, orientation = checked_pose(x, y, z, [qw, qx, qy, qz], settings.max_coordinate)
     data = await image.read()
     stored_name = normalise_name(name) if name is not None else upload_name(image.filename)
@@ -170,6 +177,7 @@ async def add_reference(
                 position=position,
                 label=label,
                 orientation=orientation,
+                intrinsics=intrinsics,
                 name=stored_name,
                 sequence=sequence,
             )
@@ -237,6 +245,14 @@ def rebuild_index(_: AdminDep, holder: HolderDep, jobs: JobsDep, ref_map: MapDep
 
 class CompareRequest(BaseModel):
     backends: list[str] = Field(default_factory=lambda: ["surf", "icp_bp", "emd"], min_length=1)
+    icp_variants: list[str] = Field(
+        default_factory=lambda: ["algorithm1"],
+        description="extra ICP-BP runs by salient-point method (the paper's Algorithm 1)",
+    )
+    refusals: bool = Field(
+        default=True,
+        description="count each backend's refusals (the queries, a grey and a noise frame)",
+    )
 
 
 @router.post(
@@ -244,34 +260,33 @@ class CompareRequest(BaseModel):
     status_code=202,
     response_model=JobAccepted,
     operation_id="compare_backends",
-    responses={**_AUTH, 501: {"model": ErrorResponse}},  # type: ignore[dict-item]
+    responses={**_AUTH, 422: {"model": ErrorResponse}},  # type: ignore[dict-item]
 )
 def compare_backends(
     _: AdminDep, jobs: JobsDep, ref_map: MapDep, body: CompareRequest | None = None
 ) -> dict[str, str]:
-    """Run the paper's SURF / ICP-BP / EMD comparison on this map as a job."""
-    backends = (body or CompareRequest()).backends
+    """Run the paper's SURF / ICP-BP / EMD comparison on this map as a job (the files of
+    ``python -m app evaluate`` with the same options)."""
+    request = body or CompareRequest()
+    backends, variants = list(request.backends), list(request.icp_variants)
     unknown = [b for b in backends if b not in backend_names()]
     if unknown:
         raise ValueError(
             f"unknown backends {unknown}; valid backends: {', '.join(backend_names())}"
         )
-    try:
-        evaluation = importlib.import_module("app.evaluation")
-        run_comparison = evaluation.run_comparison
-    except (ModuleNotFoundError, AttributeError) as exc:
-        raise HTTPException(501, "the backend comparison is not available in this build") from exc
-    if importlib.util.find_spec("matplotlib") is None:  # the image leaves the figures out
-        raise HTTPException(
-            501,
-            "the comparison draws its figures with matplotlib, which this install leaves "
-            "out; install the project with its 'figures' extra to compare here",
-        )
-    for name in backends:
-        get_backend(name)  # BackendNotImplemented -> 501 now rather than a failed job later
+    # unknown variants, a backend this map cannot run: 422 now rather than a failed job later
+    check_backends(ref_map, backends, variants)
 
     def run(progress: Any, files: Path) -> Any:
-        return run_comparison(ref_map, list(backends), files, progress=progress)
+        lower_priority()  # background work: localize requests keep the cores
+        return run_comparison(
+            ref_map,
+            backends,
+            files,
+            progress=progress,
+            icp_variants=variants,
+            refusals=request.refusals,
+        )
 
     job = jobs.submit("compare", run)
     return {"job_id": job.id, "url": f"/admin/jobs/{job.id}"}
