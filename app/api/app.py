@@ -15,7 +15,7 @@ from app.api.errors import install_error_handlers
 from app.api.holder import MapHolder
 from app.api.metrics import Metrics, RequestLogMiddleware
 from app.api.protocol import STATE_CALLBACK, STATE_TIMEOUT
-from app.api.routes import admin, localize, ops
+from app.api.routes import admin, compare, localize, ops
 from app.api.uploads import BodyLimitMiddleware
 from app.api.workers import Workers
 from app.jobs import JobRunner
@@ -71,6 +71,7 @@ def create_app(settings: Settings | None = None, ref_map: ReferenceMap | None = 
     install_error_handlers(api)
     api.include_router(localize.router)
     api.include_router(admin.router)
+    api.include_router(compare.router)
     api.include_router(ops.router)
     api.add_middleware(BodyLimitMiddleware, limit=settings.max_upload_bytes)
     api.add_middleware(RequestLogMiddleware, metrics=metrics)

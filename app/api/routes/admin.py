@@ -10,7 +10,6 @@ import numpy as np
 from fastapi import APIRouter, File, Form, Query, Request, UploadFile
 from fastapi import Path as PathParam
 from fastapi.responses import FileResponse
-from pydantic import BaseModel, Field
 
 from app.api.admission import Admission
 from app.api.deps import AdminDep, HolderDep, JobsDep, MapDep, SettingsDep
@@ -24,9 +23,7 @@ from app.api.schemas import (
 )
 from app.api.uploads import decode_cost, decode_photo, read_header
 from app.api.workers import lower_priority
-from app.backends.base import backend_names
 from app.errors import InvalidSource, NotFound
-from app.evaluation import check_backends, run_comparison
 from app.jobs import Job
 from app.localize.camera import check_intrinsics
 from app.localize.prepare import rebuild_map
@@ -35,7 +32,7 @@ from app.maps.records import normalise_name, unit_quaternion
 
 router = APIRouter(prefix="/admin", tags=["admin"])
 
-_AUTH = {
+AUTH = {
     401: {"model": ErrorResponse, "description": "missing or wrong token"},
     403: {"model": ErrorResponse, "description": "admin disabled (set VPR_ADMIN_TOKEN)"},
 }
@@ -64,7 +61,7 @@ def reference_out(rec: ImageRecord) -> dict[str, Any]:
     "/references",
     response_model=ReferencePage,
     operation_id="list_references",
-    responses=_AUTH,  # type: ignore[arg-type]
+    responses=AUTH,  # type: ignore[arg-type]
 )
 def list_references(
     _: AdminDep,
@@ -121,7 +118,7 @@ def upload_name(filename: str | None) -> str:
     response_model=ReferenceCreated,
     operation_id="add_reference",
     responses={
-        **_AUTH,  # type: ignore[dict-item]
+        **AUTH,  # type: ignore[dict-item]
         400: {"model": ErrorResponse},
         409: _READ_ONLY,
         422: {"model": ErrorResponse},
@@ -201,7 +198,7 @@ async def add_reference(
     "/references/{image_id}",
     response_model=Deleted,
     operation_id="delete_reference",
-    responses={**_AUTH, 404: {"model": ErrorResponse}, 409: _READ_ONLY},  # type: ignore[dict-item]
+    responses={**AUTH, 404: {"model": ErrorResponse}, 409: _READ_ONLY},  # type: ignore[dict-item]
 )
 def delete_reference(
     _: AdminDep, holder: HolderDep, image_id: Annotated[int, PathParam(ge=0, le=MAX_INT64)]
@@ -218,7 +215,7 @@ def delete_reference(
     response_model=JobAccepted,
     operation_id="rebuild_index",
     responses={
-        **_AUTH,  # type: ignore[dict-item]
+        **AUTH,  # type: ignore[dict-item]
         409: {"model": ErrorResponse, "description": "a rebuild is running, or map read-only"},
     },
 )
@@ -243,55 +240,6 @@ def rebuild_index(_: AdminDep, holder: HolderDep, jobs: JobsDep, ref_map: MapDep
     return {"job_id": job.id, "url": f"/admin/jobs/{job.id}"}
 
 
-class CompareRequest(BaseModel):
-    backends: list[str] = Field(default_factory=lambda: ["surf", "icp_bp", "emd"], min_length=1)
-    icp_variants: list[str] = Field(
-        default_factory=lambda: ["algorithm1"],
-        description="extra ICP-BP runs by salient-point method (the paper's Algorithm 1)",
-    )
-    refusals: bool = Field(
-        default=True,
-        description="count each backend's refusals (the queries, a grey and a noise frame)",
-    )
-
-
-@router.post(
-    "/compare",
-    status_code=202,
-    response_model=JobAccepted,
-    operation_id="compare_backends",
-    responses={**_AUTH, 422: {"model": ErrorResponse}},  # type: ignore[dict-item]
-)
-def compare_backends(
-    _: AdminDep, jobs: JobsDep, ref_map: MapDep, body: CompareRequest | None = None
-) -> dict[str, str]:
-    """Run the paper's SURF / ICP-BP / EMD comparison on this map as a job (the files of
-    ``python -m app evaluate`` with the same options)."""
-    request = body or CompareRequest()
-    backends, variants = list(request.backends), list(request.icp_variants)
-    unknown = [b for b in backends if b not in backend_names()]
-    if unknown:
-        raise ValueError(
-            f"unknown backends {unknown}; valid backends: {', '.join(backend_names())}"
-        )
-    # unknown variants, a backend this map cannot run: 422 now rather than a failed job later
-    check_backends(ref_map, backends, variants)
-
-    def run(progress: Any, files: Path) -> Any:
-        lower_priority()  # background work: localize requests keep the cores
-        return run_comparison(
-            ref_map,
-            backends,
-            files,
-            progress=progress,
-            icp_variants=variants,
-            refusals=request.refusals,
-        )
-
-    job = jobs.submit("compare", run)
-    return {"job_id": job.id, "url": f"/admin/jobs/{job.id}"}
-
-
 def job_out(job: Job) -> dict[str, Any]:
     files = sorted(p for p in job.files_dir.rglob("*") if p.is_file()) if job.finished else []
     urls = [f"/admin/jobs/{job.id}/files/{p.relative_to(job.files_dir).as_posix()}" for p in files]
@@ -312,7 +260,7 @@ def job_out(job: Job) -> dict[str, Any]:
     "/jobs/{job_id}",
     response_model=JobOut,
     operation_id="get_job",
-    responses={**_AUTH, 404: {"model": ErrorResponse}},  # type: ignore[dict-item]
+    responses={**AUTH, 404: {"model": ErrorResponse}},  # type: ignore[dict-item]
 )
 def get_job(_: AdminDep, jobs: JobsDep, job_id: str) -> dict[str, Any]:
     return job_out(jobs.get(job_id))
@@ -322,7 +270,7 @@ def get_job(_: AdminDep, jobs: JobsDep, job_id: str) -> dict[str, Any]:
     "/jobs/{job_id}/files/{path:path}",
     response_class=FileResponse,
     operation_id="get_job_file",
-    responses={**_AUTH, 404: {"model": ErrorResponse}},  # type: ignore[dict-item]
+    responses={**AUTH, 404: {"model": ErrorResponse}},  # type: ignore[dict-item]
 )
 def get_job_file(_: AdminDep, jobs: JobsDep, job_id: str, path: str) -> FileResponse:
     root = jobs.get(job_id).files_dir.resolve()

@@ -1,0 +1,69 @@
+"""Admin API: the paper's backend comparison as a job (Bearer token)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+from fastapi import APIRouter
+from pydantic import BaseModel, Field
+
+from app.api.deps import AdminDep, JobsDep, MapDep
+from app.api.routes.admin import AUTH
+from app.api.schemas import ErrorResponse, JobAccepted
+from app.api.workers import lower_priority
+from app.backends.base import backend_names
+from app.evaluation import check_backends, run_comparison
+
+router = APIRouter(prefix="/admin", tags=["admin"])
+
+
+class CompareRequest(BaseModel):
+    backends: list[str] = Field(default_factory=lambda: ["surf", "icp_bp", "emd"], min_length=1)
+    icp_variants: list[str] = Field(
+        default_factory=lambda: ["algorithm1"],
+        description="extra ICP-BP runs by salient-point method (the paper's Algorithm 1)",
+    )
+    refusals: bool = Field(
+        default=True,
+        description="count each backend's refusals (the queries, a grey and a noise frame)",
+    )
+
+
+@router.post(
+    "/compare",
+    status_code=202,
+    response_model=JobAccepted,
+    operation_id="compare_backends",
+    responses={**AUTH, 422: {"model": ErrorResponse}},  # type: ignore[dict-item]
+)
+def compare_backends(
+    _: AdminDep, jobs: JobsDep, ref_map: MapDep, body: CompareRequest | None = None
+) -> dict[str, str]:
+    """Run the paper's SURF / ICP-BP / EMD comparison on this map as a job (the files of
+    ``python -m app evaluate`` with the same options). Where matplotlib is not installed
+    (the container image) the PNG figures are left out, and report.json's
+    ``figures_missing`` says so; every table and CSV is written."""
+    request = body or CompareRequest()
+    backends, variants = list(request.backends), list(request.icp_variants)
+    unknown = [b for b in backends if b not in backend_names()]
+    if unknown:
+        raise ValueError(
+            f"unknown backends {unknown}; valid backends: {', '.join(backend_names())}"
+        )
+    # unknown variants, a backend this map cannot run: 422 now rather than a failed job later
+    check_backends(ref_map, backends, variants)
+
+    def run(progress: Any, files: Path) -> Any:
+        lower_priority()  # background work: localize requests keep the cores
+        return run_comparison(
+            ref_map,
+            backends,
+            files,
+            progress=progress,
+            icp_variants=variants,
+            refusals=request.refusals,
+        )
+
+    job = jobs.submit("compare", run)
+    return {"job_id": job.id, "url": f"/admin/jobs/{job.id}"}
