@@ -142,4 +142,6 @@ def _run(args: argparse.Namespace) -> int:
             f"outside photos, {r['own_refused']}/{r['own_queries']} of the map's own queries"
         )
     print(f"wrote {len(report['files'])} files to {args.out}: {json.dumps(report['files'])}")
+    if report.get("figures_missing"):
+        print(f"note: {report['figures_missing']}", file=sys.stderr)
     return 0

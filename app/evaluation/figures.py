@@ -35,6 +35,23 @@ def scaled_by_mean(scores: np.ndarray) -> np.ndarray:
     return scores / mean if mean != 0 else np.zeros_like(scores, dtype=np.float64)
 
 
+# Said in report.json ("figures_missing"), report.md and on the command line when the PNGs
+# are left out; the tables, CSVs and figures.json's values are written all the same.
+NO_FIGURES = (
+    "PNG figures left out: they need matplotlib, which this install does not have "
+    "(pip install 'vpr-localize[figures]'); every table and CSV is written without it"
+)
+
+
+def can_draw() -> bool:
+    """True when matplotlib imports (the 'figures' extra; the container image leaves it out)."""
+    try:
+        import matplotlib  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
 def pyplot() -> Any:
     import matplotlib
 

@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from app.errors import MapError
-from app.maps.generation import GEN_ARRAYS, INDEX_FILE, MANIFEST, POSE_ARRAYS
+from app.maps.generation import GEN_ARRAYS, INDEX_FILE, MANIFEST, POSE_ARRAYS, stored_arrays
 
 BASE_NAME = re.compile(r"gen-\d{6,}")
 CRC = re.compile(r"[0-9a-f]{8}")
@@ -53,10 +53,19 @@ POSE_LAYOUT: dict[str, tuple[tuple[Any, ...], str, str]] = {
 assert set(POSE_LAYOUT) == set(POSE_ARRAYS)
 
 
+def generation_arrays(manifest: dict[str, Any]) -> tuple[str, ...]:
+    """The arrays (.npy files) the manifest's base generation keeps, by its format version
+    and index kind (``app.maps.generation.stored_arrays``)."""
+    index = manifest.get("index")
+    kind = str(index.get("kind")) if isinstance(index, dict) else ""
+    version = manifest.get("version", 1)
+    return stored_arrays(version if isinstance(version, int) else 1, kind)
+
+
 def generation_files(manifest: dict[str, Any]) -> list[str]:
     """Every file of the manifest's base generation, relative to the map directory."""
-    names = [*GEN_ARRAYS, *(POSE_ARRAYS if int(manifest.get("version", 1)) >= 2 else ())]
     base = manifest["base"]
+    names = generation_arrays(manifest)
     return [f"{base}/{name}.npy" for name in names] + [f"{base}/{INDEX_FILE}"]
 
 
@@ -155,5 +164,5 @@ def check_generation(
     if int(index.d) != dim or int(index.ntotal) != sizes["N"]:
         raise MapError(
             f"{folder / INDEX_FILE}: FAISS index of {index.ntotal} x {index.d}-D vectors, "
-            f"descriptors.npy holds {sizes['N']} x {dim}-D; rebuild the map"
+            f"the generation has {sizes['N']} x {dim}-D descriptors; rebuild the map"
         )

@@ -6,6 +6,7 @@ from __future__ import annotations
 import csv
 import io
 import json
+import sys
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -111,3 +112,33 @@ def test_compare_rejects_what_it_cannot_run(admin3d: httpx.Client, admin: httpx.
     assert no_points.status_code == 422 and "no 3D points" in no_points.json()["detail"]
     empty = admin3d.post("/admin/compare", json={"backends": []})
     assert empty.status_code == 422
+
+
+def test_without_matplotlib_everything_but_the_figures_is_written(
+    admin3d: httpx.Client,
+    small_map_dir: Path,
+    tmp_path: Path,
+    monkeypatch: pytest.MonkeyPatch,
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    """As in the container image, which leaves the 'figures' extra out: the job and the
+    command succeed with the tables, CSVs and figures.json, and say why there is no PNG."""
+    monkeypatch.setitem(sys.modules, "matplotlib", None)  # `import matplotlib` fails
+    r = admin3d.post("/admin/compare", json={**OPTIONS, "backends": ["emd"]})
+    assert r.status_code == 202, r.text
+    job = _wait(admin3d, r.json()["url"])
+    assert job["state"] == "succeeded", job["error"]
+    names = sorted(u.rsplit("/files/", 1)[1] for u in job["files"])
+    assert "report.json" in names and "figures.json" in names and "table7.csv" in names
+    assert not [n for n in names if n.endswith(".png")]
+    report = admin3d.get(f"{r.json()['url']}/files/report.json").json()
+    assert "pip install 'vpr-localize[figures]'" in report["figures_missing"]
+    assert report["figures"] == [] and report["backends"]["emd"]["n_queries"] > 0
+    md = admin3d.get(f"{r.json()['url']}/files/report.md").text
+    assert "PNG figures left out" in md and ".png" not in md
+    out = tmp_path / "cli"
+    code = cli_main(["evaluate", "--map", str(small_map_dir), "--out", str(out), "--backends",
+                     "emd", "--icp-variants", "none", "--no-refusal", "--no-progress"])  # fmt: skip
+    assert code == 0
+    assert sorted(p.name for p in out.iterdir()) == names
+    assert "note: PNG figures left out" in capsys.readouterr().err

@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import json
 import os
+import sys
 from pathlib import Path
 
 import cv2
@@ -65,6 +66,27 @@ def test_evaluate_pose_writes_the_report(
     assert png is not None and png.shape[1] > 500
     md = (out / "report.md").read_text()
     assert "pose (PnP)" in md and "0023.png" in md
+
+
+def test_evaluate_pose_without_matplotlib_writes_all_but_the_figure(
+    small_even_map_dir: Path,
+    small_scene_dir: Path,
+    tmp_path: Path,
+    monkeypatch: pytest.MonkeyPatch,
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    monkeypatch.setitem(sys.modules, "matplotlib", None)  # as in the container image
+    queries = _queries(small_scene_dir, tmp_path / "q", (7, 15))
+    out = tmp_path / "out"
+    code = main(["evaluate", "pose", "--map", str(small_even_map_dir), "--queries", str(queries),
+                 "--out", str(out), "--no-progress"])  # fmt: skip
+    assert code == 0
+    report = json.loads((out / "report.json").read_text())
+    assert report["files"] == ["report.json", "queries.csv", "report.md"]
+    assert sorted(p.name for p in out.iterdir()) == sorted(report["files"])
+    assert report["n_queries"] == 2 and "vpr-localize[figures]" in report["figures_missing"]
+    assert "PNG figures left out" in (out / "report.md").read_text()
+    assert "note: PNG figures left out" in capsys.readouterr().err
 
 
 def test_queries_without_full_cameras_are_an_error(

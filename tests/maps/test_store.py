@@ -11,6 +11,7 @@ from app.errors import InvalidSource, NotFound
 from app.maps.extract import describe_file
 from app.maps.store import open_map
 from app.maps.writer import MapWriter
+from tests.maps.conftest import as_version
 
 
 def _same_map(a, b) -> None:
@@ -153,3 +154,112 @@ def test_keypoint_fields_are_those_of_features() -> None:
     from app.maps.extract import KEYPOINT_FIELDS
 
     assert tuple(f.name for f in dataclasses.fields(Features)) == KEYPOINT_FIELDS
+
+
+def test_reopen_follows_another_writer_and_keeps_the_loaded_base(
+    map_copy: Path, small_scene: Path
+) -> None:
+    """A reader (another worker) picks up adds and removes of a writer (another process)
+    over the base it loaded, and a compaction's new base in full."""
+    from app.maps.store import reopen
+
+    reader = open_map(map_copy)
+    writer = MapWriter(map_copy)
+    photo = small_scene / "images" / "0010.png"
+    added = writer.add(photo, (1.0, 2.0, 3.0), name="again.png")
+    new_id = int(added.image_ids[added.image_ids > reader.image_ids.max()][0])
+    seen = reopen(reader)
+    assert seen.generation == added.generation and seen._base is reader._base  # not reloaded
+    _same_map(seen, open_map(map_copy))
+    q = seen.image_features(new_id).descriptors
+    top2 = seen.desc_image[seen.search(q, 2)[1]]  # the photo is in the map twice now
+    assert np.mean((top2 == new_id).any(axis=1)) > 0.9
+    second = writer.add(small_scene / "images" / "0011.png", (0.0, 0.0, 1.0), name="b.png")
+    gone = writer.remove(new_id)  # an added image: the base stays
+    after = reopen(seen)
+    assert after.generation == gone.generation > second.generation
+    assert after._base is reader._base and new_id not in after.image_ids.tolist()
+    _same_map(after, open_map(map_copy))
+    compacted = writer.remove(int(reader.image_ids[0]))  # exact index: compacted at once
+    fresh = reopen(after)
+    assert fresh.generation == compacted.generation and fresh._base.name != reader._base.name
+    _same_map(fresh, open_map(map_copy))
+    assert reopen(fresh).generation == fresh.generation  # nothing new: the same content
+
+
+def test_descriptors_are_stored_once_in_the_index(map_copy: Path, small_map: Path) -> None:
+    import gc
+    import json
+
+    manifest = json.loads((map_copy / "manifest.json").read_text())
+    base = map_copy / manifest["base"]
+    assert manifest["version"] == 3 and not (base / "descriptors.npy").exists()
+    m = open_map(map_copy)
+    desc = m.descriptors
+    assert desc.dtype == np.float32 and desc.shape == (m.n_descriptors, 64)
+    assert not desc.flags.writeable
+    np.testing.assert_allclose(np.linalg.norm(desc[:100], axis=1), 1.0, rtol=1e-5)
+    first = m.image_features(int(m.image_ids[0])).descriptors.copy()
+    del m
+    gc.collect()
+    np.testing.assert_array_equal(desc[: len(first)], first)  # the view keeps its index alive
+
+
+@pytest.mark.parametrize("version", [1, 2])
+def test_an_older_format_is_read_alike_and_compacted_into_version_3(
+    map_copy: Path, small_map: Path, version: int
+) -> None:
+    """Version 1: descriptors.npy, no pose points; 2: descriptors.npy and pose points."""
+    import json
+
+    old_dir = as_version(map_copy, version)
+    old, new = open_map(old_dir), open_map(small_map)
+    _same_map(old, new)
+    np.testing.assert_array_equal(old.descriptors, new.descriptors)
+    assert old.descriptors.base is not None  # read from descriptors.npy (memory-mapped)
+    q = new.image_features(int(new.image_ids[5])).descriptors
+    np.testing.assert_array_equal(old.search(q, 2)[1], new.search(q, 2)[1])
+    if version == 1:
+        assert len(old.pose_points) == 0 < len(new.pose_points)
+    else:
+        np.testing.assert_array_equal(old.pose_points.xyz, new.pose_points.xyz)
+        np.testing.assert_array_equal(old.pose_points.obs_kp, new.pose_points.obs_kp)
+    MapWriter(old_dir).compact()
+    manifest = json.loads((old_dir / "manifest.json").read_text())
+    base = manifest["base"]
+    assert manifest["version"] == 3 and not (old_dir / base / "descriptors.npy").exists()
+    assert f"{base}/pose_points3d.npy" in manifest["files"]
+    again = open_map(old_dir)
+    _same_map(again, new)
+    np.testing.assert_array_equal(again.descriptors, new.descriptors)
+    np.testing.assert_array_equal(again.pose_points.xyz, old.pose_points.xyz)
+
+
+def test_a_layout_that_no_version_wrote_is_refused(map_copy: Path) -> None:
+    """The file table must be the one of its version and index kind: a version-2 manifest
+    without descriptors.npy, or a version-3 one listing it beside an HNSW or exact index."""
+    import json
+
+    from app.errors import MapError
+
+    manifest = json.loads((map_copy / "manifest.json").read_text())
+    (map_copy / "manifest.json").write_text(json.dumps({**manifest, "version": 2}))
+    with pytest.raises(MapError, match=r"no checksum for .*descriptors\.npy"):
+        open_map(map_copy)
+    as_version(map_copy, 2)
+    manifest = json.loads((map_copy / "manifest.json").read_text())
+    (map_copy / "manifest.json").write_text(json.dumps({**manifest, "version": 3}))
+    with pytest.raises(MapError, match=r"lists '.*descriptors\.npy', which is not a file"):
+        open_map(map_copy)
+
+
+def test_an_ivf_generation_keeps_its_descriptors_beside_the_index(map_copy: Path) -> None:
+    import json
+
+    before = open_map(map_copy)
+    MapWriter(map_copy).compact(index_kind="ivf")
+    manifest = json.loads((map_copy / "manifest.json").read_text())
+    assert manifest["index"]["kind"] == "ivf"
+    assert (map_copy / manifest["base"] / "descriptors.npy").is_file()
+    after = open_map(map_copy)
+    np.testing.assert_array_equal(after.descriptors, before.descriptors)
