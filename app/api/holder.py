@@ -8,67 +8,38 @@ lock only to swap its new generation in, so adds and removes made during it answ
 one rebuild at a time (``begin_rebuild`` raises Conflict with the running job's id).
 
 Loading, in the background: leftovers of a crash (orphan generation folders) are removed,
-the map is opened and checked (``app.maps.store.open_map``), and ``warm_up`` runs one real
-localize of one of its photos; only then does the state turn ``ready``.
+the map is opened and checked (``app.maps.store.open_map``), and ``app.api.warm_up.warm_up``
+makes every SURF kernel ready and runs one real localize of one of its photos; only then does
+the state turn ``ready``.
+
+Several worker processes serve one map: each watches its ``manifest.json`` (a stat every
+``RELOAD_POLL_S``) and, when another process wrote a newer generation, loads it in the
+background (``app.maps.store.reopen``: the rows and added images only, unless the base
+generation changed) while requests keep the snapshot they have; then the newer one is served.
+
+A map served read-only (VPR_MAP_READ_ONLY, or a folder this process cannot write) is opened
+with SQLite immutable; nothing in its folder is created, removed or changed (no crash
+leftovers removed either), and every write raises ``MapReadOnly`` (409).
 """
 
 from __future__ import annotations
 
 import logging
+import os
 import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any, TypeVar
 
-import numpy as np
-
-from app.errors import Conflict, MapError, MapNotReady
+from app.errors import Conflict, MapError, MapNotReady, MapReadOnly
 from app.maps.model import ReferenceMap
 
 log = logging.getLogger("app.api")
 T = TypeVar("T")
 
-WARM_UP_PHOTOS = 3  # map photos tried, in map order, before a synthetic picture
-
-
-def warm_up(ref_map: ReferenceMap, max_side: int | None = None) -> dict[str, Any]:
-    """Localize one of the map's own photos against it, as a request would (decoded from its
-    file at working size), so that a map that loads but cannot answer is never served.
-
-    Falls back to a seeded synthetic picture when no photo file of the map can be read (the
-    pipeline still runs end to end). Returns {"photo", "localized", "ms"}; raises MapError
-    naming the map and the photo when the localize fails.
-    """
-    from app.api.uploads import decode_image
-    from app.localize import localize
-
-    gray, photo = None, "(synthetic picture)"
-    for image_id in np.asarray(ref_map.image_ids)[:WARM_UP_PHOTOS]:
-        rec = ref_map.image(int(image_id))
-        path = Path(ref_map.path) / "images" / rec.name
-        try:
-            gray = decode_image(path.read_bytes(), 1 << 62, max_side)
-        except (OSError, ValueError) as exc:
-            log.warning("warm-up: map photo %s unreadable (%s)", path, exc)
-            continue
-        photo = rec.name
-        break
-    if gray is None:
-        rng = np.random.default_rng(0)
-        gray = (rng.random((480, 640)) * 255).astype(np.uint8)
-    t0 = time.perf_counter()
-    try:
-        result = localize(ref_map, gray, k=1)
-    except Exception as exc:
-        raise MapError(
-            f"{ref_map.path}: the map loaded but localizing its photo {photo} failed: {exc}"
-        ) from exc
-    ms = (time.perf_counter() - t0) * 1e3
-    if not result.localized and photo != "(synthetic picture)":
-        log.warning("warm-up: map photo %s did not localize on its own map (%s)", photo,
-                    result.reason)  # fmt: skip
-    return {"photo": photo, "localized": bool(result.localized), "ms": round(ms, 1)}
+RELOAD_POLL_S = 0.2  # how often each worker looks for generations other processes wrote
+RELOAD_RETRY_S = 2.0  # after a failed reload (files mid-replacement, a damaged write)
 
 
 class MapHolder:
@@ -79,21 +50,37 @@ class MapHolder:
         path: Path | None = None,
         ref_map: ReferenceMap | None = None,
         max_side: int | None = None,
+        read_only: bool = False,
     ) -> None:
         self._map = ref_map
         self.path = Path(ref_map.path) if ref_map is not None else path
         self.state = "ready" if ref_map is not None else "loading"
         self.error: str | None = None
         self.max_side = max_side
+        self.forced_read_only = read_only
+        # why writes are refused (None: the map can be written); known once the map is found
+        self.read_only: str | None = "VPR_MAP_READ_ONLY is set" if read_only else None
+        if ref_map is not None:
+            from app.maps.store import read_only_reason
+
+            self.read_only = read_only_reason(ref_map.path, read_only)
         self.warm_up_result: dict[str, Any] | None = None
         self._lock = threading.Lock()  # the writer's creation, the rebuild claim
         self._writer: Any = None
         self._rebuild_job: str | None = None
         self._thread: threading.Thread | None = None
+        self._swap = threading.Lock()  # replacing the served snapshot
+        self._seen: tuple[int, int, int] | None = None  # manifest stat last looked at
+        self._stop = threading.Event()
+        self._watcher: threading.Thread | None = None
 
     # -- loading -----------------------------------------------------------------------
     def start_loading(self) -> None:
-        """Load the map in a background thread (the default map is built when none given)."""
+        """Load the map in a background thread (the default map is built when none given),
+        and watch it for generations written by other processes."""
+        if self._watcher is None:
+            self._watcher = threading.Thread(target=self._watch, name="map-watch", daemon=True)
+            self._watcher.start()
         if self._map is not None or self._thread is not None:
             return
         self._thread = threading.Thread(target=self._load, name="map-loader", daemon=True)
@@ -107,15 +94,22 @@ class MapHolder:
     def _load(self) -> None:
         try:
             from app.maps.generation_swap import remove_orphans
-            from app.maps.store import open_map
+            from app.maps.store import open_map, read_only_reason
 
-            if self.path is None:
+            if self.path is None and self.forced_read_only:
+                from app.maps.default import default_map_dir
+
+                self.path = default_map_dir()  # served as it is: never built nor rebuilt
+            elif self.path is None:
                 from app.localize.prepare import ensure_default_map
 
-                self.path = Path(ensure_default_map())
-            if (self.path / "manifest.json").is_file():
+                self.path = Path(ensure_default_map(log=log))  # progress in the log
+            self.read_only = read_only_reason(self.path, self.forced_read_only)
+            if self.read_only is None and (self.path / "manifest.json").is_file():
                 remove_orphans(self.path)
-            ref_map = open_map(self.path)
+            ref_map = open_map(self.path, read_only=self.read_only is not None)
+            from app.api.warm_up import warm_up
+
             self.warm_up_result = warm_up(ref_map, self.max_side)
         except Exception as exc:
             self.state, self.error = "failed", str(exc)
@@ -124,6 +118,59 @@ class MapHolder:
         self._map, self.state = ref_map, "ready"
         log.info("map %s loaded (generation %s); warm-up %s", ref_map.name, ref_map.generation,
                  self.warm_up_result)  # fmt: skip
+
+    def stop(self) -> None:
+        """Stop watching the map (the server is shutting down)."""
+        self._stop.set()
+
+    def _watch(self) -> None:
+        while not self._stop.wait(RELOAD_POLL_S):
+            try:
+                self.refresh()
+            except Exception as exc:  # noqa: BLE001 - keep serving the loaded snapshot
+                log.warning("map %s: a newer generation could not be loaded (%s); serving "
+                            "generation %s, retrying", self.path, exc,
+                            getattr(self._map, "generation", None))  # fmt: skip
+                self._stop.wait(RELOAD_RETRY_S)
+
+    def refresh(self) -> bool:
+        """Serve the generation on disk when another process wrote a newer one; True when
+        the served snapshot was replaced. One stat of the manifest when nothing changed."""
+        from app.maps.generation import MANIFEST, read_manifest
+        from app.maps.snapshot import Map
+
+        current = self._map
+        if not isinstance(current, Map) or self.path is None:
+            return False  # loading, or a map given in memory
+
+        try:
+            st = os.stat(self.path / MANIFEST)
+        except OSError:
+            return False
+        seen = (st.st_ino, st.st_mtime_ns, st.st_size)
+        if seen == self._seen:
+            return False
+        swapped = False
+        if int(read_manifest(self.path)["generation"]) > current.generation:
+            from app.maps.store import reopen
+
+            t0 = time.perf_counter()
+            fresh = reopen(current, read_only=self.read_only is not None)
+            swapped = self._serve(fresh)
+            if swapped:
+                log.info("map %s: serving generation %s, written by another process "
+                         "(loaded in %.0f ms)", fresh.name, fresh.generation,
+                         1e3 * (time.perf_counter() - t0))  # fmt: skip
+        self._seen = seen
+        return swapped
+
+    def _serve(self, snap: Any) -> bool:
+        """Serve ``snap`` unless a newer generation is served already; True when served."""
+        with self._swap:
+            if self._map is not None and snap.generation < self._map.generation:
+                return False
+            self._map = snap
+            return True
 
     # -- reading -----------------------------------------------------------------------
     def get(self) -> ReferenceMap:
@@ -141,9 +188,18 @@ class MapHolder:
         return self._rebuild_job
 
     # -- writing -----------------------------------------------------------------------
+    def require_writable(self) -> None:
+        """Raise MapReadOnly (409) when the served map is read-only."""
+        if self.read_only is not None:
+            raise MapReadOnly(
+                f"map is read-only ({self.read_only}); admin writes are refused: serve a "
+                "writable copy of the map to edit it"
+            )
+
     def writer(self) -> Any:
-        """The map's ``MapWriter`` (made on first use)."""
+        """The map's ``MapWriter`` (made on first use); MapReadOnly on a read-only map."""
         self.get()  # refuse writes before the map is there
+        self.require_writable()
         with self._lock:
             if self._writer is None:
                 from app.maps.writer import MapWriter
@@ -158,11 +214,12 @@ class MapHolder:
         try:
             return operation(writer)
         finally:
-            self._map = writer.snapshot  # the newest, whichever write finished last
+            self._serve(writer.snapshot)  # the newest, whichever write finished last
 
     def begin_rebuild(self, submit: Callable[[], Any]) -> Any:
         """Claim the one rebuild slot and start its job (``submit() -> job``); Conflict with
         the running job's id when a rebuild is already running."""
+        self.require_writable()
         with self._lock:
             if self._rebuild_job is not None:
                 raise Conflict(

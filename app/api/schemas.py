@@ -265,3 +265,6 @@ class Ready(BaseModel):
     generation: int | None = None
     images: int | None = None
     descriptors: int | None = None
+    read_only: bool | None = None
+    pid: int | None = None
+    warm_up: dict[str, Any] | None = None

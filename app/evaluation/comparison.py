@@ -32,7 +32,7 @@ from app.evaluation.analysis import (
     split_photos,
     summarise,
 )
-from app.evaluation.figures import choose_query, write_figures
+from app.evaluation.figures import NO_FIGURES, can_draw, choose_query, write_figures
 from app.evaluation.figures_extra import write_extra_figures
 from app.evaluation.paper import paper_of
 from app.evaluation.report import write_report_md
@@ -208,20 +208,25 @@ def run_comparison(
     if refusals:
         files.append(write_refusal_csv(out, report["refusal"]))
     selected = {r.name: selected_average(ref_map, served_name(r.name)) for r in runs}
-    records = write_figures(out, runs, q, refs, chosen)
+    draw = can_draw()  # without matplotlib: every file but the PNGs, and a note saying so
+    records = write_figures(out, runs, q, refs, chosen) if draw else []
     salient = _salient(ref_map, plan)
     if salient is not None:
         report["icp_salient_points"] = {k: int(m.sum()) for k, m in salient[1].items()}
-    records += write_extra_figures(out, runs, analyses, q, refs, selected, salient)
+    if draw:
+        records += write_extra_figures(out, runs, analyses, q, refs, selected, salient)
+    else:
+        report["figures_missing"] = NO_FIGURES
     if other is not None:
         report["versus"] = photometric.versus_summary(report, other, *labels)
-        other_map = _open_other(other)
+        other_map = photometric.open_other(other)
         evidence = photometric.tone_and_view(ref_map, other_map) if other_map else None
         if evidence is not None:
             report["versus"]["tone_and_view"] = {
                 k: v for k, v in evidence.items() if not isinstance(v, list)
             }
-            records.append(photometric.photometric_figure(out, evidence, labels))
+            if draw:
+                records.append(photometric.photometric_figure(out, evidence, labels))
     report["selected_average"] = selected
     report["refusal_limits"] = {
         name: read_limits(ref_map.meta, name) for name in backends if name != "surf"
@@ -286,16 +291,3 @@ def _config_of(backend: IcpBpBackend) -> dict[str, Any]:
 def _map_path(ref_map: ReferenceMap) -> str:
     path = getattr(ref_map, "path", None)
     return str(Path(path).resolve()) if path else ""
-
-
-def _open_other(other: dict[str, Any]) -> ReferenceMap | None:
-    """The other comparison's map, when its folder still holds one."""
-    from app.maps.store import open_map
-
-    path = other.get("map_path")
-    if not path:
-        return None
-    try:
-        return open_map(Path(path))
-    except Exception:  # noqa: BLE001 - the evidence is optional; the tables stand without it
-        return None

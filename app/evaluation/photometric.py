@@ -158,3 +158,16 @@ def versus_summary(
         "other_photometric": other.get("source_photometric"),
         "backends": rows,
     }
+
+
+def open_other(other: dict[str, Any]) -> ReferenceMap | None:
+    """The other comparison's map, when its folder still holds one."""
+    from app.maps.store import open_map
+
+    path = other.get("map_path")
+    if not path:
+        return None
+    try:
+        return open_map(Path(path))
+    except Exception:  # noqa: BLE001 - the evidence is optional; the tables stand without it
+        return None

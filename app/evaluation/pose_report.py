@@ -31,11 +31,9 @@ def write_csv(path: Path, rows: list[QueryRow]) -> None:
 
 def write_cdf(path: Path, rows: list[QueryRow]) -> None:
     """Cumulative share of queries within each error, pose against retrieval (log axes)."""
-    import matplotlib
+    from app.evaluation.figures import pyplot
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = pyplot()
     fig, axes = plt.subplots(1, 2, figsize=(10, 4), dpi=100)
     n = max(len(rows), 1)
     series = (
@@ -113,16 +111,24 @@ def write_markdown(path: Path, report: dict[str, Any], rows: list[QueryRow]) -> 
             f"| {_fmt(q.retrieval_position_error, ' cm', 100, 1)} | {q.top1} "
             f"| {q.top1_reranked} | {q.query_ms:.0f} |"
         )
-    lines += ["", "![error CDF](error_cdf.png)", ""]
+    missing = report.get("figures_missing")
+    lines += ["", f"{missing}." if missing else "![error CDF](error_cdf.png)", ""]
     path.write_text("\n".join(lines))
 
 
 def write_outputs(out: Path, report: dict[str, Any], rows: list[QueryRow]) -> list[str]:
-    """Write the four files into ``out`` (created); returns their names."""
+    """Write the four files into ``out`` (created; three without matplotlib); returns their
+    names."""
+    from app.evaluation.figures import NO_FIGURES, can_draw
+
     out.mkdir(parents=True, exist_ok=True)
     files = ["report.json", "queries.csv", "error_cdf.png", "report.md"]
     write_csv(out / "queries.csv", rows)
-    write_cdf(out / "error_cdf.png", rows)
+    if can_draw():
+        write_cdf(out / "error_cdf.png", rows)
+    else:  # without matplotlib: the same files but the PNG, and a note saying so
+        files.remove("error_cdf.png")
+        report["figures_missing"] = NO_FIGURES
     write_markdown(out / "report.md", report, rows)
     doc = {**report, "files": files}
     (out / "report.json").write_text(json.dumps(doc, indent=1, allow_nan=False, default=str))

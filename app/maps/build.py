@@ -24,6 +24,7 @@ from app.maps.pose_points import write_arrays as write_pose_arrays
 from app.maps.records import feature_bytes, gen_name, make_row, new_manifest
 from app.maps.snapshot import Map
 from app.maps.store import open_map
+from app.progress import Stage
 
 
 def _place_image(src: Path, dst: Path) -> None:
@@ -96,9 +97,14 @@ def build_map(
     index_kind: str = "auto",
     overwrite: bool = False,
     name: str | None = None,
+    index_progress: ProgressFn | None = None,
+    pose_progress: ProgressFn | None = None,
 ) -> Map:
     """Extract every photo of ``source`` and write a map at ``out``; returns its snapshot.
 
+    ``progress`` / ``index_progress`` / ``pose_progress`` (done, total) report photos
+    extracted, descriptors indexed and photo pairs matched for the pose points; ``bar`` draws
+    a bar for each stage (unless its callback is given).
     Storage only: the localizer's calibrations are made by ``app.localize.prepare.prepare_map``.
     """
     out = Path(out)
@@ -142,9 +148,15 @@ def build_map(
             raise MapError("images gave descriptors of different lengths; check SURF settings")
         pdesc = point_descriptors(len(points[0]), dim, dict(entries), *points[1:4])
         spec = fx.choose_spec(sum(len(f.xy) for f in feats), index_kind)
-        files = write_generation(tmp, gen_name(1), entries, dim, spec, pdesc, points)
+        if bar:  # a bar for each stage whose callback is not given
+            index_progress = index_progress or Stage("index", "descriptor", bar=True)
+            pose_progress = pose_progress or Stage("triangulate", "pair", bar=True)
+        files = write_generation(
+            tmp, gen_name(1), entries, dim, spec, pdesc, points, progress=index_progress
+        )
         ids = [i for i, _ in entries]
-        pose = build_pose_points(ids, feats, source_cameras(source), dim, bar)
+        cams = source_cameras(source)
+        pose = build_pose_points(ids, feats, cams, dim, progress=pose_progress)
         files |= write_pose_arrays(tmp, gen_name(1), pose)
         label = name or source.name or out.name
         manifest = new_manifest(label, 1, config, spec, dim, files, dict(source.meta))

@@ -1,11 +1,15 @@
 """On-disk generations of a map: consolidated arrays + FAISS index, checksummed, atomically swapped.
 
 A generation directory ``gen-NNNNNN/`` holds (all .npy, aligned as documented in
-index/README.md) the descriptors and keypoints of every image it covers, their histograms, the
-3D points' mean descriptors and ``faiss.index``. ``manifest.json`` names the current base
-generation, lists every file's size and CRC-32, and the images added since (whose
-features live in per-image files until the next compaction). Files are written to a temp name,
-fsynced and ``os.replace``d, so a crash leaves either the old or the new manifest.
+index/README.md) the keypoints of every image it covers, their histograms, the 3D points' mean
+descriptors, the pose points (from format version 2) and ``faiss.index``, which also holds
+the descriptors (from format version 3: exact and HNSW indexes keep every vector as it is, in
+id order, so ``descriptors.npy`` would be the same bytes again; it is written only beside an
+IVF index). ``stored_arrays`` is the one list of which arrays a version keeps.
+``manifest.json`` names the current base generation, lists every file's size and CRC-32, and
+the images added since (whose features live in per-image files until the next compaction).
+Files are written to a temp name, fsynced and ``os.replace``d, so a crash leaves either the
+old or the new manifest.
 """
 
 from __future__ import annotations
@@ -19,16 +23,20 @@ from typing import Any
 import numpy as np
 
 from app.errors import MapError
+from app.maps.index import VECTOR_KINDS
 
 FORMAT = "vpr-map"
-VERSION = 3  # 2: + the pose points (app.maps.pose_points); 3: + whole-image descriptors
-READABLE_VERSIONS = (1, 2, 3)
+# 2: the generation also holds the pose points (app.maps.pose_points);
+# 3: and the descriptors are stored once, in faiss.index, where it keeps them as they are;
+# 4: and the whole-image descriptors (app.maps.global_desc).
+VERSION = 4
+READABLE_VERSIONS = (1, 2, 3, 4)
 MANIFEST = "manifest.json"
 GEN_ARRAYS = (
     "image_ids",  # (M,) int64 image ids covered, in storage order
     "offsets",  # (M + 1,) int64 start of each image's descriptors
     "histograms",  # (M, 256) float32
-    "descriptors",  # (N, D) float32
+    "descriptors",  # (N, D) float32 (from version 3 in faiss.index, unless IVF)
     "kp_xy",  # (N, 2) float32
     "kp_size",  # (N,) float32
     "kp_angle",  # (N,) float32
@@ -42,6 +50,7 @@ GEN_ARRAYS = (
     "obs_xy",  # (O, 2) float32 OpenCV pixels
 )
 INDEX_FILE = "faiss.index"
+IN_INDEX = "descriptors"  # the array faiss.index may hold instead of a .npy file
 # Arrays of version-2 generations, absent from version 1 (app.maps.pose_points reads them).
 POSE_ARRAYS = (
     "pose_points3d",  # (P, 3) float64
@@ -50,12 +59,21 @@ POSE_ARRAYS = (
     "pose_obs_image",  # (O,) int64 image id
     "pose_obs_kp",  # (O,) int32 keypoint index in that image's features
 )
-# Arrays of version-3 generations (app.maps.global_desc), rows aligned with image_ids.
+# Arrays of version-4 generations (app.maps.global_desc), rows aligned with image_ids.
 GLOBAL_ARRAYS = (
     "global_hog",  # (M, 3780) float32 unit rows: HOG of each photo's thumbnail
     "vlad_words",  # (K, D) float32 VLAD vocabulary (K = 0: too few descriptors to learn it)
     "global_vlad",  # (M, K * D) float32 unit rows
 )
+
+
+def stored_arrays(version: int, index_kind: str) -> tuple[str, ...]:
+    """The arrays a generation of format ``version`` over an ``index_kind`` index keeps as
+    .npy files: GEN_ARRAYS (from version 3 without the descriptors when the index holds them
+    as they are), then POSE_ARRAYS from version 2, then GLOBAL_ARRAYS from version 4."""
+    in_index = version >= 3 and index_kind in VECTOR_KINDS
+    names = tuple(a for a in GEN_ARRAYS if not (in_index and a == IN_INDEX))
+    return names + (POSE_ARRAYS if version >= 2 else ()) + (GLOBAL_ARRAYS if version >= 4 else ())
 
 
 def file_digest(path: Path) -> str:
@@ -153,28 +171,13 @@ def read_manifest(map_dir: Path) -> dict[str, Any]:
     return manifest
 
 
-def load_arrays(map_dir: Path, base: str) -> dict[str, np.ndarray]:
-    """The arrays of a generation, memory-mapped (read-only)."""
+def load_arrays(map_dir: Path, base: str, names: tuple[str, ...]) -> dict[str, np.ndarray]:
+    """The arrays ``names`` of a generation, memory-mapped (read-only)."""
     out = {}
-    for name in GEN_ARRAYS:
+    for name in names:
         p = Path(map_dir) / base / f"{name}.npy"
         try:
             out[name] = np.load(p, mmap_mode="r", allow_pickle=False)
         except (OSError, ValueError) as exc:
             raise MapError(f"{p}: unreadable array ({exc}); rebuild the map") from exc
-    out.update(load_optional_arrays(map_dir, base))
-    return out
-
-
-def load_optional_arrays(map_dir: Path, base: str) -> dict[str, np.ndarray]:
-    """Arrays a generation may lack (written by later versions): the pose points and the
-    whole-image descriptors."""
-    out = {}
-    for name in (*POSE_ARRAYS, *GLOBAL_ARRAYS):
-        p = Path(map_dir) / base / f"{name}.npy"
-        if p.is_file():
-            try:
-                out[name] = np.load(p, mmap_mode="r", allow_pickle=False)
-            except (OSError, ValueError) as exc:
-                raise MapError(f"{p}: unreadable array ({exc}); rebuild the map") from exc
     return out

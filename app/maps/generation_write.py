@@ -14,13 +14,15 @@ from app.maps import index as fx
 from app.maps.extract import ImageFeatures
 from app.maps.generation import (
     GEN_ARRAYS,
-    GLOBAL_ARRAYS,
     INDEX_FILE,
+    VERSION,
     describe_files,
     fsync_dir,
     save_array,
+    stored_arrays,
 )
 from app.maps.global_desc import HOG_DIM, train_vocabulary, vlad_many
+from app.progress import ProgressFn
 
 POINT_RADIUS_PX = 3.0  # an observation takes the descriptor of a keypoint this close
 
@@ -67,11 +69,13 @@ def write_generation(
     point_desc: np.ndarray,
     points: tuple[np.ndarray, ...],
     reuse: tuple[Any, int] | None = None,
+    progress: ProgressFn | None = None,
 ) -> dict[str, dict[str, Any]]:
     """Write ``map_dir/name/`` for ``entries`` (image id, features); returns its file table.
 
     ``reuse`` = (index, n) extends an existing index whose first n ids are entries' first n
     descriptors (compaction after additions only) instead of building it from scratch.
+    ``progress(done, total)`` reports the descriptors indexed.
     """
     out = Path(map_dir) / name
     if out.exists():
@@ -104,18 +108,21 @@ def write_generation(
     }
     assert set(arrays) == set(GEN_ARRAYS)
     arrays |= global_arrays(entries, desc)
-    for key, arr in arrays.items():
-        save_array(out / f"{key}.npy", arr)
+    # this version's layout: the descriptors once, in faiss.index when it keeps them as they
+    # are (the pose arrays are written beside, by app.maps.pose_build)
+    stored = [k for k in stored_arrays(VERSION, spec.kind) if k in arrays]
+    for key in stored:
+        save_array(out / f"{key}.npy", arrays[key])
     ids = np.arange(len(desc), dtype=np.int64)
     if reuse is not None and reuse[1] <= len(desc):
         index = fx.extend_index(reuse[0], desc[reuse[1] :], ids[reuse[1] :])
     else:
-        index = fx.build_index(desc, ids, spec)
+        index = fx.build_index(desc, ids, spec, progress=progress)
     fx.write_index(index, out / INDEX_FILE)
     with open(out / INDEX_FILE, "rb+") as f:
         os.fsync(f.fileno())
     fsync_dir(out)
-    rels = [f"{name}/{k}.npy" for k in (*GEN_ARRAYS, *GLOBAL_ARRAYS)] + [f"{name}/{INDEX_FILE}"]
+    rels = [f"{name}/{k}.npy" for k in stored] + [f"{name}/{INDEX_FILE}"]
     return describe_files(Path(map_dir), rels)
 
 

@@ -24,6 +24,7 @@ from app.maps.pose_points import (
 )
 from app.maps.tracks import PointCloud
 from app.maps.triangulate import TriangulationConfig, triangulate_added, triangulate_map
+from app.progress import ProgressFn
 
 
 def row_camera(row: Any) -> Camera | None:
@@ -63,34 +64,20 @@ def build_pose_points(
     feats: Sequence[Keypoints],
     cams: Sequence[Camera | None],
     dim: int,
-    bar: bool = False,
+    progress: ProgressFn | None = None,
     config: TriangulationConfig | None = None,
 ) -> PosePoints:
-    """Triangulated points of the photos that have a camera (all three sequences aligned)."""
+    """Triangulated points of the photos that have a camera (all three sequences aligned);
+    ``progress(done, total)`` reports the reference pairs matched."""
     sel = [n for n, c in enumerate(cams) if c is not None]
     if len(sel) < 2:
         return PosePoints.empty(dim)
-    tq = None
-    if bar:
-        from tqdm import tqdm
-
-        tq = tqdm(desc="triangulate", unit="pair")
-
-    def progress(done: int, total: int) -> None:
-        if tq is not None:
-            tq.total = total
-            tq.update(done - tq.n)
-
-    try:
-        cloud = triangulate_map(
-            [cams[n] for n in sel],  # type: ignore[misc]
-            [feats[n] for n in sel],
-            config,
-            progress,
-        )
-    finally:
-        if tq is not None:
-            tq.close()
+    cloud = triangulate_map(
+        [cams[n] for n in sel],  # type: ignore[misc]
+        [feats[n] for n in sel],
+        config,
+        progress,
+    )
     ids = np.asarray(image_ids, np.int64)[sel]
     return cloud_points(cloud, ids, [feats[n] for n in sel])
 
