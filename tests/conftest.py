@@ -69,7 +69,10 @@ def small_map(small_scene: Path, tmp_path_factory: pytest.TempPathFactory) -> Pa
     from app.maps.importers import load_source
 
     out = tmp_path_factory.mktemp("maps") / "small"
-    build_map(load_source(small_scene, "paper-mat"), out, ExtractConfig(), workers=2)
+    # exact search: removals compact at once (tests rely on it); auto would pick HNSW here
+    build_map(
+        load_source(small_scene, "paper-mat"), out, ExtractConfig(), workers=2, index_kind="flat"
+    )
     return out
 
 

@@ -94,7 +94,10 @@ def test_subset_with_every_reference_equals_full_map(small_map_dir: Path) -> Non
     subset = SurfBackend().prepare(ref_map, ref_map.image_ids[::-1])  # order is normalised
     image_id = int(ref_map.image_ids[5])
     assert np.array_equal(subset.reference_ids, full.reference_ids)
-    np.testing.assert_array_equal(subset.score_map_image(image_id), full.score_map_image(image_id))
+    # the subset searches exactly, the full map its HNSW graph: a vote may differ
+    got, want = subset.score_map_image(image_id), full.score_map_image(image_id)
+    assert np.argmax(got) == np.argmax(want)
+    np.testing.assert_allclose(got, want, rtol=0.01, atol=1)
 
 
 def test_uploaded_photo_scores_like_its_features(small_map_dir: Path) -> None:

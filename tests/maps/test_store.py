@@ -9,6 +9,7 @@ import pytest
 
 from app.errors import InvalidSource, NotFound
 from app.maps.extract import describe_file
+from app.maps.generation import VERSION
 from app.maps.store import open_map
 from app.maps.writer import MapWriter
 from tests.maps.conftest import as_version
@@ -193,7 +194,7 @@ def test_descriptors_are_stored_once_in_the_index(map_copy: Path, small_map: Pat
 
     manifest = json.loads((map_copy / "manifest.json").read_text())
     base = map_copy / manifest["base"]
-    assert manifest["version"] == 3 and not (base / "descriptors.npy").exists()
+    assert manifest["version"] == VERSION and not (base / "descriptors.npy").exists()
     m = open_map(map_copy)
     desc = m.descriptors
     assert desc.dtype == np.float32 and desc.shape == (m.n_descriptors, 64)
@@ -205,18 +206,22 @@ def test_descriptors_are_stored_once_in_the_index(map_copy: Path, small_map: Pat
     np.testing.assert_array_equal(desc[: len(first)], first)  # the view keeps its index alive
 
 
-@pytest.mark.parametrize("version", [1, 2])
-def test_an_older_format_is_read_alike_and_compacted_into_version_3(
+@pytest.mark.parametrize("version", [1, 2, 3])
+def test_an_older_format_is_read_alike_and_compacted_into_the_current_one(
     map_copy: Path, small_map: Path, version: int
 ) -> None:
-    """Version 1: descriptors.npy, no pose points; 2: descriptors.npy and pose points."""
+    """Version 1: descriptors.npy, no pose points; 2: descriptors.npy and pose points; 3: no
+    whole-image descriptors."""
     import json
 
     old_dir = as_version(map_copy, version)
     old, new = open_map(old_dir), open_map(small_map)
     _same_map(old, new)
     np.testing.assert_array_equal(old.descriptors, new.descriptors)
-    assert old.descriptors.base is not None  # read from descriptors.npy (memory-mapped)
+    if version < 3:
+        assert old.descriptors.base is not None  # read from descriptors.npy (memory-mapped)
+    else:
+        assert old.global_hog is None and new.global_hog is not None
     q = new.image_features(int(new.image_ids[5])).descriptors
     np.testing.assert_array_equal(old.search(q, 2)[1], new.search(q, 2)[1])
     if version == 1:
@@ -227,8 +232,9 @@ def test_an_older_format_is_read_alike_and_compacted_into_version_3(
     MapWriter(old_dir).compact()
     manifest = json.loads((old_dir / "manifest.json").read_text())
     base = manifest["base"]
-    assert manifest["version"] == 3 and not (old_dir / base / "descriptors.npy").exists()
+    assert manifest["version"] == VERSION and not (old_dir / base / "descriptors.npy").exists()
     assert f"{base}/pose_points3d.npy" in manifest["files"]
+    assert f"{base}/global_hog.npy" in manifest["files"]
     again = open_map(old_dir)
     _same_map(again, new)
     np.testing.assert_array_equal(again.descriptors, new.descriptors)
