@@ -27,9 +27,10 @@ from app.maps.index import VECTOR_KINDS
 
 FORMAT = "vpr-map"
 # 2: the generation also holds the pose points (app.maps.pose_points);
-# 3: and the descriptors are stored once, in faiss.index, where it keeps them as they are.
-VERSION = 3
-READABLE_VERSIONS = (1, 2, 3)
+# 3: and the descriptors are stored once, in faiss.index, where it keeps them as they are;
+# 4: and the whole-image descriptors (app.maps.global_desc).
+VERSION = 4
+READABLE_VERSIONS = (1, 2, 3, 4)
 MANIFEST = "manifest.json"
 GEN_ARRAYS = (
     "image_ids",  # (M,) int64 image ids covered, in storage order
@@ -58,15 +59,21 @@ POSE_ARRAYS = (
     "pose_obs_image",  # (O,) int64 image id
     "pose_obs_kp",  # (O,) int32 keypoint index in that image's features
 )
+# Arrays of version-4 generations (app.maps.global_desc), rows aligned with image_ids.
+GLOBAL_ARRAYS = (
+    "global_hog",  # (M, 3780) float32 unit rows: HOG of each photo's thumbnail
+    "vlad_words",  # (K, D) float32 VLAD vocabulary (K = 0: too few descriptors to learn it)
+    "global_vlad",  # (M, K * D) float32 unit rows
+)
 
 
 def stored_arrays(version: int, index_kind: str) -> tuple[str, ...]:
     """The arrays a generation of format ``version`` over an ``index_kind`` index keeps as
     .npy files: GEN_ARRAYS (from version 3 without the descriptors when the index holds them
-    as they are), then POSE_ARRAYS from version 2."""
+    as they are), then POSE_ARRAYS from version 2, then GLOBAL_ARRAYS from version 4."""
     in_index = version >= 3 and index_kind in VECTOR_KINDS
     names = tuple(a for a in GEN_ARRAYS if not (in_index and a == IN_INDEX))
-    return names + (POSE_ARRAYS if version >= 2 else ())
+    return names + (POSE_ARRAYS if version >= 2 else ()) + (GLOBAL_ARRAYS if version >= 4 else ())
 
 
 def file_digest(path: Path) -> str:

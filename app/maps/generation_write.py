@@ -21,6 +21,7 @@ from app.maps.generation import (
     save_array,
     stored_arrays,
 )
+from app.maps.global_desc import HOG_DIM, train_vocabulary, vlad_many
 from app.progress import ProgressFn
 
 POINT_RADIUS_PX = 3.0  # an observation takes the descriptor of a keypoint this close
@@ -106,9 +107,10 @@ def write_generation(
         "obs_xy": np.asarray(points[3], np.float32).reshape(-1, 2),
     }
     assert set(arrays) == set(GEN_ARRAYS)
+    arrays |= global_arrays(entries, desc)
     # this version's layout: the descriptors once, in faiss.index when it keeps them as they
     # are (the pose arrays are written beside, by app.maps.pose_build)
-    stored = [k for k in stored_arrays(VERSION, spec.kind) if k in GEN_ARRAYS]
+    stored = [k for k in stored_arrays(VERSION, spec.kind) if k in arrays]
     for key in stored:
         save_array(out / f"{key}.npy", arrays[key])
     ids = np.arange(len(desc), dtype=np.int64)
@@ -122,3 +124,21 @@ def write_generation(
     fsync_dir(out)
     rels = [f"{name}/{k}.npy" for k in stored] + [f"{name}/{INDEX_FILE}"]
     return describe_files(Path(map_dir), rels)
+
+
+def global_arrays(
+    entries: list[tuple[int, ImageFeatures]], descriptors: np.ndarray
+) -> dict[str, np.ndarray]:
+    """The whole-image descriptors of a generation (``app.maps.global_desc``): each image's
+    HOG (a zero row where its stored features predate HOG), a VLAD vocabulary learnt from all
+    ``descriptors`` (N, D) and each image's VLAD over it."""
+    hog = np.zeros((len(entries), HOG_DIM), np.float32)
+    for n, (_, f) in enumerate(entries):
+        if f.hog is not None and np.asarray(f.hog).shape == (HOG_DIM,):
+            hog[n] = f.hog
+    words = train_vocabulary(descriptors)
+    return {
+        "global_hog": hog,
+        "vlad_words": words,
+        "global_vlad": vlad_many([f.descriptors for _, f in entries], words),
+    }

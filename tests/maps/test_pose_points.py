@@ -42,7 +42,7 @@ def _check_points(m, mean: bool = True) -> None:
 
 def test_a_map_of_full_cameras_has_pose_points(small_map: Path) -> None:
     m = open_map(small_map)
-    assert m.manifest["version"] == 3
+    assert m.manifest["version"] == VERSION
     assert all(f"{m._base.name}/{n}.npy" in m.manifest["files"] for n in POSE_ARRAYS)
     _check_points(m)
     counts = m.pose_points.observed_count()
@@ -73,6 +73,9 @@ def test_a_version_1_map_still_opens_without_pose_points(map_copy: Path) -> None
     old = open_map(map_copy)
     assert len(old.pose_points) == 0 and len(old.image_ids) == len(m.image_ids)
     assert not is_current(map_copy, "d1")  # a default map this old is built again
+    manifest["version"] = VERSION - 1
+    (map_copy / MANIFEST).write_text(json.dumps(manifest))
+    assert not is_current(map_copy, "d1")  # nor one without the whole-image descriptors
     manifest["version"] = VERSION
     (map_copy / MANIFEST).write_text(json.dumps(manifest))
     assert is_current(map_copy, "d1") and not is_current(map_copy, "d2")
