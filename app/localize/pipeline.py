@@ -26,6 +26,7 @@ import numpy as np
 from app.backends.base import Scorer, get_backend
 from app.backends.refusal import Judged
 from app.features import detect_and_describe, to_gray
+from app.localize.evidence import FrameEvidence, score_evidence, vote_evidence
 from app.maps.model import ReferenceMap
 
 DEFAULT_MIN_MATCHES = 12
@@ -74,7 +75,11 @@ class Timings:
 
 @dataclass(frozen=True)
 class LocalizeResult:
-    """The answer to one query. ``estimate`` is None exactly when ``localized`` is False."""
+    """The answer to one query. ``estimate`` is None exactly when ``localized`` is False.
+
+    ``evidence`` is what the photo says about every reference, for a track of several
+    frames (``app.localize.track``); None when the photo gave nothing to score.
+    """
 
     localized: bool
     reason: str | None
@@ -84,6 +89,7 @@ class LocalizeResult:
     timings: Timings
     n_features: int
     backend: str
+    evidence: FrameEvidence | None = None
 
 
 class _ScorerCache:
@@ -191,21 +197,39 @@ def localize(
         return _refused("the map has no reference photos", t0, t1, t2, n_features, backend)
     top = rank(scores, scorer.higher_is_better, k)
     matches = tuple(_match(ref_map, scorer, i, r, float(scores[i])) for r, i in enumerate(top))
+    evidence = _evidence(scores, scorer, backend, min_matches, judged)
     if scorer.higher_is_better and backend == "surf" and scores[top[0]] < min_matches:
         reason = (
             f"no reference with enough matches (best has {int(scores[top[0]])} < "
             f"{min_matches}); the photo may show a place the map does not cover"
         )
-        return _refused(reason, t0, t1, t2, n_features, backend, matches)
+        return _refused(reason, t0, t1, t2, n_features, backend, matches, evidence)
     if judged is not None and not judged.verdict.ok:
         shown = matches if judged.scored else ()
-        return _refused(judged.verdict.reason or "", t0, t1, t2, n_features, backend, shown)
+        evidence = evidence if judged.scored else None
+        return _refused(
+            judged.verdict.reason or "", t0, t1, t2, n_features, backend, shown, evidence
+        )
     positions = np.stack([m.position for m in matches])
     averages = top_averages(positions, scores[top])
     n = min(selected_average(ref_map, backend), len(averages))
     estimate = Estimate(averages[n - 1].position, average_method(n), n)
     timings = Timings((t1 - t0) * 1e3, (t2 - t1) * 1e3)
-    return LocalizeResult(True, None, matches, averages, estimate, timings, n_features, backend)
+    return LocalizeResult(
+        True, None, matches, averages, estimate, timings, n_features, backend, evidence
+    )
+
+
+def _evidence(
+    scores: np.ndarray, scorer: Scorer, backend: str, min_matches: int, judged: Judged | None
+) -> FrameEvidence | None:
+    """The frame's evidence over every reference, in map row order (the scorer's order,
+    which is the map's when it scores all references)."""
+    if judged is not None and not judged.scored:
+        return None
+    if backend == "surf" and scorer.higher_is_better:
+        return vote_evidence(scores, min_matches)
+    return score_evidence(scores, scorer.higher_is_better)
 
 
 def _match(ref_map: ReferenceMap, scorer: Scorer, index: int, r: int, score: float) -> Match:
@@ -223,6 +247,7 @@ def _refused(
     n_features: int,
     backend: str,
     matches: tuple[Match, ...] = (),
+    evidence: FrameEvidence | None = None,
 ) -> LocalizeResult:
     timings = Timings((t1 - t0) * 1e3, (t2 - t1) * 1e3)
-    return LocalizeResult(False, reason, matches, (), None, timings, n_features, backend)
+    return LocalizeResult(False, reason, matches, (), None, timings, n_features, backend, evidence)
