@@ -22,6 +22,10 @@ explicitly (tests and ``create_app(settings=...)`` do).
 | VPR_MAX_QUEUE         | 4       | localize requests waiting for a turn; beyond: 503          |
 | VPR_READ_TIMEOUT_S    | 30      | deadline for a request's headers, and again for its body   |
 | VPR_MAX_COORDINATE    | 1e6     | largest accepted absolute x, y, z of an added reference    |
+| VPR_SESSION_TTL_S     | 300     | a robot session idle this long (seconds) is forgotten      |
+| VPR_MAX_SESSIONS      | 64      | sessions kept; the least recently seen goes first          |
+| VPR_SESSION_DIR       | (none)  | sessions in DIR/sessions.sqlite, shared by all workers;    |
+|                       |         | none = in memory (`serve` makes a temp dir for >1 worker)  |
 """
 
 from __future__ import annotations
@@ -66,6 +70,11 @@ class Settings(BaseSettings):
     )
     max_coordinate: float = Field(
         default=1e6, gt=0, description="largest absolute reference coordinate (map units)"
+    )
+    session_ttl_s: float = Field(default=300.0, gt=0, description="idle session lifetime (s)")
+    max_sessions: int = Field(default=64, ge=1, description="sessions kept (LRU beyond)")
+    session_dir: Path | None = Field(
+        default=None, description="shared session store folder; none = in memory"
     )
 
     @property

@@ -15,7 +15,8 @@ from app.api.errors import install_error_handlers
 from app.api.holder import MapHolder
 from app.api.metrics import Metrics, RequestLogMiddleware
 from app.api.protocol import STATE_CALLBACK, STATE_TIMEOUT
-from app.api.routes import admin, localize, ops
+from app.api.routes import admin, localize, ops, sessions
+from app.api.sessions import Sessions, make_store
 from app.api.uploads import BodyLimitMiddleware
 from app.api.workers import Workers
 from app.jobs import JobRunner
@@ -65,10 +66,12 @@ def create_app(settings: Settings | None = None, ref_map: ReferenceMap | None = 
     api.state.metrics = metrics
     api.state.admission = Admission(settings.inflight_limit, settings.max_queue)
     api.state.workers = workers
+    api.state.sessions = Sessions(make_store(settings))
     install_error_handlers(api)
     api.include_router(localize.router)
     api.include_router(admin.router)
     api.include_router(ops.router)
+    api.include_router(sessions.router)
     api.add_middleware(BodyLimitMiddleware, limit=settings.max_upload_bytes)
     api.add_middleware(RequestLogMiddleware, metrics=metrics)
     return api

@@ -45,6 +45,7 @@ class TimingOut(BaseModel):
     features: float
     search: float
     total: float
+    track: float | None = Field(default=None, description="the session's track step (ms)")
 
 
 class MapRef(BaseModel):
@@ -59,6 +60,37 @@ class ImageOut(BaseModel):
     height: int
     working_width: int
     working_height: int
+
+
+class TrackOut(BaseModel):
+    """Where the session's frames so far put the robot (a Bayes filter over the map)."""
+
+    model_config = ConfigDict(
+        json_schema_extra={
+            "example": {
+                "localized": True,
+                "image_id": 42,
+                "name": "0042.png",
+                "position": {"x": 11.9, "y": 13.8, "z": 1.6},
+                "confidence": 0.97,
+                "frames": 12,
+                "on_map": 0.99,
+                "velocity": 1.0,
+                "restarted": False,
+                "reason": None,
+            }
+        }
+    )
+    localized: bool = Field(description="confidence >= the track's threshold (0.9)")
+    image_id: int | None = Field(description="the reference the track is at")
+    name: str | None
+    position: Position | None = Field(description="belief-weighted position near it")
+    confidence: float = Field(ge=0, le=1, description="P(on the map and near image_id)")
+    frames: int = Field(description="frames of this track (since its start or map change)")
+    on_map: float = Field(ge=0, le=1, description="P(the robot is on the map at all)")
+    velocity: float = Field(description="mean speed of the belief, references per frame")
+    restarted: bool = Field(default=False, description="this frame started the track over")
+    reason: str | None = Field(default=None, description="why the track started over")
 
 
 class LocalizeResponse(BaseModel):
@@ -109,6 +141,59 @@ class LocalizeResponse(BaseModel):
     timing_ms: TimingOut
     map: MapRef
     image: ImageOut | None = Field(default=None, description="sent and working size")
+    track: TrackOut | None = Field(
+        default=None, description="the session's track (with ?session=ID), else null"
+    )
+
+
+class PlaceOut(BaseModel):
+    image_id: int
+    name: str
+    position: Position
+    probability: float = Field(description="belief mass within the track's radius of it")
+
+
+class BeliefOut(BaseModel):
+    track: TrackOut
+    on_map: float
+    velocity: float
+    top: list[PlaceOut] = Field(description="the most believed places, distinct")
+
+
+class SessionOut(BaseModel):
+    """A robot session's state."""
+
+    model_config = ConfigDict(
+        json_schema_extra={
+            "example": {
+                "id": "robot-7",
+                "frames": 12,
+                "total_frames": 12,
+                "created": 1765526400.0,
+                "last_seen": 1765526401.2,
+                "expires_in_s": 298.8,
+                "map": {"name": "default", "generation": 3},
+                "current": True,
+                "belief": None,
+                "state_bytes": 19120,
+            }
+        }
+    )
+    id: str
+    frames: int = Field(description="frames of the current track")
+    total_frames: int = Field(description="frames since the session began")
+    created: float
+    last_seen: float
+    expires_in_s: float
+    map: MapRef = Field(description="the map generation the track belongs to")
+    current: bool = Field(description="false once the map changed (next frame starts over)")
+    belief: BeliefOut | None
+    state_bytes: int = Field(description="memory of the track state")
+
+
+class SessionDeleted(BaseModel):
+    id: str
+    deleted: bool = True
 
 
 class ErrorResponse(BaseModel):

@@ -5,7 +5,9 @@ from __future__ import annotations
 import argparse
 import logging
 import os
+import shutil
 import sys
+import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -51,6 +53,11 @@ def main(args: argparse.Namespace) -> int:
     os.environ["VPR_LOG_LEVEL"] = level
     workers = args.workers or settings.workers
     configure_logging(level)
+    shared = None
+    if workers > 1 and settings.session_dir is None:
+        # robot sessions must reach the same state whichever worker gets a frame
+        shared = tempfile.mkdtemp(prefix="vpr-sessions-")
+        os.environ["VPR_SESSION_DIR"] = shared
     # With no map, each worker's loader builds the default map once (a lock file keeps two
     # builders apart) while /health answers and /ready says 503 until it is loaded.
     uvicorn.run(
@@ -63,6 +70,8 @@ def main(args: argparse.Namespace) -> int:
         access_log=False,  # our middleware writes one JSON line per request
         **uvicorn_options(),
     )
+    if shared is not None:
+        shutil.rmtree(shared, ignore_errors=True)
     return 0
 
 

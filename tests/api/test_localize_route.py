@@ -52,7 +52,8 @@ def test_answer_fields(live: Any, client: httpx.Client) -> None:
     assert body["averages"][est["n"] - 1]["position"] == est["position"]
     assert est["method"] in {"best", "mean_top2", "mean_top3", "mean_top4"}
     t = body["timing_ms"]
-    assert set(t) == {"decode", "features", "search", "total"}
+    assert set(t) == {"decode", "features", "search", "total", "track"}
+    assert t["track"] is None and body["track"] is None  # no session
     assert t["total"] >= t["decode"] + t["features"] + t["search"] - 1e-6
     assert body["map"]["name"] == "api-small" and body["map"]["generation"] >= 1
 

@@ -19,6 +19,7 @@ from app.api.admission import Admission
 from app.api.deps import MapDep, MetricsDep, SettingsDep
 from app.api.errors import UnsupportedMediaType
 from app.api.schemas import ErrorResponse, LocalizeResponse
+from app.api.sessions import SESSION_ID, Sessions, TrackAnswer, odometry_of, track_out
 from app.api.uploads import (
     IMAGE_TYPES,
     Photo,
@@ -145,7 +146,13 @@ async def read_image_bytes(
 
 
 def to_response(
-    result: LocalizeResult, ref_map: object, photo: Photo, decode_ms: float, total_ms: float
+    result: LocalizeResult,
+    ref_map: object,
+    photo: Photo,
+    decode_ms: float,
+    total_ms: float,
+    track: TrackAnswer | None = None,
+    track_ms: float | None = None,
 ) -> dict:
     def pos(p: np.ndarray) -> dict[str, float]:
         return {"x": float(p[0]), "y": float(p[1]), "z": float(p[2])}
@@ -185,6 +192,7 @@ def to_response(
             "features": round(result.timings.features_ms, 3),
             "search": round(result.timings.search_ms, 3),
             "total": round(total_ms, 3),
+            "track": None if track_ms is None else round(track_ms, 3),
         },
         "map": {"name": ref_map.name, "generation": int(ref_map.generation)},  # type: ignore[attr-defined]
         "image": {
@@ -193,6 +201,7 @@ def to_response(
             "working_width": int(photo.gray.shape[1]),
             "working_height": int(photo.gray.shape[0]),
         },
+        "track": None if track is None else track_out(ref_map, track),  # type: ignore[arg-type]
     }
 
 
@@ -213,13 +222,33 @@ async def localize_photo(
     backend: Annotated[
         str, Query(description=f"one of {', '.join(backend_names())}", pattern="^[a-z_]+$")
     ] = "surf",
+    session: Annotated[
+        str | None,
+        Query(
+            description="robot session id (1-64 of A-Z a-z 0-9 _ -): the answer adds the "
+            "session's track over its frames so far",
+            pattern=SESSION_ID,
+        ),
+    ] = None,
+    dx: Annotated[
+        float | None,
+        Query(description="odometry since the last frame, x (map units)", allow_inf_nan=False),
+    ] = None,
+    dy: Annotated[float | None, Query(description="odometry, y", allow_inf_nan=False)] = None,
+    dz: Annotated[float | None, Query(description="odometry, z", allow_inf_nan=False)] = None,
 ) -> dict:
-    """The image is a multipart field ``image`` or a raw body with an ``image/*`` type."""
+    """The image is a multipart field ``image`` or a raw body with an ``image/*`` type.
+
+    With ``session``, the frame also moves that session's track (a Bayes filter over the
+    map's references: ``track`` in the answer); ``dx``, ``dy``, ``dz`` (all three) are the
+    robot's own odometry since its last frame, in map units, when it has one."""
     start = time.perf_counter()
     if backend not in backend_names():
         raise ValueError(
             f"unknown backend {backend!r}; valid backends: {', '.join(backend_names())}"
         )
+    odometry = odometry_of(dx, dy, dz, session, settings.max_coordinate)
+    sessions: Sessions = request.app.state.sessions
     admission: Admission = request.app.state.admission
     client = request.client  # (host, port): one keep-alive connection, e.g. one robot
 
@@ -239,7 +268,7 @@ async def localize_photo(
     cost = decode_cost(header, settings.max_side)
     heavy = cost > admission.light_cost
 
-    def work() -> tuple[LocalizeResult, Photo, float]:
+    def work() -> tuple[LocalizeResult, Photo, float, TrackAnswer | None, float | None]:
         t0 = time.perf_counter()
         photo = decode_photo(data, settings.max_pixels, settings.max_side)
         decode_ms = (time.perf_counter() - t0) * 1e3
@@ -256,16 +285,22 @@ async def localize_photo(
                 min_matches=settings.min_matches,
                 min_features=settings.min_features,
             )
-        return result, photo, decode_ms
+        if session is None:
+            return result, photo, decode_ms, None, None
+        t1 = time.perf_counter()
+        track = sessions.track(session, ref_map, result.evidence, odometry)
+        return result, photo, decode_ms, track, (time.perf_counter() - t1) * 1e3
 
     try:
         async with admission.turn(cost, client):
             if await request.is_disconnected():  # gave up while waiting: no work for nobody
                 raise ClientDisconnect()
-            result, photo, decode_ms = await request.app.state.workers.run(work, heavy)
+            result, photo, decode_ms, track, track_ms = await request.app.state.workers.run(
+                work, heavy
+            )
     except Overloaded:
         metrics.rejected.inc()
         raise
     metrics.localize.labels("localized" if result.localized else "not_localized").inc()
     total_ms = (time.perf_counter() - start) * 1e3
-    return to_response(result, ref_map, photo, decode_ms, total_ms)
+    return to_response(result, ref_map, photo, decode_ms, total_ms, track, track_ms)

@@ -1,0 +1,58 @@
+"""Robot sessions: GET /sessions/{id} shows a track, DELETE /sessions/{id} forgets it.
+
+Frames join a session with ``POST /localize?session=ID`` (``app.api.routes.localize``).
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Any
+
+from fastapi import APIRouter, Depends, Path, Request
+
+from app.api.deps import HolderDep
+from app.api.schemas import ErrorResponse, SessionDeleted, SessionOut
+from app.api.sessions import SESSION_ID, Sessions
+
+router = APIRouter(tags=["sessions"])
+
+_ERRORS: dict[int | str, dict[str, Any]] = {
+    404: {"model": ErrorResponse, "description": "no such session (or it expired)"},
+    422: {"model": ErrorResponse, "description": "not a session id"},
+}
+
+
+def get_sessions(request: Request) -> Sessions:
+    return request.app.state.sessions
+
+
+SessionsDep = Annotated[Sessions, Depends(get_sessions)]
+SessionId = Annotated[
+    str, Path(description="1-64 characters of A-Z a-z 0-9 _ -", pattern=SESSION_ID)
+]
+
+
+@router.get(
+    "/sessions/{session_id}",
+    response_model=SessionOut,
+    operation_id="get_session",
+    summary="A robot session's frames and current belief",
+    responses=_ERRORS,
+)
+def get_session(session_id: SessionId, sessions: SessionsDep, holder: HolderDep) -> Any:
+    try:
+        ref_map = holder.get()
+    except Exception:  # the map is loading: the session is still there, its belief not
+        ref_map = None
+    return sessions.describe(session_id, ref_map)
+
+
+@router.delete(
+    "/sessions/{session_id}",
+    response_model=SessionDeleted,
+    operation_id="delete_session",
+    summary="Forget a robot session",
+    responses=_ERRORS,
+)
+def delete_session(session_id: SessionId, sessions: SessionsDep) -> Any:
+    sessions.forget(session_id)
+    return {"id": session_id, "deleted": True}
