@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 import sys
 import time
 from pathlib import Path
@@ -18,8 +19,14 @@ import httpx
 import numpy as np
 
 DEFAULT_URL = "http://127.0.0.1:8000"
-IMAGE_SUFFIXES = {".jpg": "image/jpeg", ".jpeg": "image/jpeg", ".png": "image/png",
-                  ".bmp": "image/bmp", ".tif": "image/tiff", ".tiff": "image/tiff"}  # fmt: skip
+IMAGE_SUFFIXES = {
+    ".jpg": "image/jpeg",
+    ".jpeg": "image/jpeg",
+    ".png": "image/png",
+    ".bmp": "image/bmp",
+    ".tif": "image/tiff",
+    ".tiff": "image/tiff",
+}
 
 
 def content_type(path: Path) -> str:
@@ -27,12 +34,19 @@ def content_type(path: Path) -> str:
 
 
 def post_frame(
-    client: httpx.Client, path: Path, k: int = 4, backend: str = "surf"
+    client: httpx.Client,
+    path: Path,
+    k: int = 4,
+    backend: str = "surf",
+    session: str | None = None,
 ) -> tuple[int, dict[str, Any]]:
-    """(status, JSON answer) of one frame sent as a raw image/* body."""
+    """(status, JSON answer) of one frame sent as a raw image/* body, in ``session`` if set."""
+    params: dict[str, Any] = {"k": k, "backend": backend}
+    if session is not None:
+        params["session"] = session
     resp = client.post(
         "/localize",
-        params={"k": k, "backend": backend},
+        params=params,
         content=path.read_bytes(),
         headers={"content-type": content_type(path)},
     )
@@ -77,6 +91,16 @@ def add_replay_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--url", default=DEFAULT_URL, help=f"server (default {DEFAULT_URL})")
     parser.add_argument("-k", type=int, default=4, help="best references per frame")
     parser.add_argument("--limit", type=int, default=None, help="play at most N frames")
+    parser.add_argument(
+        "--session",
+        default=None,
+        metavar="ID",
+        help="send the frames as one robot session (1-64 of A-Z a-z 0-9 _ -) and print the "
+        "tracked answer beside each frame's own",
+    )
+    parser.add_argument(
+        "--keep", action="store_true", help="with --session: do not delete the session at the end"
+    )
 
 
 def pose_line(path: Path, status: int, body: dict[str, Any], ms: float) -> str:
@@ -87,8 +111,24 @@ def pose_line(path: Path, status: int, body: dict[str, Any], ms: float) -> str:
     est = body["estimate"]
     p = est["position"]
     best = body["matches"][0]
-    return (f"{path.name}  x={p['x']:.3f} y={p['y']:.3f} z={p['z']:.3f}  ({est['method']}; "
-            f"best {best['name']} score {best['score']:.0f})  {ms:.0f} ms")  # fmt: skip
+    return (
+        f"{path.name}  x={p['x']:.3f} y={p['y']:.3f} z={p['z']:.3f}  ({est['method']}; "
+        f"best {best['name']} score {best['score']:.0f})  {ms:.0f} ms"
+    )
+
+
+def track_line(body: dict[str, Any]) -> str:
+    """The tracked answer of a frame, for the replay's output."""
+    tr = body.get("track")
+    if not tr:
+        return "track -"
+    note = " (restarted: " + str(tr.get("reason")) + ")" if tr.get("restarted") else ""
+    where = tr.get("name") or "-"
+    state = "localized" if tr.get("localized") else "not localized"
+    return (
+        f"track {state} {where} conf {tr.get('confidence', 0.0):.2f} "
+        f"on-map {tr.get('on_map', 0.0):.2f} frame {tr.get('frames')}{note}"
+    )
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
@@ -101,9 +141,13 @@ def cmd_replay(args: argparse.Namespace) -> int:
     if args.hz <= 0:
         print("--hz must be > 0", file=sys.stderr)
         return 2
+    session = getattr(args, "session", None)
+    if session is not None and not re.fullmatch(r"[A-Za-z0-9_-]{1,64}", session):
+        print("--session must be 1-64 characters of A-Z a-z 0-9 _ -", file=sys.stderr)
+        return 2
     period = 1.0 / args.hz
     latencies: list[float] = []
-    localized = errors = 0
+    localized = errors = tracked = 0
     try:
         with httpx.Client(base_url=args.url, timeout=60.0) as client:  # one kept-alive connection
             next_t = time.perf_counter()
@@ -113,17 +157,25 @@ def cmd_replay(args: argparse.Namespace) -> int:
                     time.sleep(delay)
                 next_t = max(next_t + period, time.perf_counter())
                 t0 = time.perf_counter()
-                status, body = post_frame(client, path, args.k)
+                status, body = post_frame(client, path, args.k, session=session)
                 ms = (time.perf_counter() - t0) * 1e3
                 latencies.append(ms)
                 errors += status != 200
                 localized += bool(status == 200 and body.get("localized"))
-                print(pose_line(path, status, body, ms), flush=True)
+                line = pose_line(path, status, body, ms)
+                if session and status == 200:
+                    tracked += bool((body.get("track") or {}).get("localized"))
+                    line += "  |  " + track_line(body)
+                print(line, flush=True)
+            if session and not getattr(args, "keep", False):
+                client.delete(f"/sessions/{session}")
     except httpx.HTTPError as exc:
         print(f"cannot reach {args.url}: {exc}", file=sys.stderr)
         return 1
     pct = percentiles(latencies)
     n = len(latencies)
     print(f"frames {n}  localized {localized}/{n} ({100.0 * localized / n:.1f}%)  errors {errors}")
+    if session:
+        print(f"tracked localized {tracked}/{n} ({100.0 * tracked / n:.1f}%)")
     print(f"latency ms  p50 {pct['p50']:.1f}  p95 {pct['p95']:.1f}  p99 {pct['p99']:.1f}")
     return 0 if errors == 0 else 1

@@ -23,6 +23,10 @@ COMMANDS: dict[tuple[str | None, str], tuple[str, str]] = {
     (None, "serve"): ("app.api.serve", "serve the localization API with uvicorn"),
     (None, "openapi"): ("app.api.openapi_cmd", "write the OpenAPI spec (openapi/openapi.json)"),
     (None, "evaluate"): ("app.cli.evaluate", "run the paper's SURF / ICP-BP / EMD comparison"),
+    ("evaluate", "places"): (
+        "app.cli.places",
+        "recall and precision on query photos with positions; --session: as one robot session",
+    ),
     ("map", "build"): ("app.cli.maps:build", "build a map from a folder, .mat, COLMAP or Bundler"),
     ("map", "add"): ("app.cli.maps:add", "add one reference image to a map"),
     ("map", "remove"): ("app.cli.maps:remove", "remove one reference image from a map"),
