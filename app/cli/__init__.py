@@ -45,6 +45,10 @@ COMMANDS: dict[tuple[str | None, str], tuple[str, str]] = {
         "app.api.bench_working_size",
         "cost and localization quality of big photos per VPR_MAX_SIDE",
     ),
+    ("bench", "sessions"): (
+        "app.api.bench_sessions",
+        "what a robot session adds to a frame: filter, in-memory and SQLite steps, memory",
+    ),
     ("client", "localize"): ("app.client:localize", "send one image to a server"),
     ("client", "replay"): ("app.client:replay", "play a folder of frames like a robot"),
 }

@@ -221,7 +221,9 @@ def predict(
     moved /= total
     d = config.diffusion
     if d > 0.0:
-        moved = (1.0 - d) * moved + d * (route.near.T @ moved.T).T
+        if "near_t" not in route._memo:
+            route._memo["near_t"] = sp.csr_matrix(route.near.T)
+        moved = (1.0 - d) * moved + d * (route._memo["near_t"] @ moved.T).T
     return (1.0 - config.jump) * moved + config.jump / moved.size
 
 

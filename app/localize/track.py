@@ -164,12 +164,13 @@ def estimate(route: Route, state: TrackState, config: TrackConfig, top: int = 3)
     if place.size == 0:
         return TrackEstimate(False, -1, 0.0, state.on_map, np.zeros(3), 0.0, state.frames, ())
     win = route.within(config.radius)
+    ptr, idx = win.indptr, win.indices
     mass = win @ place
     # the reference most likely within ``radius`` of the truth (that likelihood is the
     # confidence); of equal ones, the most believed itself
     order = np.lexsort((-place, -np.round(mass, 9)))
     best = int(order[0])
-    members = win[best].indices
+    members = idx[ptr[best] : ptr[best + 1]]
     weights = place[members]
     position = (
         weights @ route.positions[members] / weights.sum()
@@ -179,11 +180,13 @@ def estimate(route: Route, state: TrackState, config: TrackConfig, top: int = 3)
     confidence = float(np.clip(state.on_map * mass[best], 0.0, 1.0))
     velocity = float(np.asarray(config.motion.velocities) @ belief.sum(axis=1))
     listed: list[tuple[int, float]] = []
-    for row in order:
+    covered: set[int] = set()
+    for row in order[: 50 * top]:  # distinct neighbourhoods, best first
         if len(listed) == top:
             break
-        if all(win[int(row), r] == 0 for r, _ in listed):  # distinct neighbourhoods
+        if int(row) not in covered:
             listed.append((int(row), float(mass[row])))
+            covered.update(idx[ptr[row] : ptr[row + 1]].tolist())
     return TrackEstimate(
         confidence >= config.threshold,
         best,
