@@ -23,6 +23,7 @@ COMMANDS: dict[tuple[str | None, str], tuple[str, str]] = {
     (None, "serve"): ("app.api.serve", "serve the localization API with uvicorn"),
     (None, "openapi"): ("app.api.openapi_cmd", "write the OpenAPI spec (openapi/openapi.json)"),
     (None, "evaluate"): ("app.cli.evaluate", "run the paper's SURF / ICP-BP / EMD comparison"),
+    ("evaluate", "pose"): ("app.cli.evaluate_pose", "6-DoF pose of photos with true cameras"),
     ("evaluate", "places"): (
         "app.cli.places",
         "recall and precision on query photos with positions; --session: as one robot session",
@@ -32,6 +33,10 @@ COMMANDS: dict[tuple[str | None, str], tuple[str, str]] = {
     ("map", "remove"): ("app.cli.maps:remove", "remove one reference image from a map"),
     ("map", "rebuild"): ("app.cli.maps:rebuild", "re-extract every image of a map"),
     ("map", "info"): ("app.cli.maps:info", "print a map's manifest and counts"),
+    ("map", "import-cameras"): (
+        "app.cli.maps:import_cameras",
+        "photos + K/R/C camera files (Strecha) -> a csv source with full cameras",
+    ),
     ("map", "default"): ("app.cli.maps:default", "build (once) and print the embedded default map"),
     ("scene", "render"): ("app.cli.scene", "render the synthetic two-rounds scene"),
     ("bench", "surf"): ("app.features.bench", "time our SURF against OpenCV's figures"),
@@ -45,6 +50,7 @@ COMMANDS: dict[tuple[str | None, str], tuple[str, str]] = {
         "app.api.bench_working_size",
         "cost and localization quality of big photos per VPR_MAX_SIDE",
     ),
+    ("bench", "pose"): ("app.api.bench_pose", "what the pose adds to POST /localize, side by side"),
     ("bench", "sessions"): (
         "app.api.bench_sessions",
         "what a robot session adds to a frame: filter, in-memory and SQLite steps, memory",

@@ -27,8 +27,9 @@ from app.errors import Conflict
 from app.maps import db
 from app.maps import index as fx
 from app.maps.extract import ExtractConfig, ImageFeatures, describe_gray, read_gray
-from app.maps.generation import atomic_write_bytes, bytes_digest, read_manifest
+from app.maps.generation import VERSION, atomic_write_bytes, bytes_digest, read_manifest
 from app.maps.generation_write import point_descriptors, write_generation
+from app.maps.pose_build import base_pose_points
 from app.maps.records import BUILDING_PREFIX, cleanup, feature_bytes, gen_name
 from app.maps.snapshot import Map
 
@@ -88,7 +89,8 @@ def stage_generation(
     config: ExtractConfig,
     index_kind: str,
 ) -> Staged:
-    """Write the generation of ``entries`` (image id, features) with ``snap``'s 3D points."""
+    """Write the generation of ``entries`` (image id, features) with ``snap``'s 3D points,
+    and its pose points triangulated again from the new features."""
     folder = f"{BUILDING_PREFIX}{uuid.uuid4().hex[:12]}"
     dim = entries[0][1].descriptors.shape[1] if entries else snap.dim
     spec = fx.choose_spec(sum(len(f.xy) for _, f in entries), index_kind)
@@ -100,6 +102,7 @@ def stage_generation(
     points = (pts, obs_point, obs_image, obs_xy)
     try:
         files = write_generation(map_dir, folder, entries, dim, spec, pdesc, points)
+        files |= base_pose_points(map_dir, folder, snap, entries, dim, keep=False)
     except BaseException:
         shutil.rmtree(map_dir / folder, ignore_errors=True)
         raise
@@ -135,6 +138,7 @@ def swap_in(
         delta.append((image_id, feats))
     m = next_manifest(
         live,
+        version=VERSION,
         base=name,
         files=files,
         delta_images=added,

@@ -28,6 +28,7 @@ from app.backends.base import backend_names
 from app.errors import InvalidSource, NotFound
 from app.evaluation import check_backends, run_comparison
 from app.jobs import Job
+from app.localize.camera import check_intrinsics
 from app.localize.prepare import rebuild_map
 from app.maps.model import ImageRecord, ReferenceMap
 from app.maps.records import normalise_name, unit_quaternion
@@ -135,6 +136,10 @@ async def add_reference(
     qx: Annotated[float | None, Form(**_FLOAT)] = None,
     qy: Annotated[float | None, Form(**_FLOAT)] = None,
     qz: Annotated[float | None, Form(**_FLOAT)] = None,
+    fx: Annotated[float | None, Form(gt=0, description="focal length x, pixels", **_FLOAT)] = None,
+    fy: Annotated[float | None, Form(gt=0, description="focal length y, pixels", **_FLOAT)] = None,
+    cx: Annotated[float | None, Form(description="principal point x, pixels", **_FLOAT)] = None,
+    cy: Annotated[float | None, Form(description="principal point y, pixels", **_FLOAT)] = None,
     sequence: Annotated[
         int, Form(ge=0, le=MAX_INT64, description="acquisition number; 0 = unknown")
     ] = 0,
@@ -145,7 +150,10 @@ async def add_reference(
     one that would share a file with a reference already in the map is refused (422). A
     photo larger than the working size (VPR_MAX_SIDE) is stored at working size, as grey PNG.
     During a rebuild the addition applies to the live map and is carried into the new one.
+    With the orientation and the intrinsics (fx, fy, cx, cy in pixels of the photo) the photo
+    has a full camera: its 3D points are triangulated with its neighbours' keypoints.
     """
+    intrinsics = check_intrinsics((fx, fy, cx, cy))
     position, orientation = checked_pose(x, y, z, [qw, qx, qy, qz], settings.max_coordinate)
     data = await image.read()
     stored_name = normalise_name(name) if name is not None else upload_name(image.filename)
@@ -162,6 +170,7 @@ async def add_reference(
                 position=position,
                 label=label,
                 orientation=orientation,
+                intrinsics=intrinsics,
                 name=stored_name,
                 sequence=sequence,
             )

@@ -32,6 +32,7 @@ from app.backends.base import backend_names
 from app.errors import ImageTooLarge, InvalidImage, Overloaded
 from app.features._jit import max_threads, set_threads
 from app.localize import LocalizeResult, localize
+from app.localize.camera import check_intrinsics, to_working_size
 
 router = APIRouter(tags=["localize"])
 
@@ -174,6 +175,7 @@ def to_response(
                 "score": m.score,
                 "position": pos(m.position),
                 "orientation": orient(m.orientation),
+                "inliers": m.inliers,
             }
             for m in result.matches
         ],
@@ -187,10 +189,13 @@ def to_response(
             "method": result.estimate.method,
             "n": result.estimate.n,
         },
+        "pose": pose_out(result),
+        "pose_reason": result.pose_reason,
         "timing_ms": {
             "decode": round(decode_ms, 3),
             "features": round(result.timings.features_ms, 3),
             "search": round(result.timings.search_ms, 3),
+            "pose": round(result.timings.pose_ms, 3),
             "total": round(total_ms, 3),
             "track": None if track_ms is None else round(track_ms, 3),
         },
@@ -203,6 +208,26 @@ def to_response(
         },
         "track": None if track is None else track_out(ref_map, track),  # type: ignore[arg-type]
     }
+
+
+def pose_out(result: LocalizeResult) -> dict | None:
+    p = result.pose
+    if p is None:
+        return None
+    return {
+        "position": {
+            "x": float(p.position[0]),
+            "y": float(p.position[1]),
+            "z": float(p.position[2]),
+        },
+        "orientation": [float(v) for v in p.orientation],
+        "inliers": int(p.inliers),
+        "reprojection_px": round(float(p.reprojection_px), 4),
+        "method": p.method,
+    }
+
+
+_PIXELS = {"allow_inf_nan": False}
 
 
 @router.post(
@@ -222,6 +247,20 @@ async def localize_photo(
     backend: Annotated[
         str, Query(description=f"one of {', '.join(backend_names())}", pattern="^[a-z_]+$")
     ] = "surf",
+    fx: Annotated[
+        float | None, Query(gt=0, description="focal length x, pixels of the photo", **_PIXELS)
+    ] = None,
+    fy: Annotated[
+        float | None, Query(gt=0, description="focal length y, pixels of the photo", **_PIXELS)
+    ] = None,
+    cx: Annotated[float | None, Query(description="principal point x, pixels", **_PIXELS)] = None,
+    cy: Annotated[float | None, Query(description="principal point y, pixels", **_PIXELS)] = None,
+    rerank: Annotated[
+        bool, Query(description="order the matches by their geometric inliers")
+    ] = False,
+    pose: Annotated[
+        bool, Query(description="seek the 6-DoF pose and verify the matches (default true)")
+    ] = True,
     session: Annotated[
         str | None,
         Query(
@@ -239,10 +278,16 @@ async def localize_photo(
 ) -> dict:
     """The image is a multipart field ``image`` or a raw body with an ``image/*`` type.
 
+    With ``fx, fy, cx, cy`` (all four, OpenCV pixels of the uploaded photo) or a map whose
+    references share one camera, the answer carries the photo's 6-DoF ``pose`` (PnP on the
+    map's 3D points), or ``pose_reason`` why there is none.
+
     With ``session``, the frame also moves that session's track (a Bayes filter over the
     map's references: ``track`` in the answer); ``dx``, ``dy``, ``dz`` (all three) are the
-    robot's own odometry since its last frame, in map units, when it has one."""
+    robot's own odometry since its last frame, in map units, when it has one.
+    """
     start = time.perf_counter()
+    intrinsics = check_intrinsics((fx, fy, cx, cy))
     if backend not in backend_names():
         raise ValueError(
             f"unknown backend {backend!r}; valid backends: {', '.join(backend_names())}"
@@ -272,6 +317,10 @@ async def localize_photo(
         t0 = time.perf_counter()
         photo = decode_photo(data, settings.max_pixels, settings.max_side)
         decode_ms = (time.perf_counter() - t0) * 1e3
+        upload = (photo.width, photo.height)
+        working = (int(photo.gray.shape[1]), int(photo.gray.shape[0]))
+        # fx..cy are in pixels of the upload; the photo localized is its working-size copy
+        camera = None if intrinsics is None else to_working_size(intrinsics, upload, working)
         with _IN_FLIGHT.running(light=not heavy) as running:
             # numba's and OpenMP's thread counts are per Python thread: set them here, in the
             # worker thread that runs SURF and the search.
@@ -284,6 +333,9 @@ async def localize_photo(
                 backend=backend,
                 min_matches=settings.min_matches,
                 min_features=settings.min_features,
+                intrinsics=camera,
+                rerank=rerank,
+                with_pose=pose,
             )
         if session is None:
             return result, photo, decode_ms, None, None
