@@ -61,7 +61,7 @@ def main(args: argparse.Namespace) -> int:
             print(f"error: no folder {args.outside}", file=sys.stderr)
             return 2
         outside = sorted(p for p in args.outside.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
-    paths = [im.path for im in images] + outside
+    paths = [im.path for im in images]
     bar = tqdm(total=len(paths), desc="localize", disable=args.no_progress)
     try:
         results = localize_all(ref_map, paths, progress=lambda i: bar.update(1))
@@ -73,14 +73,25 @@ def main(args: argparse.Namespace) -> int:
     import numpy as np
 
     truth = np.stack([im.position for im in images])
-    report = evaluate_places(
-        ref_map,
-        results[: len(images)],
-        truth,
-        args.tolerance,
-        args.session,
-        results[len(images) :],
-    )
+    report = evaluate_places(ref_map, results, truth, args.tolerance)
+    if args.session:
+        from app.cli.places_session import evaluate_session
+
+        queries = [(im.name, Path(im.path), np.asarray(im.position, float)) for im in images]
+        bar = tqdm(desc="sessions", disable=args.no_progress)
+
+        def step(done: int, total: int) -> None:
+            bar.total = total
+            bar.update(done - bar.n)
+
+        try:
+            report.update(
+                evaluate_session(
+                    ref_map, args.map, queries, args.tolerance, args.out, outside, progress=step
+                )
+            )
+        finally:
+            bar.close()
     report["map"] = str(args.map)
     report["queries"] = str(args.queries)
     if args.outside is not None:

@@ -6,8 +6,8 @@ them) against a map and counts an answer right when its best reference lies with
 (the best / any of the five best), ``localized`` answers and how many of them are right
 (``localized_correct``, ``precision``), the area under the precision-recall curve of the
 best score (``auc_pr``: average precision, the queries ranked by their best score) and the
-median milliseconds of features + search. With ``session=True`` the queries are also played
-as one robot session (``app.evaluation.track``).
+median milliseconds of features + search. ``--session`` adds the queries played as robot
+sessions over HTTP (``app.cli.places_session``).
 """
 
 from __future__ import annotations
@@ -20,7 +20,6 @@ import cv2
 import numpy as np
 
 from app.errors import InvalidSource
-from app.evaluation.track import evaluate_track
 from app.localize.pipeline import LocalizeResult, localize
 from app.maps.model import ReferenceMap
 
@@ -69,8 +68,6 @@ def evaluate_places(
     results: Sequence[LocalizeResult],
     truth: np.ndarray,
     tolerance: float,
-    session: bool = False,
-    outside: Sequence[LocalizeResult] = (),
 ) -> dict[str, Any]:
     """The report of the module docstring; ``truth`` (Q, 3) the queries' true positions."""
     truth = np.asarray(truth, dtype=np.float64).reshape(-1, 3)
@@ -98,6 +95,4 @@ def evaluate_places(
         if results
         else float("nan"),
     }
-    if session:
-        report.update(evaluate_track(ref_map, results, truth, tolerance, outside))
     return report
