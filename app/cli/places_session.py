@@ -208,6 +208,7 @@ def write_track_png(
     ax.plot(x[loc], td[loc], "o", color="tab:blue", markersize=3, label="track localized")
     ax.axhline(tolerance, color="tab:red", linestyle=":", label=f"tolerance {tolerance:g}")
     ax.set_yscale("symlog", linthresh=max(tolerance, 1e-9))
+    ax.set_ylim(bottom=0)
     ax.set_xlabel("frame (name order)")
     ax.set_ylabel("distance to the true position")
     prec = report.get("track_precision")
