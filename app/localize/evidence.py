@@ -22,7 +22,10 @@ shortlist's inliers, with the most inliers chance reaches on photos of unknown p
   R places, which is what that threshold means for a single photo); it saturates at R^2,
   so that two well-verified look-alike places are told apart by the track, not by who got
   more inliers (on GardensPoint the wrong verified picks are places 3 frames off with as
-  many inliers as the true one). Counts at or below ``null`` carry nothing.
+  many inliers as the true one). Beyond saturation the likelihood only grows in proportion
+  to the count (+ ln(n / n_sat)): of neighbours that all verify well, the one with twice
+  the inliers is twice as likely, enough to centre the track on it, far too little to
+  outvote the track. Counts at or below ``null`` carry nothing.
 - ``on_map``: per reference, the likelihood ratio of "on the map, here" against "off the
   map" from the verification alone: e^verified above the null, ``weak`` at or below it (an
   unverified frame is at least half as likely on the map as off it: at night half the
@@ -130,6 +133,8 @@ def frame_likelihood(
         gamma = np.log(n) / (least - null)
         excess = np.clip(evidence.counts - null, 0.0, 2.0 * (least - null))
         verified[evidence.checked] = gamma * excess
+        full = null + 2.0 * (least - null)  # where the count saturates
+        verified[evidence.checked] += np.log(np.maximum(evidence.counts, full) / full)
         strong = evidence.counts > null
         on_map[evidence.checked[strong]] = np.exp(gamma * excess[strong])
     return FrameLikelihood(appearance, verified, on_map, z)

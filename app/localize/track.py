@@ -167,9 +167,11 @@ def estimate(route: Route, state: TrackState, config: TrackConfig, top: int = 3)
     ptr, idx = win.indptr, win.indices
     mass = win @ place
     # the reference most likely within ``radius`` of the truth (that likelihood is the
-    # confidence); of equal ones, the most believed itself
-    order = np.lexsort((-place, -np.round(mass, 9)))
-    best = int(order[0])
+    # confidence); of ones equal but for the jump's uniform share (a larger neighbourhood
+    # holds more of it), the most believed itself
+    order = np.lexsort((-place, -mass))
+    tie = np.flatnonzero(mass >= mass.max() - 2.0 * config.motion.jump)
+    best = int(tie[np.argmax(place[tie])])
     members = idx[ptr[best] : ptr[best + 1]]
     weights = place[members]
     position = (

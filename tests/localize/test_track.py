@@ -15,6 +15,7 @@ from app.localize.evidence import EvidenceConfig, FrameEvidence, frame_likelihoo
 from app.localize.route import build_route
 from app.localize.track import (
     TrackConfig,
+    TrackState,
     decode_state,
     encode_state,
     estimate,
@@ -168,12 +169,27 @@ def test_evidence_rules() -> None:
     with pytest.raises(ValueError):
         TrackConfig(threshold=1.5)
     # at the producer's threshold one frame is worth R against a uniform prior; it
-    # saturates at R^2; chance-level counts carry nothing
-    counts = np.array([NULL, MIN, 2 * MIN - NULL, NULL + 40.0])
+    # saturates at R^2, beyond which it grows in proportion to the count only;
+    # chance-level counts carry nothing
+    full = 2 * MIN - NULL
+    counts = np.array([NULL, MIN, full, 2 * full])
     ev = FrameEvidence(np.zeros(R), 0.0, np.array([3, 4, 5, 6]), counts, NULL, MIN)
     lik = frame_likelihood(ev, None, EvidenceConfig())
     assert lik.verified[3] == 0.0 and lik.on_map[3] == EvidenceConfig().weak
     assert lik.verified[4] == pytest.approx(np.log(R))
     assert lik.verified[5] == pytest.approx(2 * np.log(R))
-    assert lik.verified[6] == pytest.approx(2 * np.log(R))
+    assert lik.verified[6] == pytest.approx(2 * np.log(R) + np.log(2.0))
     assert lik.on_map[4] == pytest.approx(R)
+
+
+def test_the_answer_is_the_believed_reference_at_a_route_end() -> None:
+    # all the belief on the last reference but the jump's uniform share: the neighbourhoods
+    # of its predecessors hold as much of the belief and more of that share
+    config = TrackConfig()
+    route = build_route(np.c_[np.arange(20.0), np.zeros((20, 2))])
+    v = len(config.motion.velocities)
+    belief = np.full((v, 20), config.motion.jump / (v * 20), np.float32)
+    belief[0, 19] += 1.0 - belief.sum()
+    state = TrackState(belief, 1.0, np.zeros(20, np.float32), 0.0, 5)
+    est = estimate(route, state, config)
+    assert est.row == 19 and est.localized
