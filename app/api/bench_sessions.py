@@ -104,6 +104,7 @@ def main(args: argparse.Namespace) -> int:
     from app.api.session_store import MemoryStore, SqliteStore
     from app.api.sessions import Sessions
     from app.localize import localize
+    from app.localize.evidence import track_evidence
     from app.localize.route import route_of
     from app.localize.track import TrackConfig, encode_state, update
     from app.maps.extract import read_gray
@@ -137,7 +138,7 @@ def main(args: argparse.Namespace) -> int:
         for rnd in range(args.rounds):
             for result in results:
                 t0 = time.perf_counter()
-                state, _ = update(route, state, result.evidence, config)
+                state, _ = update(route, state, track_evidence(result.evidence), config)
                 ms["filter"].append((time.perf_counter() - t0) * 1e3)
                 for name, sessions in stores.items():
                     t0 = time.perf_counter()

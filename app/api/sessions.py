@@ -18,7 +18,7 @@ import numpy as np
 
 from app.api.session_store import MemoryStore, SessionRecord, SessionStore, SqliteStore, touched
 from app.errors import NotFound
-from app.localize.evidence import FrameEvidence
+from app.localize.evidence import track_evidence
 from app.localize.route import route_of
 from app.localize.track import TrackConfig, TrackEstimate, estimate, update
 from app.maps.model import ReferenceMap
@@ -78,12 +78,15 @@ class Sessions:
         self,
         session_id: str,
         ref_map: ReferenceMap,
-        evidence: FrameEvidence | None,
+        evidence: object,
         odometry: np.ndarray | None = None,
         now: float | None = None,
     ) -> TrackAnswer:
-        """One frame of ``session_id`` on ``ref_map``: the session's track one step on."""
+        """One frame of ``session_id`` on ``ref_map``: the session's track one step on, by
+        the frame's ``evidence`` (a localize result's, ``app.localize.evidence.
+        track_evidence``; None: the frame gave none)."""
         now = time.time() if now is None else now
+        frame = track_evidence(evidence)
         route = route_of(ref_map, self.config.motion)
         out: dict[str, Any] = {}
 
@@ -105,7 +108,7 @@ class Sessions:
                 state, restarted = None, True
                 reason = "the track did not fit the map; it starts over"
             frames = 0 if state is None else state.frames
-            new_state, est = update(route, state, evidence, self.config, odometry)
+            new_state, est = update(route, state, frame, self.config, odometry)
             out["answer"] = TrackAnswer(est, frames + 1, restarted, reason, new_state.nbytes)
             last = _summary(ref_map, est)
             if rec is None:

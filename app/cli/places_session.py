@@ -52,13 +52,15 @@ def start_server(map_dir: Path, port: int) -> subprocess.Popen[bytes]:
     )
 
 
-def post(client: httpx.Client, path: Path, session: str, k: int = 5) -> dict[str, Any]:
+def post(
+    client: httpx.Client, path: Path, session: str, backend: str = "surf", k: int = 5
+) -> dict[str, Any]:
     """One frame of a session; a 503 (the server busy) is retried after its Retry-After."""
     body = path.read_bytes()
     for _ in range(60):
         resp = client.post(
             "/localize",
-            params={"session": session, "k": k},
+            params={"session": session, "k": k, "backend": backend},
             content=body,
             headers={"content-type": content_type(path)},
         )
@@ -97,6 +99,7 @@ def evaluate_session(
     out: Path,
     outside: Sequence[Path] = (),
     url: str | None = None,
+    backend: str = "surf",
     progress: Callable[[int, int], None] | None = None,
 ) -> dict[str, Any]:
     """The track figures of the module docstring for ``queries`` (name, photo, true position
@@ -128,7 +131,7 @@ def evaluate_session(
                 session = f"{tag}-{name}"
                 frames = []
                 for path in paths:
-                    answer = post(client, path, session)
+                    answer = post(client, path, session, backend)
                     frames.append(tracked_frame(ref_map, answer))
                     done += 1
                     if progress is not None:
@@ -222,3 +225,36 @@ def write_track_png(
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)
+
+
+def session_markdown(report: dict[str, Any]) -> str:
+    """The robot-session section of report.md."""
+
+    def f(key: str) -> str:
+        v = report.get(key)
+        return "-" if v is None else f"{v:.3f}" if isinstance(v, float) else str(v)
+
+    lines = [
+        "",
+        "## As a robot session (`--session`, over HTTP)",
+        "",
+        "The queries in name order as one session (`POST /localize?session=ID`): the",
+        "per-frame answer beside the session's track (`track.png`, `track.csv`).",
+        "",
+        "| | per frame | track |",
+        "|---|---|---|",
+        f"| R@1 | {f('session_recall_at_1')} | {f('track_recall_at_1')} |",
+        f"| localized: true | {f('localized')} | {f('track_localized')} |",
+        f"| precision | {f('precision')} | {f('track_precision')} |",
+        "",
+        f"- kidnapped ({f('kidnap_frames')}): right again {f('kidnap_frames_to_right')} "
+        f"frames after the jump, for good after {f('kidnap_frames_to_stay_right')}.",
+        f"- track step: {f('track_ms_median')} ms median; state {f('track_state_bytes')} bytes.",
+    ]
+    if "lost_frames" in report:
+        lines.append(
+            f"- leaving the map ({f('lost_outside_photos')} outside photos): localized: false "
+            f"for good after {f('lost_frames')} frames ({f('lost_localized')} localized); a "
+            f"session of them alone: {f('outside_fresh_localized')} localized."
+        )
+    return "\n".join(lines) + "\n"

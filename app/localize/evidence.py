@@ -1,10 +1,11 @@
 """What one frame says about every reference, and how much a track should believe it.
 
-``FrameEvidence`` is filled by the per-frame localize (``app.localize.pipeline``) for the
-track (``app.localize.track``): appearance scores over *all* references (not only the top k)
-and, for some references, a verification count with the rule that judges it (SURF voting:
-every reference's ratio-test votes, with the service's min-matches; a geometric check: the
-shortlist's inliers, with the most inliers chance reaches on photos of unknown places).
+``FrameEvidence`` is what the per-frame localize (``app.localize.pipeline``) tells the track
+(``app.localize.track``): appearance scores over *all* references (not only the top k) and,
+for some references, a verification count with the rule that judges it. SURF place
+recognition (``recognition_evidence``): the fused appearance of every reference and the
+shortlist's fundamental-matrix inliers, with the most inliers chance reaches on photos of
+unknown places; another backend (``score_evidence``): its scores alone.
 
 ``frame_likelihood`` turns it into three vectors over the references (all logs, natural):
 
@@ -37,6 +38,9 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+
+from app.localize.decision import DecisionConfig
+from app.localize.recognize import Evidence
 
 
 @dataclass(frozen=True)
@@ -140,23 +144,31 @@ def frame_likelihood(
     return FrameLikelihood(appearance, verified, on_map, z)
 
 
-def vote_evidence(votes: np.ndarray, min_matches: int) -> FrameEvidence:
-    """Evidence of SURF voting: (R,) ratio-test votes of every reference.
-
-    Appearance is the square root of the votes (counts become roughly Gaussian, with the
-    Poisson noise 0.5 as the spread's floor); every reference is verified by its votes
-    against the service's ``min_matches``, with two thirds of it as the chance level (as a
-    geometric check's threshold is 1.5 times the most inliers chance gives).
-    """
-    v = np.asarray(votes, dtype=np.float64)
+def recognition_evidence(
+    evidence: Evidence, decision: DecisionConfig | None = None
+) -> FrameEvidence:
+    """Evidence of SURF place recognition (``app.localize.recognize.Evidence``): appearance
+    is its fused z-scores over every reference (votes, VLAD, HOG), the shortlist is verified
+    by its fundamental-matrix inliers, with the decision's chance level (``null_inliers``)
+    and the count one photo alone is trusted at (``min_inliers``)."""
+    rule = decision or DecisionConfig()
     return FrameEvidence(
-        np.sqrt(np.maximum(v, 0.0)),
-        0.5,
-        np.arange(v.size, dtype=np.int64),
-        v,
-        null_count=2.0 * min_matches / 3.0,
-        min_count=float(min_matches),
+        np.asarray(evidence.fused, dtype=np.float64),
+        0.0,
+        np.asarray(evidence.shortlist, dtype=np.int64),
+        np.asarray(evidence.inliers, dtype=np.float64),
+        null_count=float(rule.null_inliers),
+        min_count=float(rule.min_inliers),
     )
+
+
+def track_evidence(evidence: object) -> FrameEvidence | None:
+    """A localize result's ``evidence`` as a track reads it (None: the frame gave none)."""
+    if evidence is None or isinstance(evidence, FrameEvidence):
+        return evidence
+    if isinstance(evidence, Evidence):
+        return recognition_evidence(evidence)
+    raise TypeError(f"no track evidence from {type(evidence).__name__}")
 
 
 def score_evidence(scores: np.ndarray, higher_is_better: bool) -> FrameEvidence:

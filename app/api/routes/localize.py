@@ -176,6 +176,7 @@ def to_response(
                 "position": pos(m.position),
                 "orientation": orient(m.orientation),
                 "inliers": m.inliers,
+                "confidence": m.confidence,
             }
             for m in result.matches
         ],
@@ -195,6 +196,7 @@ def to_response(
             "decode": round(decode_ms, 3),
             "features": round(result.timings.features_ms, 3),
             "search": round(result.timings.search_ms, 3),
+            "verify": round(result.timings.verify_ms, 3),
             "pose": round(result.timings.pose_ms, 3),
             "total": round(total_ms, 3),
             "track": None if track_ms is None else round(track_ms, 3),
