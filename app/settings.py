@@ -26,6 +26,9 @@ explicitly (tests and ``create_app(settings=...)`` do).
 | VPR_MAX_SESSIONS      | 64      | sessions kept; the least recently seen goes first          |
 | VPR_SESSION_DIR       | (none)  | sessions in DIR/sessions.sqlite, shared by all workers;    |
 |                       |         | none = in memory (`serve` makes a temp dir for >1 worker)  |
+| VPR_MAP_READ_ONLY     | false   | serve the map read-only (also when its folder is not       |
+|                       |         | writable): SQLite opened immutable, admin writes 409       |
+| VPR_HOST, VPR_PORT    | 127.0.0.1, 8000 | address `serve` binds (its --host/--port win)      |
 """
 
 from __future__ import annotations
@@ -76,6 +79,11 @@ class Settings(BaseSettings):
     session_dir: Path | None = Field(
         default=None, description="shared session store folder; none = in memory"
     )
+    map_read_only: bool = Field(
+        default=False, description="serve the map read-only (also when it is not writable)"
+    )
+    host: str = Field(default="127.0.0.1", description="address `serve` binds")
+    port: int = Field(default=8000, ge=0, le=65535, description="port `serve` binds")
 
     @property
     def max_upload_bytes(self) -> int:

@@ -15,7 +15,7 @@ from app.api.errors import install_error_handlers
 from app.api.holder import MapHolder
 from app.api.metrics import Metrics, RequestLogMiddleware
 from app.api.protocol import STATE_CALLBACK, STATE_TIMEOUT
-from app.api.routes import admin, localize, ops, sessions
+from app.api.routes import admin, compare, localize, ops, sessions
 from app.api.sessions import Sessions, make_store
 from app.api.uploads import BodyLimitMiddleware
 from app.api.workers import Workers
@@ -36,7 +36,9 @@ def create_app(settings: Settings | None = None, ref_map: ReferenceMap | None = 
     ``settings.map`` (or the embedded default map) in the background, answering /ready 503
     meanwhile."""
     settings = settings or get_settings()
-    holder = MapHolder(settings.map, ref_map, max_side=settings.max_side)
+    holder = MapHolder(
+        settings.map, ref_map, max_side=settings.max_side, read_only=settings.map_read_only
+    )
     metrics = Metrics()
     workers = Workers(settings.inflight_limit)
 
@@ -52,6 +54,7 @@ def create_app(settings: Settings | None = None, ref_map: ReferenceMap | None = 
         holder.start_loading()
         # read by app.api.protocol.DeadlineH11Protocol, on each connection of this worker
         yield {STATE_TIMEOUT: settings.read_timeout_s, STATE_CALLBACK: on_read_timeout}
+        holder.stop()
         workers.shutdown()
 
     api = FastAPI(
@@ -70,6 +73,7 @@ def create_app(settings: Settings | None = None, ref_map: ReferenceMap | None = 
     install_error_handlers(api)
     api.include_router(localize.router)
     api.include_router(admin.router)
+    api.include_router(compare.router)
     api.include_router(ops.router)
     api.include_router(sessions.router)
     api.add_middleware(BodyLimitMiddleware, limit=settings.max_upload_bytes)

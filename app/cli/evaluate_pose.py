@@ -68,4 +68,6 @@ def _run(args: argparse.Namespace) -> int:
         f"{report['query_ms_median']:.0f} ms/query; wrote {json.dumps(report['files'])} "
         f"to {args.out}"
     )
+    if report.get("figures_missing"):
+        print(f"note: {report['figures_missing']}", file=sys.stderr)
     return 0

@@ -181,6 +181,8 @@ def refusals(report: dict[str, Any]) -> list[str]:
 
 def figures(report: dict[str, Any]) -> list[str]:
     recs = report.get("figures")
+    if report.get("figures_missing"):
+        return ["## Figures", f"{report['figures_missing']}."]
     if not recs:
         return []
     rows = [

@@ -32,6 +32,7 @@ from app.maps.generation_write import point_descriptors, write_generation
 from app.maps.pose_build import base_pose_points
 from app.maps.records import BUILDING_PREFIX, cleanup, feature_bytes, gen_name
 from app.maps.snapshot import Map
+from app.progress import ProgressFn
 
 log = logging.getLogger(__name__)
 
@@ -88,9 +89,11 @@ def stage_generation(
     entries: list[tuple[int, ImageFeatures]],
     config: ExtractConfig,
     index_kind: str,
+    progress: ProgressFn | None = None,
 ) -> Staged:
     """Write the generation of ``entries`` (image id, features) with ``snap``'s 3D points,
-    and its pose points triangulated again from the new features."""
+    and its pose points triangulated again from the new features; ``progress(done, total)``
+    reports the descriptors indexed."""
     folder = f"{BUILDING_PREFIX}{uuid.uuid4().hex[:12]}"
     dim = entries[0][1].descriptors.shape[1] if entries else snap.dim
     spec = fx.choose_spec(sum(len(f.xy) for _, f in entries), index_kind)
@@ -101,7 +104,9 @@ def stage_generation(
     pdesc = point_descriptors(len(pts), dim, dict(entries), obs_point, obs_image, obs_xy)
     points = (pts, obs_point, obs_image, obs_xy)
     try:
-        files = write_generation(map_dir, folder, entries, dim, spec, pdesc, points)
+        files = write_generation(
+            map_dir, folder, entries, dim, spec, pdesc, points, progress=progress
+        )
         files |= base_pose_points(map_dir, folder, snap, entries, dim, keep=False)
     except BaseException:
         shutil.rmtree(map_dir / folder, ignore_errors=True)
@@ -138,7 +143,7 @@ def swap_in(
         delta.append((image_id, feats))
     m = next_manifest(
         live,
-        version=VERSION,
+        version=VERSION,  # the staged generation is written in this version's layout
         base=name,
         files=files,
         delta_images=added,

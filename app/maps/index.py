@@ -14,6 +14,8 @@ Distances are squared L2 throughout, the quantity SURF matching thresholds (Bay 
 from __future__ import annotations
 
 import math
+import threading
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -35,6 +37,7 @@ HNSW_M = 16
 # search time; the build takes ~1.7x as long (21 -> 37 s for 100k descriptors, 2 cores).
 HNSW_EF_CONSTRUCTION = 100
 HNSW_EF_SEARCH = 8
+PROGRESS_POLL_S = 0.5  # how often a long HNSW build reports its progress
 
 
 @dataclass(frozen=True)
@@ -68,6 +71,9 @@ class IndexSpec:
 
 
 KINDS = ("auto", "flat", "hnsw", "ivf")
+# Kinds that store every vector as it is, in id order (``stored_vectors`` reads them back);
+# IVF groups them by list.
+VECTOR_KINDS = ("flat", "hnsw")
 
 
 def choose_spec(n: int, kind: str = "auto") -> IndexSpec:
@@ -86,9 +92,17 @@ def choose_spec(n: int, kind: str = "auto") -> IndexSpec:
 
 
 def build_index(
-    descriptors: np.ndarray, ids: np.ndarray, spec: IndexSpec, seed: int = 0
+    descriptors: np.ndarray,
+    ids: np.ndarray,
+    spec: IndexSpec,
+    seed: int = 0,
+    progress: Callable[[int, int], None] | None = None,
 ) -> faiss.Index:
-    """An index over (N, D) float32 descriptors with int64 ``ids``."""
+    """An index over (N, D) float32 descriptors with int64 ``ids``.
+
+    ``progress(done, total)`` reports descriptors added (HNSW: linked into the graph, while
+    it is built; the others at the end).
+    """
     x = np.ascontiguousarray(descriptors, np.float32)
     d = x.shape[1]
     index: Any
@@ -111,9 +125,49 @@ def build_index(
         ivf.train(sample)
         ivf.nprobe = spec.nprobe
         index = ivf
-    if len(x):
+    if len(x) and progress is not None and isinstance(index, faiss.IndexHNSW):
+        _add_reporting(index, x, progress)
+    elif len(x):
         _add(index, x, ids)
+    if progress is not None:
+        progress(len(x), len(x))
     return index
+
+
+def _add_reporting(index: Any, x: np.ndarray, progress: Callable[[int, int], None]) -> None:
+    """``index.add(x)`` on an empty HNSW index, reporting the nodes linked so far.
+
+    FAISS adds all nodes in one call (adding in parts gives a worse graph: recall@2 0.96
+    instead of 0.98 at efSearch 8 on the paper map, the parts being photos in order), and
+    releases the GIL meanwhile: the add runs on a thread while this one counts the nodes whose
+    first level-0 link is set, once the graph's tables are allocated (they are not resized
+    after that, so reading them is safe; a count read mid-write is merely off by a few).
+    """
+    n = len(x)
+    failed: list[BaseException] = []
+
+    def run() -> None:
+        try:
+            index.add(x)
+        except BaseException as exc:  # noqa: BLE001 - re-raised on the calling thread
+            failed.append(exc)
+
+    thread = threading.Thread(target=run, name="hnsw-add", daemon=True)
+    thread.start()
+    hnsw = index.hnsw
+    while thread.is_alive():
+        thread.join(PROGRESS_POLL_S)
+        offsets, neighbors = hnsw.offsets, hnsw.neighbors
+        if not thread.is_alive() or offsets.size() != n + 1:
+            continue
+        starts = faiss.rev_swig_ptr(offsets.data(), n + 1)
+        if neighbors.size() != int(starts[n]):
+            continue  # the neighbour table is not allocated yet
+        links = faiss.rev_swig_ptr(neighbors.data(), int(starts[n]))
+        linked = int(np.count_nonzero(links[starts[:n].astype(np.int64)] != -1))
+        progress(min(linked, n - 1), n)
+    if failed:
+        raise failed[0]
 
 
 def _add(index: Any, x: np.ndarray, ids: np.ndarray) -> None:
@@ -183,6 +237,42 @@ def merge_knn(
     i = np.take_along_axis(ids, order, axis=1)
     d[i < 0] = np.finfo(np.float32).max
     return d, i
+
+
+class _Owned:
+    """A numpy view of memory that an index owns, keeping the index alive as long as any
+    array made from it (``np.asarray(_Owned(...))`` has it as its base)."""
+
+    def __init__(self, view: np.ndarray, owner: Any) -> None:
+        interface = dict(view.__array_interface__)
+        interface["data"] = (interface["data"][0], True)  # read-only
+        self.__array_interface__ = interface
+        self._view, self._owner = view, owner
+
+
+def stored_vectors(index: Any) -> np.ndarray | None:
+    """(N, D) float32 read-only view of the vectors an index stores, in id order, or None.
+
+    The exact index (``IndexIDMap(IndexFlatL2)`` with ids 0..N-1) and HNSW (ids are rows)
+    keep every vector unchanged; the view shares the index's memory (no copy) and keeps the
+    index alive. IVF lists keep them grouped by list, other indexes encoded: None.
+    """
+    if isinstance(index, faiss.IndexHNSW):
+        flat = faiss.downcast_index(index.storage)
+    elif isinstance(index, faiss.IndexIDMap):
+        ids = faiss.vector_to_array(index.id_map)
+        if not np.array_equal(ids, np.arange(index.ntotal)):
+            return None
+        flat = faiss.downcast_index(index.index)
+    else:
+        flat = index
+    if not isinstance(flat, faiss.IndexFlat) or flat.ntotal != index.ntotal:
+        return None
+    n, d = int(flat.ntotal), int(flat.d)
+    if n == 0:
+        return np.zeros((0, d), np.float32)
+    view = faiss.rev_swig_ptr(flat.get_xb(), n * d).reshape(n, d)
+    return np.asarray(_Owned(view, index))
 
 
 def write_index(index: faiss.Index, path: Path) -> None:

@@ -7,6 +7,7 @@ descriptors in order. Snapshots are made by ``app.maps.store.open_map`` (loading
 
 from __future__ import annotations
 
+import threading
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -145,7 +146,7 @@ class Map:
     ) -> None:
         """Whole-image descriptors by row (``app.maps.global_desc``): ``global_hog`` (M, H)
         and ``global_vlad`` (M, V) float32 unit rows, ``vlad_words`` (K, D); each None when
-        the map lacks it (generations before version 3; HOG also when a photo's stored
+        the map lacks it (generations before version 4; HOG also when a photo's stored
         features predate it: then no photo's HOG is used)."""
         ba = self._base.arrays
         self.global_hog: np.ndarray | None = None
@@ -310,6 +311,7 @@ class _Buffer:
     def __init__(self, buffer: np.ndarray, used: int) -> None:
         self.buffer = buffer
         self.used = used
+        self.lock = threading.Lock()  # a write and a reload may append from two threads
 
 
 def _grow_descriptors(
@@ -328,10 +330,11 @@ def _grow_descriptors(
         ids, pids = [i for i, _ in delta], [i for i, _ in parent._delta]
         if ids == pids:
             return g  # same rows (a removal of a base image, new meta)
-        if ids[:-1] == pids and g.used == parent.n_descriptors and need <= len(g.buffer):
-            g.buffer[g.used : need] = extra[-1]  # past every older snapshot's rows
-            g.used = need
-            return g
+        with g.lock:
+            if ids[:-1] == pids and g.used == parent.n_descriptors and need <= len(g.buffer):
+                g.buffer[g.used : need] = extra[-1]  # past every older snapshot's rows
+                g.used = need
+                return g
     buf = np.empty((need + max(50_000, nb // 4) + 4096, dim), np.float32)
     buf[:nb] = base
     start = nb

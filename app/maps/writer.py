@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from app.errors import Conflict, InvalidSource, NoFeaturesError, NotFound
+from app.errors import Conflict, InvalidSource, MapReadOnly, NoFeaturesError, NotFound
 from app.maps import db
 from app.maps import index as fx
 from app.maps.extract import (
@@ -48,7 +48,8 @@ from app.maps.records import (
     unit_quaternion,
 )
 from app.maps.snapshot import Map
-from app.maps.store import load_base, open_map
+from app.maps.store import load_base, open_map, read_only_reason, reopen
+from app.progress import Stage
 
 MIN_KEYPOINTS = 10
 COMPACT_FRACTION = 0.25  # compact when added + removed descriptors exceed this share of base
@@ -60,6 +61,9 @@ class MapWriter:
 
     def __init__(self, path: Path | str) -> None:
         self.path = Path(path)
+        reason = read_only_reason(self.path)
+        if reason is not None:
+            raise MapReadOnly(f"map is read-only ({reason}); it cannot be edited")
         self._lock = threading.Lock()
         self._snap = open_map(self.path)
         self._rebuilding = False
@@ -75,7 +79,7 @@ class MapWriter:
             fcntl.flock(lockf.fileno(), fcntl.LOCK_EX)
             try:
                 if read_manifest(self.path)["generation"] != self._snap.generation:
-                    self._snap = open_map(self.path)  # another process wrote meanwhile
+                    self._snap = reopen(self._snap)  # another process wrote meanwhile
                 yield self._snap
             finally:
                 fcntl.flock(lockf.fileno(), fcntl.LOCK_UN)
@@ -288,7 +292,8 @@ class MapWriter:
             paths = [self.path / snap._rows[i].image_file for i in ids]
             feats = extract_all(paths, config, workers, progress, bar)
             entries = list(zip(ids, feats, strict=True))
-            staged = stage_generation(self.path, snap, entries, config, index_kind)
+            bar_of_index = Stage("index", "descriptor", bar=True) if bar else None
+            staged = stage_generation(self.path, snap, entries, config, index_kind, bar_of_index)
             try:
                 with self._locked() as live:
                     m, rows, delta = swap_in(self.path, live, staged, ids, self._next_manifest)
@@ -332,7 +337,7 @@ class MapWriter:
         files |= base_pose_points(self.path, name, snap, entries, dim, keep_pose_points)
         m = self._next_manifest(
             snap,
-            version=VERSION,
+            version=VERSION,  # the new generation is written in this version's layout
             base=name,
             files=files,
             delta_images=[],

@@ -16,6 +16,7 @@ from typing import Any
 import cv2
 import numpy as np
 
+from app.progress import ProgressFn
 from app.scene import write as scene_write
 from app.scene.config import SceneCamera, SceneConfig, SceneSummary, get_preset, scene_cameras
 from app.scene.geometry import church_faces, intrinsics
@@ -30,6 +31,7 @@ class _Job:
     config: SceneConfig
     seed: int
     image_dir: str
+    gray: bool = False
 
 
 _JOB: _Job | None = None
@@ -61,6 +63,8 @@ def _render_one(cam: SceneCamera) -> tuple[int, np.ndarray, np.ndarray]:
     img, fid = render_view(job.world, K, cam.R_cw, cam.position, cfg.width, cfg.height)
     rng = np.random.default_rng([job.seed, 3, cam.sequence])  # one stream per photo
     photo = develop(img, rng, cfg.exposure, cfg.noise, cfg.blur, cfg.gamma, cfg.white_balance)
+    if job.gray:  # what SURF reads, a third of the bytes (BGR to grey as app.features does)
+        photo = cv2.cvtColor(photo, cv2.COLOR_BGR2GRAY)
     path = os.path.join(job.image_dir, cam.name)
     if not cv2.imwrite(path, photo):
         raise OSError(f"could not write {path}; check the disk and the folder's permissions")
@@ -102,6 +106,8 @@ def render_scene(
     seed: int = 0,
     progress: bool = False,
     workers: int | None = None,
+    on_progress: ProgressFn | None = None,
+    gray: bool = False,
     photometric: dict[str, float] | None = None,
 ) -> SceneSummary:
     """Render a preset into ``out`` (images, poses, intrinsics, 3D points, observations).
@@ -109,8 +115,11 @@ def render_scene(
     Photos are rendered in parallel by a process pool of ``workers`` (default: every core;
     1 renders in this process). The output is the same for the same preset and seed, whatever
     the number of workers. ``scene.json`` is written last, so its presence marks a complete
-    scene; an earlier scene in ``out`` is replaced. ``photometric`` overrides the preset's
-    jitter (keys ``exposure``, ``gamma``, ``white_balance``; 0 turns one off).
+    scene; an earlier scene in ``out`` is replaced. ``progress`` draws a bar;
+    ``on_progress(done, total)`` is called after each photo. ``gray`` writes 8-bit grey
+    photos instead of BGR (the grey SURF reads from the BGR ones, at a third of the size).
+    ``photometric`` overrides the preset's jitter (keys ``exposure``, ``gamma``,
+    ``white_balance``; 0 turns one off).
     """
     config = get_preset(preset)
     if photometric:
@@ -135,23 +144,27 @@ def render_scene(
         from tqdm import tqdm
 
         bar = tqdm(total=len(cams), desc=f"scene {preset}", unit="photo")
-    job = _Job(world, config, seed, str(image_dir))
+    job = _Job(world, config, seed, str(image_dir), gray)
+
+    def rendered(r: tuple[int, np.ndarray, np.ndarray]) -> None:
+        results.append(r)
+        if bar is not None:
+            bar.update()
+        if on_progress is not None:
+            on_progress(len(results), len(cams))
+
     if n_workers == 1:
         _init_worker(job, single_thread=False)
         try:
             for r in map(_render_one, cams):
-                results.append(r)
-                if bar is not None:
-                    bar.update()
+                rendered(r)
         finally:
             _init_worker(None, single_thread=False)
     else:
         ctx = mp.get_context("spawn")  # fork would inherit OpenCV's thread pool and hang
         with ctx.Pool(n_workers, initializer=_init_worker, initargs=(job,)) as pool:
             for r in pool.imap_unordered(_render_one, cams, chunksize=4):
-                results.append(r)
-                if bar is not None:
-                    bar.update()
+                rendered(r)
     if bar is not None:
         bar.close()
     t_render = time.perf_counter() - t0 - t_world

@@ -11,11 +11,12 @@ import pytest
 from app.errors import MapError
 from app.maps.cameras import project
 from app.maps.default import is_current
-from app.maps.generation import GLOBAL_ARRAYS, MANIFEST, POSE_ARRAYS, VERSION
+from app.maps.generation import MANIFEST, POSE_ARRAYS, VERSION
 from app.maps.pose_build import row_camera
 from app.maps.pose_points import added_path, mean_descriptors
 from app.maps.store import open_map
 from app.maps.writer import MapWriter
+from tests.maps.conftest import as_version
 
 
 def _check_points(m, mean: bool = True) -> None:
@@ -65,11 +66,8 @@ def test_an_altered_pose_array_is_refused(map_copy: Path) -> None:
 
 def test_a_version_1_map_still_opens_without_pose_points(map_copy: Path) -> None:
     m = open_map(map_copy)
+    as_version(map_copy, 1)
     manifest = json.loads((map_copy / MANIFEST).read_text())
-    for name in (*POSE_ARRAYS, *GLOBAL_ARRAYS):
-        (map_copy / m._base.name / f"{name}.npy").unlink()
-        del manifest["files"][f"{m._base.name}/{name}.npy"]
-    manifest["version"] = 1
     manifest["meta"]["recipe_digest"] = "d1"
     (map_copy / MANIFEST).write_text(json.dumps(manifest))
     old = open_map(map_copy)

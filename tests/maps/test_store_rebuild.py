@@ -13,8 +13,9 @@ import numpy as np
 import pytest
 
 from app.errors import Conflict, InvalidSource
+from app.maps import db
 from app.maps.generation_swap import remove_orphans
-from app.maps.store import open_map
+from app.maps.store import open_map, read_only_reason
 from app.maps.writer import MapWriter
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -133,12 +134,106 @@ def test_sigkill_during_a_rebuild_leaves_a_consistent_map_and_no_orphan(tiny_cop
     assert not list(map_copy.glob(".building-*"))
 
 
-@pytest.mark.skipif(os.geteuid() == 0, reason="root writes read-only folders anyway")
-def test_a_read_only_map_keeps_its_leftovers(map_copy: Path) -> None:
+def tree_state(folder: Path) -> dict[str, tuple[int, int]]:
+    """{relative path: (size, mtime in ns)} of everything below ``folder``, folders included."""
+    return {
+        str(p.relative_to(folder)): (p.stat().st_size if p.is_file() else -1, p.stat().st_mtime_ns)
+        for p in [folder, *folder.rglob("*")]
+    }
+
+
+def test_a_map_opened_read_only_changes_nothing_in_its_folder(map_copy: Path) -> None:
+    """A read-only volume's map (forced here: root may write anywhere): no leftover removed,
+    no -wal/-shm or lock file made, no file touched, and it answers searches."""
     (map_copy / "gen-000099").mkdir()
-    os.chmod(map_copy, 0o555)
+    (map_copy / "images" / ".0001.png.tmp4242").write_bytes(b"half")
+    before = tree_state(map_copy)
+    assert read_only_reason(map_copy) is None  # writable: only the setting makes it read-only
+    assert read_only_reason(map_copy, forced=True) == "VPR_MAP_READ_ONLY is set"
+    snap = open_map(map_copy, read_only=True)
+    q = snap.image_features(int(snap.image_ids[3])).descriptors
+    dist, ids = snap.search(q, 2)
+    assert np.mean(snap.desc_image[ids[:, 0]] == snap.image_ids[3]) > 0.9  # its own photo
+    assert tree_state(map_copy) == before
+    assert not list(map_copy.glob("map.sqlite-*")) and not list(map_copy.glob(".*.lock"))
+
+
+# What a server does with a map it finds it cannot write, in a process that really cannot.
+OPEN_UNWRITABLE = """
+import sys
+from app.errors import MapReadOnly
+from app.maps.generation_swap import remove_orphans
+from app.maps.store import open_map, read_only_reason
+from app.maps.writer import MapWriter
+path = sys.argv[1]
+print(read_only_reason(path))
+print(remove_orphans(path))
+snap = open_map(path)
+q = snap.image_features(int(snap.image_ids[3])).descriptors
+ids = snap.search(q, 2)[1]
+print(float((snap.desc_image[ids[:, 0]] == snap.image_ids[3]).mean()))
+try:
+    MapWriter(path)
+except MapReadOnly as exc:
+    print(exc)
+"""
+
+
+def unwritable(folder: Path) -> list[str]:
+    """A command prefix under which ``folder`` (already chmod'ed read-only) cannot be
+    written: nothing for a user other than root; for root, who writes anyway, a read-only
+    bind mount in a private mount namespace (a ``:ro`` volume's EROFS), or where mounting
+    is not allowed, the capabilities that override file modes dropped."""
+    if os.geteuid() != 0:
+        return []
+    if subprocess.run(["unshare", "--mount", "true"], capture_output=True).returncode == 0:
+        script = 'mount --bind "$0" "$0" && mount -o remount,bind,ro "$0" && exec "$@"'
+        return ["unshare", "--mount", "--propagation", "private", "sh", "-c", script, str(folder)]
+    return ["setpriv", "--inh-caps=-all", "--bounding-set=-dac_override,-dac_read_search,-fowner"]
+
+
+def test_a_folder_this_process_cannot_write_is_served_as_it_is(map_copy: Path) -> None:
+    """In a process that cannot write the map's folder: it says so, keeps the leftovers,
+    opens SQLite without a -wal/-shm or lock file, searches, and refuses a writer; nothing
+    in the folder changes."""
+    (map_copy / "gen-000099").mkdir()
+    (map_copy / "images" / ".0001.png.tmp4242").write_bytes(b"half")
+    tree = [map_copy, *map_copy.rglob("*")]
+    for p in tree:
+        p.chmod(0o555 if p.is_dir() else 0o444)
     try:
-        assert remove_orphans(map_copy) == []
-        assert (map_copy / "gen-000099").is_dir()
+        before = tree_state(map_copy)
+        env = {**os.environ, "PYTHONPATH": str(ROOT), "PYTHONDONTWRITEBYTECODE": "1"}
+        out = subprocess.run(
+            [*unwritable(map_copy), sys.executable, "-c", OPEN_UNWRITABLE, str(map_copy)],
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
+        assert out.returncode == 0, out.stderr
+        reason, removed, own, refused = out.stdout.splitlines()
+        assert reason == f"{map_copy} cannot be written" and removed == "[]"
+        assert float(own) > 0.9  # its own photo
+        assert refused.startswith(f"map is read-only ({map_copy} cannot be written)")
+        assert tree_state(map_copy) == before
+        assert not list(map_copy.glob("map.sqlite-*")) and not list(map_copy.glob(".*.lock"))
     finally:
-        os.chmod(map_copy, 0o755)
+        for p in tree:
+            p.chmod(0o755 if p.is_dir() else 0o644)
+
+
+def test_a_read_only_open_reads_changes_still_in_the_write_ahead_log(map_copy: Path) -> None:
+    """A -wal file with committed rows (a crash before SQLite folded them in) is read, not
+    ignored as an immutable open would."""
+    writer = db.connect(map_copy)
+    writer.execute("PRAGMA wal_autocheckpoint=0")
+    writer.execute("UPDATE images SET label = 'moved' WHERE id = 1")  # committed, in the WAL
+    try:
+        assert (map_copy / "map.sqlite-wal").stat().st_size > 0
+        conn = db.connect(map_copy, read_only=True)
+        label = conn.execute("SELECT label FROM images WHERE id = 1").fetchone()[0]
+        conn.close()
+        assert label == "moved"
+    finally:
+        writer.close()

@@ -10,7 +10,6 @@ import numpy as np
 from fastapi import APIRouter, File, Form, Query, Request, UploadFile
 from fastapi import Path as PathParam
 from fastapi.responses import FileResponse
-from pydantic import BaseModel, Field
 
 from app.api.admission import Admission
 from app.api.deps import AdminDep, HolderDep, JobsDep, MapDep, SettingsDep
@@ -24,9 +23,7 @@ from app.api.schemas import (
 )
 from app.api.uploads import decode_cost, decode_photo, read_header
 from app.api.workers import lower_priority
-from app.backends.base import backend_names
 from app.errors import InvalidSource, NotFound
-from app.evaluation import check_backends, run_comparison
 from app.jobs import Job
 from app.localize.camera import check_intrinsics
 from app.localize.prepare import rebuild_map
@@ -35,10 +32,11 @@ from app.maps.records import normalise_name, unit_quaternion
 
 router = APIRouter(prefix="/admin", tags=["admin"])
 
-_AUTH = {
+AUTH = {
     401: {"model": ErrorResponse, "description": "missing or wrong token"},
     403: {"model": ErrorResponse, "description": "admin disabled (set VPR_ADMIN_TOKEN)"},
 }
+_READ_ONLY = {"model": ErrorResponse, "description": "the map is read-only"}
 _FLOAT = {"allow_inf_nan": False}
 MAX_INT64 = 2**63 - 1  # SQLite's INTEGER
 STORED_AS_SENT = {"JPEG", "PNG", "BMP", "TIFF", "WEBP", "PPM"}  # read back by OpenCV as is
@@ -64,7 +62,7 @@ def reference_out(rec: ImageRecord) -> dict[str, Any]:
     "/references",
     response_model=ReferencePage,
     operation_id="list_references",
-    responses=_AUTH,  # type: ignore[arg-type]
+    responses=AUTH,  # type: ignore[arg-type]
 )
 def list_references(
     _: AdminDep,
@@ -120,7 +118,12 @@ def upload_name(filename: str | None) -> str:
     status_code=201,
     response_model=ReferenceCreated,
     operation_id="add_reference",
-    responses={**_AUTH, 400: {"model": ErrorResponse}, 422: {"model": ErrorResponse}},  # type: ignore[dict-item]
+    responses={
+        **AUTH,  # type: ignore[dict-item]
+        400: {"model": ErrorResponse},
+        409: _READ_ONLY,
+        422: {"model": ErrorResponse},
+    },
 )
 async def add_reference(
     _: AdminDep,
@@ -163,6 +166,7 @@ async def add_reference(
     With the orientation and the intrinsics (fx, fy, cx, cy in pixels of the photo) the photo
     has a full camera: its 3D points are triangulated with its neighbours' keypoints.
     """
+    holder.require_writable()  # 409 before the photo is read and described
     intrinsics = check_intrinsics((fx, fy, cx, cy))
     position, orientation = checked_pose(x, y, z, [qw, qx, qy, qz], settings.max_coordinate)
     data = await image.read()
@@ -205,7 +209,7 @@ async def add_reference(
     "/references/{image_id}",
     response_model=Deleted,
     operation_id="delete_reference",
-    responses={**_AUTH, 404: {"model": ErrorResponse}},  # type: ignore[dict-item]
+    responses={**AUTH, 404: {"model": ErrorResponse}, 409: _READ_ONLY},  # type: ignore[dict-item]
 )
 def delete_reference(
     _: AdminDep, holder: HolderDep, image_id: Annotated[int, PathParam(ge=0, le=MAX_INT64)]
@@ -221,7 +225,10 @@ def delete_reference(
     status_code=202,
     response_model=JobAccepted,
     operation_id="rebuild_index",
-    responses={**_AUTH, 409: {"model": ErrorResponse, "description": "a rebuild is running"}},  # type: ignore[dict-item]
+    responses={
+        **AUTH,  # type: ignore[dict-item]
+        409: {"model": ErrorResponse, "description": "a rebuild is running, or map read-only"},
+    },
 )
 def rebuild_index(_: AdminDep, holder: HolderDep, jobs: JobsDep, ref_map: MapDep) -> dict[str, str]:
     """Re-extract every reference in the background; localize keeps serving the old map,
@@ -241,55 +248,6 @@ def rebuild_index(_: AdminDep, holder: HolderDep, jobs: JobsDep, ref_map: MapDep
         return {"generation": int(new_map.generation), "images": int(len(new_map.image_ids))}
 
     job = holder.begin_rebuild(lambda: jobs.submit("rebuild", run))
-    return {"job_id": job.id, "url": f"/admin/jobs/{job.id}"}
-
-
-class CompareRequest(BaseModel):
-    backends: list[str] = Field(default_factory=lambda: ["surf", "icp_bp", "emd"], min_length=1)
-    icp_variants: list[str] = Field(
-        default_factory=lambda: ["algorithm1"],
-        description="extra ICP-BP runs by salient-point method (the paper's Algorithm 1)",
-    )
-    refusals: bool = Field(
-        default=True,
-        description="count each backend's refusals (the queries, a grey and a noise frame)",
-    )
-
-
-@router.post(
-    "/compare",
-    status_code=202,
-    response_model=JobAccepted,
-    operation_id="compare_backends",
-    responses={**_AUTH, 422: {"model": ErrorResponse}},  # type: ignore[dict-item]
-)
-def compare_backends(
-    _: AdminDep, jobs: JobsDep, ref_map: MapDep, body: CompareRequest | None = None
-) -> dict[str, str]:
-    """Run the paper's SURF / ICP-BP / EMD comparison on this map as a job (the files of
-    ``python -m app evaluate`` with the same options)."""
-    request = body or CompareRequest()
-    backends, variants = list(request.backends), list(request.icp_variants)
-    unknown = [b for b in backends if b not in backend_names()]
-    if unknown:
-        raise ValueError(
-            f"unknown backends {unknown}; valid backends: {', '.join(backend_names())}"
-        )
-    # unknown variants, a backend this map cannot run: 422 now rather than a failed job later
-    check_backends(ref_map, backends, variants)
-
-    def run(progress: Any, files: Path) -> Any:
-        lower_priority()  # background work: localize requests keep the cores
-        return run_comparison(
-            ref_map,
-            backends,
-            files,
-            progress=progress,
-            icp_variants=variants,
-            refusals=request.refusals,
-        )
-
-    job = jobs.submit("compare", run)
     return {"job_id": job.id, "url": f"/admin/jobs/{job.id}"}
 
 
@@ -313,7 +271,7 @@ def job_out(job: Job) -> dict[str, Any]:
     "/jobs/{job_id}",
     response_model=JobOut,
     operation_id="get_job",
-    responses={**_AUTH, 404: {"model": ErrorResponse}},  # type: ignore[dict-item]
+    responses={**AUTH, 404: {"model": ErrorResponse}},  # type: ignore[dict-item]
 )
 def get_job(_: AdminDep, jobs: JobsDep, job_id: str) -> dict[str, Any]:
     return job_out(jobs.get(job_id))
@@ -323,7 +281,7 @@ def get_job(_: AdminDep, jobs: JobsDep, job_id: str) -> dict[str, Any]:
     "/jobs/{job_id}/files/{path:path}",
     response_class=FileResponse,
     operation_id="get_job_file",
-    responses={**_AUTH, 404: {"model": ErrorResponse}},  # type: ignore[dict-item]
+    responses={**AUTH, 404: {"model": ErrorResponse}},  # type: ignore[dict-item]
 )
 def get_job_file(_: AdminDep, jobs: JobsDep, job_id: str, path: str) -> FileResponse:
     root = jobs.get(job_id).files_dir.resolve()
