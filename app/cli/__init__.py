@@ -55,6 +55,10 @@ COMMANDS: dict[tuple[str | None, str], tuple[str, str]] = {
         "cost and localization quality of big photos per VPR_MAX_SIDE",
     ),
     ("bench", "pose"): ("app.api.bench_pose", "what the pose adds to POST /localize, side by side"),
+    ("bench", "sessions"): (
+        "app.api.bench_sessions",
+        "what a robot session adds to a frame: filter, in-memory and SQLite steps, memory",
+    ),
     ("client", "localize"): ("app.client:localize", "send one image to a server"),
     ("client", "replay"): ("app.client:replay", "play a folder of frames like a robot"),
 }

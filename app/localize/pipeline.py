@@ -25,6 +25,7 @@ import numpy as np
 from app.backends.base import Scorer, get_backend
 from app.backends.refusal import Judged
 from app.features import to_gray
+from app.localize.evidence import FrameEvidence, score_evidence
 from app.localize.place_step import localize_place, refused_result
 from app.localize.pose import PoseConfig
 from app.localize.pose_step import pose_step, with_inliers
@@ -117,9 +118,13 @@ def localize(
         return _refused("the map has no reference photos", t0, t0, t2, n_features, backend)
     top = rank(scores, scorer.higher_is_better, k)
     matches = tuple(_match(ref_map, scorer, i, r, float(scores[i])) for r, i in enumerate(top))
+    scored = judged is None or judged.scored
+    evidence = score_evidence(scores, scorer.higher_is_better) if scored else None
     if judged is not None and not judged.verdict.ok:
         shown = matches if judged.scored else ()
-        return _refused(judged.verdict.reason or "", t0, t0, t2, n_features, backend, shown)
+        return _refused(
+            judged.verdict.reason or "", t0, t0, t2, n_features, backend, shown, evidence
+        )
     ranked = np.asarray(scorer.reference_ids)[rank(scores, scorer.higher_is_better, scores.size)]
     why = "the pose needs the query's SURF features (backend surf)"
     geo = pose_step(ref_map, ranked, None, gray.shape, len(top), intrinsics, pose, reason=why)
@@ -130,8 +135,9 @@ def localize(
     estimate = Estimate(averages[n - 1].position, average_method(n), n)
     timings = Timings(0.0, (t2 - t0) * 1e3, geo.ms)
     return LocalizeResult(
-        True, None, matches, averages, estimate, timings, n_features, backend, geo.pose, geo.reason
-    )
+        True, None, matches, averages, estimate, timings, n_features, backend, geo.pose,
+        geo.reason, evidence,
+    )  # fmt: skip
 
 
 def _match(ref_map: ReferenceMap, scorer: Scorer, index: int, r: int, score: float) -> Match:
@@ -149,6 +155,7 @@ def _refused(
     n_features: int,
     backend: str,
     matches: tuple[Match, ...] = (),
+    evidence: FrameEvidence | None = None,
 ) -> LocalizeResult:
     timings = Timings((t1 - t0) * 1e3, (t2 - t1) * 1e3)
-    return refused_result(reason, timings, n_features, backend, matches)
+    return refused_result(reason, timings, n_features, backend, matches, evidence)

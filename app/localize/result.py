@@ -10,6 +10,7 @@ import numpy as np
 from app.localize.pose import Pose
 
 if TYPE_CHECKING:
+    from app.localize.evidence import FrameEvidence
     from app.localize.recognize import Evidence
     from app.maps.model import ReferenceMap
 
@@ -68,7 +69,9 @@ class Timings:
 class LocalizeResult:
     """The answer to one query. ``estimate`` is None exactly when ``localized`` is False;
     ``pose`` is the verified camera pose, or None and ``pose_reason`` says why; ``evidence``
-    is what SURF place recognition saw over every reference (None for other backends)."""
+    is what SURF place recognition saw over every reference (``Evidence``), or another
+    backend's scores of every reference (``app.localize.evidence.FrameEvidence``), for a
+    track of several frames; None when the photo gave nothing to score."""
 
     localized: bool
     reason: str | None
@@ -80,7 +83,7 @@ class LocalizeResult:
     backend: str
     pose: Pose | None = None
     pose_reason: str | None = None
-    evidence: Evidence | None = None
+    evidence: Evidence | FrameEvidence | None = None
 
 
 def average_method(n: int) -> str:
