@@ -48,7 +48,7 @@ def create_app(settings: Settings | None = None, ref_map: ReferenceMap | None = 
     @asynccontextmanager
     async def lifespan(_: FastAPI) -> AsyncIterator[dict[str, Any]]:
         # FAISS threads for searches run on this thread (admin work); a localize request sets
-        # its own worker thread's count (app.api.routes.localize.threads_for), because
+        # its own worker thread's count (app.api.threads.threads_for), because
         # OpenMP's count is per thread and the event loop's does not reach the thread pool.
         faiss.omp_set_num_threads(settings.search_threads or 1)
         holder.start_loading()

@@ -21,11 +21,14 @@ from __future__ import annotations
 
 import io
 import json
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import cv2
 import numpy as np
 from PIL import Image
+from starlette.datastructures import UploadFile
+from starlette.requests import Request
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from app.api.errors import PayloadTooLarge, UnsupportedMediaType
@@ -178,6 +181,44 @@ def check_image_content_type(content_type: str | None) -> None:
             f"content type {main or '(none)'!r} is not accepted; send the image as a multipart "
             "field 'image' or as a raw body with an image/* content type"
         )
+
+
+EARLY_BYTES = 64 * 1024  # enough of a raw body for the image header (JPEG: after its EXIF)
+
+
+async def read_image_bytes(
+    request: Request, check_header: Callable[[bytes], None] | None = None
+) -> bytes:
+    """The image bytes of a multipart field ``image`` or of a raw image/* body.
+
+    ``check_header(first_bytes)`` runs once the first EARLY_BYTES of a raw body are in, so
+    that a request can be refused (too many pixels, no turn for it) before the rest of its
+    body is read; the server then discards the rest without keeping it.
+    """
+    content_type = request.headers.get("content-type", "")
+    if content_type.lower().startswith("multipart/form-data"):
+        form = await request.form(max_files=2, max_fields=10)
+        field = form.get("image")
+        if field is None:
+            raise InvalidImage("missing multipart field 'image' (the photo to localize)")
+        if not isinstance(field, UploadFile):
+            raise InvalidImage("multipart field 'image' must be a file, not a text value")
+        return await field.read()
+    if not content_type:
+        raise UnsupportedMediaType(
+            "no content type; send the image as a multipart field 'image' or as a raw body "
+            "with an image/* content type"
+        )
+    check_image_content_type(content_type)
+    chunks: list[bytes] = []
+    size = 0
+    async for chunk in request.stream():
+        chunks.append(chunk)
+        size += len(chunk)
+        if check_header is not None and size >= EARLY_BYTES:
+            check_header(b"".join(chunks))
+            check_header = None
+    return b"".join(chunks)
 
 
 class BodyLimitMiddleware:

@@ -1,0 +1,98 @@
+"""Map administration: references and background jobs (``/admin``)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from app.api.schemas.localize import Position
+
+
+class ReferenceOut(BaseModel):
+    model_config = ConfigDict(
+        json_schema_extra={
+            "example": {
+                "id": 7,
+                "name": "0007.png",
+                "label": "r1-006deg",
+                "position": {"x": 19.9, "y": 2.1, "z": 1.6},
+                "orientation": None,
+                "sequence": 7,
+                "round": 1,
+                "n_keypoints": 950,
+                "width": 640,
+                "height": 480,
+            }
+        }
+    )
+    id: int
+    name: str
+    label: str
+    position: Position
+    orientation: list[float] | None
+    sequence: int
+    round: int = Field(
+        default=0, description="acquisition round (condition, e.g. a night round of the route)"
+    )
+    n_keypoints: int
+    width: int
+    height: int
+
+
+class ReferenceCreated(BaseModel):
+    model_config = ConfigDict(
+        json_schema_extra={"example": {"id": 479, "generation": 4, "n_keypoints": 903}}
+    )
+    id: int
+    generation: int
+    n_keypoints: int
+
+
+class ReferencePage(BaseModel):
+    items: list[ReferenceOut]
+    total: int
+    offset: int
+    limit: int
+
+
+class Deleted(BaseModel):
+    id: int
+    generation: int
+
+
+class JobAccepted(BaseModel):
+    model_config = ConfigDict(
+        json_schema_extra={
+            "example": {"job_id": "3f2a9c1b7d4e5f60", "url": "/admin/jobs/3f2a9c1b7d4e5f60"}
+        }
+    )
+    job_id: str
+    url: str
+
+
+class JobOut(BaseModel):
+    model_config = ConfigDict(
+        json_schema_extra={
+            "example": {
+                "id": "3f2a9c1b7d4e5f60",
+                "kind": "rebuild",
+                "state": "running",
+                "progress": 0.4,
+                "result": None,
+                "error": None,
+                "files": [],
+                "created": 1765526400.0,
+                "finished": None,
+            }
+        }
+    )
+    id: str
+    kind: str
+    state: str = Field(description="queued | running | succeeded | failed")
+    progress: float = Field(ge=0, le=1)
+    result: Any = None
+    error: str | None = None
+    files: list[str] = Field(default_factory=list, description="URLs of the job's files")
+    created: float
+    finished: float | None

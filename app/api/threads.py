@@ -1,0 +1,54 @@
+"""Thread counts of one localize request: how many requests share the cores right now, and
+how many SURF and FAISS threads each of them gets."""
+
+from __future__ import annotations
+
+import os
+import threading
+from collections.abc import Iterator
+from contextlib import contextmanager
+
+
+class InFlight:
+    """How many localize requests of this process are extracting and searching right now,
+    in all and at normal priority (``light``; see ``app.api.workers``)."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self.count = 0
+        self.light = 0
+
+    @contextmanager
+    def running(self, light: bool = True) -> Iterator[int]:
+        """Counts this request in; yields the number it shares the cores with, itself
+        included: every request for a heavy one, the light ones for a light one (heavy
+        requests run at lower priority and yield the cores to it)."""
+        with self._lock:
+            self.count += 1
+            self.light += light
+            n = self.light if light else self.count
+        try:
+            yield n
+        finally:
+            with self._lock:
+                self.count -= 1
+                self.light -= light
+
+
+IN_FLIGHT = InFlight()
+CORES = os.cpu_count() or 1
+
+
+def threads_for(configured: int | None, running: int, cores: int) -> int:
+    """Threads of one request's SURF or FAISS search: the configured count (at most
+    ``cores``), else all cores when the request runs alone and 1 while others run.
+
+    Both stages are parallel over all cores, so two requests at once would run twice as many
+    threads as cores, spinning against each other. Measured on the 478-photo map, 2 cores:
+    alone, FAISS search takes 5.5 ms with 2 threads vs 10.7 ms with 1; with 2 concurrent
+    requests, one thread each per stage is the faster choice (as for map extraction, where
+    one SURF thread per worker process is 1.4x faster than two).
+    """
+    if configured is not None:
+        return max(1, min(configured, cores))
+    return cores if running <= 1 else 1
