@@ -20,6 +20,7 @@ from app.maps import db
 from app.maps import index as fx
 from app.maps.extract import ExtractConfig, ImageFeatures
 from app.maps.generation import FORMAT, VERSION, bytes_digest
+from app.maps.model import ImageRecord
 
 log = logging.getLogger(__name__)
 
@@ -230,3 +231,21 @@ def image_input(image: Any, name: str | None) -> tuple[bytes, np.ndarray, str]:
     if arr is None:
         raise InvalidSource(f"image {name!r} cannot be decoded as an image")
     return data, np.ascontiguousarray(to_gray(arr)), name
+
+
+def record_of(row: db.ImageRow, n_keypoints: int) -> ImageRecord:
+    q = None if row.qw is None else np.array([row.qw, row.qx, row.qy, row.qz], np.float64)
+    k = None if row.fx is None else np.array([row.fx, row.fy, row.cx, row.cy], np.float64)
+    return ImageRecord(
+        id=row.id,
+        name=row.name,
+        label=row.label,
+        position=np.array([row.x, row.y, row.z], np.float64),
+        orientation=q,
+        intrinsics=k,
+        sequence=row.sequence,
+        round=row.round,
+        n_keypoints=n_keypoints,
+        width=row.width,
+        height=row.height,
+    )

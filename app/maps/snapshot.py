@@ -7,7 +7,6 @@ descriptors in order. Snapshots are made by ``app.maps.store.open_map`` (loading
 
 from __future__ import annotations
 
-import threading
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -18,9 +17,11 @@ from app.errors import MapError, NotFound
 from app.maps import db
 from app.maps import index as fx
 from app.maps import pose_points as pose
+from app.maps.descriptor_buffer import DescriptorBuffer, grow_descriptors
 from app.maps.extract import KEYPOINT_FIELDS, ExtractConfig, ImageFeatures
 from app.maps.global_desc import vlad
 from app.maps.model import ImageRecord
+from app.maps.records import record_of
 
 
 @dataclass(frozen=True)
@@ -30,24 +31,6 @@ class Base:
     name: str
     arrays: dict[str, np.ndarray]
     index: Any  # faiss.Index
-
-
-def record_of(row: db.ImageRow, n_keypoints: int) -> ImageRecord:
-    q = None if row.qw is None else np.array([row.qw, row.qx, row.qy, row.qz], np.float64)
-    k = None if row.fx is None else np.array([row.fx, row.fy, row.cx, row.cy], np.float64)
-    return ImageRecord(
-        id=row.id,
-        name=row.name,
-        label=row.label,
-        position=np.array([row.x, row.y, row.z], np.float64),
-        orientation=q,
-        intrinsics=k,
-        sequence=row.sequence,
-        round=row.round,
-        n_keypoints=n_keypoints,
-        width=row.width,
-        height=row.height,
-    )
 
 
 class Map:
@@ -128,7 +111,12 @@ class Map:
             d_desc = np.concatenate([f.descriptors for _, f in delta]).reshape(-1, self.dim)
             self._delta_index = fx.build_index(d_desc, np.arange(nb, start), fx.IndexSpec("flat"))
         self.config = self.extract_config.surf_config()
-        self._grow = _grow_descriptors(ba["descriptors"], nb, delta, self.dim, parent)
+        last = None
+        if parent is not None:
+            last = (parent._grow, [i for i, _ in parent._delta], parent.n_descriptors)
+        self._grow: DescriptorBuffer | None = grow_descriptors(
+            ba["descriptors"], nb, delta, self.dim, last
+        )
         self.descriptors: np.ndarray = (
             ba["descriptors"] if self._grow is None else self._grow.buffer[: self.n_descriptors]
         )
@@ -299,46 +287,3 @@ class Map:
     ) -> Map:
         """A new snapshot sharing this one's base generation and points."""
         return Map(self.path, manifest, rows, self._base, delta, parent=self)
-
-
-class _Buffer:
-    """Descriptor storage shared by successive snapshots: base rows then appended rows.
-
-    Snapshots view ``buffer[:n]``; a newer snapshot only writes past every older one's ``n``,
-    so older views never change. Capacity covers the delta allowed before compaction.
-    """
-
-    def __init__(self, buffer: np.ndarray, used: int) -> None:
-        self.buffer = buffer
-        self.used = used
-        self.lock = threading.Lock()  # a write and a reload may append from two threads
-
-
-def _grow_descriptors(
-    base: np.ndarray,
-    nb: int,
-    delta: list[tuple[int, ImageFeatures]],
-    dim: int,
-    parent: Map | None,
-) -> _Buffer | None:
-    if not delta:
-        return None
-    extra = [f.descriptors for _, f in delta]
-    need = nb + sum(len(d) for d in extra)
-    g = parent._grow if parent is not None else None
-    if g is not None and parent is not None:
-        ids, pids = [i for i, _ in delta], [i for i, _ in parent._delta]
-        if ids == pids:
-            return g  # same rows (a removal of a base image, new meta)
-        with g.lock:
-            if ids[:-1] == pids and g.used == parent.n_descriptors and need <= len(g.buffer):
-                g.buffer[g.used : need] = extra[-1]  # past every older snapshot's rows
-                g.used = need
-                return g
-    buf = np.empty((need + max(50_000, nb // 4) + 4096, dim), np.float32)
-    buf[:nb] = base
-    start = nb
-    for d in extra:
-        buf[start : start + len(d)] = d
-        start += len(d)
-    return _Buffer(buf, need)

@@ -26,22 +26,18 @@ import numpy as np
 
 from app.errors import Conflict, InvalidSource, MapReadOnly, NoFeaturesError, NotFound
 from app.maps import db
-from app.maps import index as fx
+from app.maps.compaction import compaction_due, write_base
 from app.maps.extract import (
     ExtractConfig,
-    ImageFeatures,
     ProgressFn,
     describe_gray,
     resolve_working_width,
 )
-from app.maps.generation import VERSION, atomic_write_bytes, read_manifest, write_manifest
+from app.maps.generation import atomic_write_bytes, read_manifest, write_manifest
 from app.maps.generation_swap import rebuild_lock, stage_generation, swap_in
-from app.maps.generation_write import point_descriptors, write_generation
-from app.maps.pose_build import base_pose_points, store_added_points
+from app.maps.pose_build import store_added_points
 from app.maps.records import (
-    cleanup,
     feature_bytes,
-    gen_name,
     image_input,
     make_row,
     name_clash,
@@ -52,8 +48,6 @@ from app.maps.store import load_base, open_map, read_only_reason, reopen
 from app.progress import Stage
 
 MIN_KEYPOINTS = 10
-COMPACT_FRACTION = 0.25  # compact when added + removed descriptors exceed this share of base
-COMPACT_MIN = 50_000
 
 
 class MapWriter:
@@ -217,10 +211,7 @@ class MapWriter:
     def _maybe_compact(self) -> None:
         if self._rebuilding:
             return  # the rebuild's generation replaces the base soon
-        s = self._snap
-        nb = int(s._base.arrays["offsets"][-1])
-        pending = s.n_descriptors - nb + len(s._excluded)
-        if pending > max(COMPACT_MIN, COMPACT_FRACTION * nb):
+        if compaction_due(self._snap):
             self.compact()
 
     def compact(
@@ -239,7 +230,9 @@ class MapWriter:
                 entries = [(i, snap.image_features(i)) for i in order if i in snap._rows]
             keep_pose = given is None  # same features: the pose points carry over
             config = config or snap.extract_config
-            self._snap = self._write_base(snap, entries, config, index_kind, keep_pose)
+            self._snap = write_base(
+                self.path, snap, entries, config, index_kind, keep_pose, self._next_manifest
+            )
         return self._snap
 
     @property
@@ -302,50 +295,3 @@ class MapWriter:
             finally:
                 staged.discard()
         return self._snap
-
-    def _write_base(
-        self,
-        snap: Map,
-        entries: list[tuple[int, ImageFeatures]],
-        config: ExtractConfig,
-        index_kind: str,
-        keep_pose_points: bool = False,
-    ) -> Map:
-        generation = snap.generation + 1
-        dim = entries[0][1].descriptors.shape[1] if entries else snap.dim
-        n = sum(len(f.xy) for _, f in entries)
-        spec = fx.choose_spec(n, index_kind)
-        base_ids = [int(i) for i in snap._base.arrays["image_ids"]]
-        same = (
-            config == snap.extract_config
-            and spec.kind == snap.index_spec.kind
-            and [i for i, _ in entries[: len(base_ids)]] == base_ids
-        )
-        reuse = (snap._base.index, int(snap._base.arrays["offsets"][-1])) if same else None
-        if reuse is not None:
-            spec = snap.index_spec  # keep the trained lists / graph settings
-        a = snap._base.arrays
-        points = (
-            np.asarray(a["points3d"]),
-            np.asarray(a["obs_point"]),
-            np.asarray(a["obs_image"]),
-            np.asarray(a["obs_xy"]),
-        )
-        pdesc = point_descriptors(len(points[0]), dim, dict(entries), *points[1:4])
-        name = gen_name(generation)
-        files = write_generation(self.path, name, entries, dim, spec, pdesc, points, reuse)
-        files |= base_pose_points(self.path, name, snap, entries, dim, keep_pose_points)
-        m = self._next_manifest(
-            snap,
-            version=VERSION,  # the new generation is written in this version's layout
-            base=name,
-            files=files,
-            delta_images=[],
-            removed_images=[],
-            extract=config.to_json(),
-            index=spec.to_json(),
-            dim=dim,
-        )
-        cleanup(self.path, name)
-        rows = list(snap._rows.values())
-        return Map(self.path, m, rows, load_base(self.path, m, verify=False), [])
