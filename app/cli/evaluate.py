@@ -77,13 +77,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    from app.errors import VprError
+    from app.cli.user_errors import run_command
 
-    try:
-        return _run(args)
-    except (VprError, ValueError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
+    return run_command(_run, args)
 
 
 def _run(args: argparse.Namespace) -> int:

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 from pathlib import Path
 
 
@@ -44,13 +43,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    from app.errors import VprError
+    from app.cli.user_errors import run_command
 
-    try:
-        return _run(args)
-    except (VprError, ValueError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
+    return run_command(_run, args)
 
 
 def _outside(folder: Path | None) -> list[Path]:

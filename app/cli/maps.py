@@ -9,102 +9,20 @@ from __future__ import annotations
 import argparse
 import functools
 import json
-import sys
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from app.errors import VprError
+from app.cli.extract_flags import add_extract_flags, extract_config
+from app.cli.user_errors import run_command
 
 
 def _friendly(fn: Callable[[argparse.Namespace], int]) -> Callable[[argparse.Namespace], int]:
     @functools.wraps(fn)
     def run(args: argparse.Namespace) -> int:
-        try:
-            return fn(args)
-        except (VprError, ValueError, FileNotFoundError) as exc:
-            print(f"error: {exc}", file=sys.stderr)
-            return 2
+        return run_command(fn, args, also=(FileNotFoundError,))
 
     return run
-
-
-def _extract_flags(p: argparse.ArgumentParser, defaults: bool) -> None:
-    from app.maps.extract import DEFAULT_PRESET, PRESETS
-
-    of = "the preset's" if defaults else "the map's"
-    p.add_argument(
-        "--preset",
-        choices=list(PRESETS),
-        default=None,
-        help="extraction preset (README.md, 'Extraction presets'); default "
-        + (f"{DEFAULT_PRESET}" if defaults else "the map's own settings")
-        + "; the flags below override single values",
-    )
-    p.add_argument(
-        "--workers", type=int, default=None, help="extraction processes (default: cores)"
-    )
-    p.add_argument("--hessian", type=float, default=None, help=f"SURF Hessian threshold ({of})")
-    p.add_argument("--max-keypoints", type=int, default=None, help=f"strongest kept ({of})")
-    p.add_argument("--extended", action="store_true", default=None, help="128-D descriptors")
-    p.add_argument(
-        "--upright",
-        action=argparse.BooleanOptionalAction,
-        default=None,
-        help=f"upright SURF, no orientation ({of})",
-    )
-    p.add_argument(
-        "--clahe", type=float, default=None, metavar="CLIP", help=f"CLAHE clip, 0 = off ({of})"
-    )
-    p.add_argument(
-        "--working-width",
-        default=None,
-        metavar="PX|auto|native",
-        help=f"width photos and queries are resized to before SURF ({of}; auto: chosen from "
-        "the photos, native: each photo's own)",
-    )
-    p.add_argument(
-        "--index",
-        choices=["auto", "flat", "hnsw", "ivf"],
-        default="auto",
-        help="FAISS index: exact (flat), HNSW, IVF, or by size (auto: flat below 2k "
-        "descriptors, then HNSW)",
-    )
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
-
-
-def _working_width(value: str | None) -> object:
-    from app.maps.extract import AUTO_WIDTH
-
-    if value is None:
-        return ...  # not given: keep
-    text = str(value).strip().lower()
-    if text == "auto":
-        return AUTO_WIDTH
-    if text == "native":
-        return None
-    if not text.isdigit() or int(text) < 32:
-        raise ValueError(f"--working-width must be auto, native or >= 32 pixels, got {value!r}")
-    return int(text)
-
-
-def _config(args: argparse.Namespace, base: Any) -> Any:
-    from dataclasses import replace
-
-    from app.maps.extract import preset_config
-
-    if args.preset is not None:
-        base = preset_config(args.preset)
-    changes = {
-        "hessian_threshold": args.hessian,
-        "max_keypoints": args.max_keypoints,
-        "extended": args.extended,
-        "upright": args.upright,
-        "clahe_clip": args.clahe,
-    }
-    out = replace(base, **{k: v for k, v in changes.items() if v is not None})
-    width = _working_width(args.working_width)
-    return out if width is ... else replace(out, working_width=width)
 
 
 def _print(obj: Any) -> None:
@@ -119,7 +37,7 @@ def add_build_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--format", choices=list(FORMATS), default=None, help="default: detected")
     p.add_argument("--name", default=None, help="map name (default: the source folder's)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing map at --out")
-    _extract_flags(p, defaults=True)
+    add_extract_flags(p, defaults=True)
 
 
 @_friendly
@@ -137,7 +55,7 @@ def cmd_build(args: argparse.Namespace) -> int:
         source,
         args.out,
         report=Reporter(bar=not args.quiet),
-        config=_config(args, preset_config(DEFAULT_PRESET)),
+        config=extract_config(args, preset_config(DEFAULT_PRESET)),
         workers=args.workers,
         bar=not args.quiet,
         index_kind=args.index,
@@ -228,7 +146,7 @@ def cmd_remove(args: argparse.Namespace) -> int:
 
 def add_rebuild_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("map", type=Path, help="map directory")
-    _extract_flags(p, defaults=False)
+    add_extract_flags(p, defaults=False)
 
 
 @_friendly
@@ -237,7 +155,7 @@ def cmd_rebuild(args: argparse.Namespace) -> int:
     from app.maps.writer import MapWriter
 
     writer = MapWriter(args.map)
-    config = _config(args, writer.snapshot.extract_config)
+    config = extract_config(args, writer.snapshot.extract_config)
     snap = rebuild_map(
         writer, config=config, workers=args.workers, bar=not args.quiet, index_kind=args.index
     )
