@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
-import csv
-import dataclasses
 import json
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from app.evaluation.tables import write_rows_csv
 
 PlaceRow = Any  # app.evaluation.places.PlaceRow (a frozen dataclass; not imported: no loop)
 
@@ -22,21 +22,11 @@ def pr_curve(confidence: np.ndarray, correct: np.ndarray) -> tuple[np.ndarray, n
     return cum / n, cum / np.arange(1, len(hits) + 1)
 
 
-def write_csv(path: Path, rows: list[PlaceRow]) -> None:
-    fields = [f.name for f in dataclasses.fields(rows[0])] if rows else ["name"]
-    with open(path, "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=fields, lineterminator="\n")
-        w.writeheader()
-        for r in rows:
-            w.writerow(dataclasses.asdict(r))
-
-
 def write_pr(path: Path, rows: list[PlaceRow], report: dict[str, Any]) -> None:
     """The precision-recall curve of the top match's confidence, and the localized point."""
-    import matplotlib
+    from app.evaluation.figures import pyplot
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     conf = np.array([r.confidence for r in rows])
     ok = np.array([r.recognised for r in rows])
@@ -102,7 +92,7 @@ def write_outputs(
 ) -> list[str]:
     out.mkdir(parents=True, exist_ok=True)
     (out / "report.json").write_text(json.dumps(report, indent=1) + "\n")
-    write_csv(out / "queries.csv", rows)
+    write_rows_csv(out / "queries.csv", rows)
     write_pr(out / "precision_recall.png", rows, report)
     meta = {"map": ref_map.name, "images": len(ref_map.image_ids), "backend": backend,
             "tolerance": tolerance}  # fmt: skip

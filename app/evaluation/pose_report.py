@@ -2,14 +2,14 @@
 
 from __future__ import annotations
 
-import csv
-import dataclasses
 import json
 import math
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from app.evaluation.tables import write_rows_csv
 
 QueryRow = Any  # app.evaluation.pose.QueryRow (a frozen dataclass; not imported: no loop)
 
@@ -18,15 +18,6 @@ def _fmt(v: Any, unit: str = "", scale: float = 1.0, digits: int = 3) -> str:
     if v is None or (isinstance(v, float) and not math.isfinite(v)):
         return "-"
     return f"{v * scale:.{digits}f}{unit}"
-
-
-def write_csv(path: Path, rows: list[QueryRow]) -> None:
-    fields = [f.name for f in dataclasses.fields(rows[0])] if rows else ["name"]
-    with open(path, "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=fields, lineterminator="\n")
-        w.writeheader()
-        for r in rows:
-            w.writerow({k: ("" if v is None else v) for k, v in dataclasses.asdict(r).items()})
 
 
 def write_cdf(path: Path, rows: list[QueryRow]) -> None:
@@ -123,7 +114,7 @@ def write_outputs(out: Path, report: dict[str, Any], rows: list[QueryRow]) -> li
 
     out.mkdir(parents=True, exist_ok=True)
     files = ["report.json", "queries.csv", "error_cdf.png", "report.md"]
-    write_csv(out / "queries.csv", rows)
+    write_rows_csv(out / "queries.csv", rows)
     if can_draw():
         write_cdf(out / "error_cdf.png", rows)
     else:  # without matplotlib: the same files but the PNG, and a note saying so

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import dataclasses
 from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -37,6 +38,17 @@ V2_HEADER = [
     "neighbour_order",
     "query_ms",
 ]
+
+
+def write_rows_csv(path: Path, rows: Sequence[Any]) -> None:
+    """One line per row (frozen dataclasses of one kind), their fields as the columns; None
+    is written as an empty cell. No rows: a header ``name`` only."""
+    fields = [f.name for f in dataclasses.fields(rows[0])] if rows else ["name"]
+    with open(path, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=fields, lineterminator="\n")
+        w.writeheader()
+        for r in rows:
+            w.writerow({k: ("" if v is None else v) for k, v in dataclasses.asdict(r).items()})
 
 
 def _write_csv(path: Path, header: Sequence[str], rows: list[list[Any]]) -> None:

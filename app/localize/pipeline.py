@@ -31,14 +31,11 @@ from app.localize.pose import PoseConfig
 from app.localize.pose_step import pose_step, with_inliers
 from app.localize.recognize import RecognitionConfig
 from app.localize.result import (
-    Estimate,
     LocalizeResult,
     Match,
     Timings,
-    average_method,
+    averages_and_estimate,
     rank,
-    selected_average,
-    top_averages,
 )
 from app.maps.model import ReferenceMap
 
@@ -129,10 +126,7 @@ def localize(
     why = "the pose needs the query's SURF features (backend surf)"
     geo = pose_step(ref_map, ranked, None, gray.shape, len(top), intrinsics, pose, reason=why)
     matches = with_inliers(matches, geo, rerank)
-    positions = np.stack([m.position for m in matches])
-    averages = top_averages(positions, np.array([m.score for m in matches]))
-    n = min(selected_average(ref_map, backend), len(averages))
-    estimate = Estimate(averages[n - 1].position, average_method(n), n)
+    averages, estimate = averages_and_estimate(ref_map, backend, matches)
     timings = Timings(0.0, (t2 - t0) * 1e3, geo.ms)
     return LocalizeResult(
         True, None, matches, averages, estimate, timings, n_features, backend, geo.pose,

@@ -19,13 +19,10 @@ from app.localize.pose import PoseConfig, PoseOutcome
 from app.localize.pose_step import pose_possible, pose_step, with_inliers
 from app.localize.recognize import Recognition, RecognitionConfig, recognize
 from app.localize.result import (
-    Estimate,
     LocalizeResult,
     Match,
     Timings,
-    average_method,
-    selected_average,
-    top_averages,
+    averages_and_estimate,
 )
 from app.maps.extract import describe_upload
 from app.maps.model import ReferenceMap
@@ -121,10 +118,7 @@ def localize_place(
         matches = with_inliers(matches, geo, rerank)
     elif rerank:
         matches = with_inliers(matches, _kept(matches), True)
-    positions = np.stack([m.position for m in matches])
-    averages = top_averages(positions, np.array([m.score for m in matches]))
-    n = min(selected_average(ref_map, BACKEND), len(averages))
-    estimate = Estimate(averages[n - 1].position, average_method(n), n)
+    averages, estimate = averages_and_estimate(ref_map, BACKEND, matches)
     timings = Timings(timings.features_ms, timings.search_ms, geo.ms, timings.verify_ms)
     return LocalizeResult(
         True, None, matches, averages, estimate, timings, n_features, BACKEND, geo.pose,

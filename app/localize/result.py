@@ -114,6 +114,17 @@ def selected_average(ref_map: ReferenceMap, backend: str = "surf") -> int:
     return 1
 
 
+def averages_and_estimate(
+    ref_map: ReferenceMap, backend: str, matches: tuple[Match, ...] | list[Match]
+) -> tuple[tuple[Average, ...], Estimate]:
+    """The averages of the matches' top 1..4 positions, and the estimate: the average the map
+    calibrated for ``backend`` (``selected_average``), or the widest there is if fewer."""
+    positions = np.stack([m.position for m in matches])
+    averages = top_averages(positions, np.array([m.score for m in matches]))
+    n = min(selected_average(ref_map, backend), len(averages))
+    return averages, Estimate(averages[n - 1].position, average_method(n), n)
+
+
 def rank(scores: np.ndarray, higher_is_better: bool, k: int) -> np.ndarray:
     """(min(k, R),) int64 indices of the k best scores; ties broken by index (map order)."""
     key = -scores if higher_is_better else scores
