@@ -2,8 +2,7 @@
 
 ``pipeline`` answers a query (features, scores, top-k, averages, the selected estimate);
 with SURF, ``place_step`` and ``recognize`` (fusion, verification, decision) recognise the
-place,
-``calibration`` computes the paper's Table 6 selection on a map's own photos, ``prepare``
+place; ``calibration`` computes the paper's Table 6 selection on a map's own photos, ``prepare``
 builds and rebuilds maps with that calibration (and the embedded default map).
 """
 

@@ -1,4 +1,5 @@
-"""Admin API: references, index rebuild, jobs and the backend comparison (Bearer token)."""
+"""Admin API: references, index rebuild and jobs (Bearer token); the backend comparison is
+``app.api.routes.compare``."""
 
 from __future__ import annotations
 
