@@ -14,7 +14,8 @@ import pytest
 APP = Path(__file__).resolve().parents[1] / "app"
 
 # Component -> layer. A module may import its own component and any lower layer; the core
-# (layer 0) and the interfaces at the top (HTTP, command line, client) may also use each other.
+# (layer 0) may also use itself. The command line stands on the HTTP interface (it serves and
+# benchmarks it), never the other way round; the robot client is a leaf both use.
 LAYERS: dict[str, int] = {
     "app": 0,
     "app.errors": 0,
@@ -23,14 +24,14 @@ LAYERS: dict[str, int] = {
     "app.progress": 0,
     "app.features": 1,
     "app.scene": 1,
+    "app.client": 1,
     "app.maps": 2,
     "app.backends": 3,
     "app.localize": 4,
     "app.evaluation": 5,
     "app.api": 6,
-    "app.cli": 6,
-    "app.client": 6,
-    "app.__main__": 6,
+    "app.cli": 7,
+    "app.__main__": 8,
 }
 TOP = max(LAYERS.values())
 

@@ -56,11 +56,25 @@ def load_frames(folder: Path, n: int, keep_size: bool = False) -> list[bytes]:
     return frames
 
 
-def start_server(map_dir: Path | None, port: int) -> subprocess.Popen[bytes]:
+def start_server(
+    map_dir: Path | None, port: int, *, workers: int | None = None, quiet: bool = False
+) -> subprocess.Popen[bytes]:
+    """``python -m app serve`` of this checkout's ``app`` on loopback ``port``.
+
+    The child runs from this checkout's root with it first on ``PYTHONPATH``, so it serves the
+    code that started it whichever copy is installed; ``map_dir`` (None: the default map) is
+    made absolute for that. ``workers`` sets ``VPR_WORKERS``; ``quiet`` drops its stdout.
+    """
+    root = str(Path(__file__).resolve().parents[2])
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join(p for p in (root, env.get("PYTHONPATH")) if p)
+    if workers is not None:
+        env["VPR_WORKERS"] = str(workers)
     cmd = [sys.executable, "-m", "app", "serve", "--port", str(port), "--log-level", "warning"]
     if map_dir is not None:
-        cmd += ["--map", str(map_dir)]
-    return subprocess.Popen(cmd, env=dict(os.environ))
+        cmd += ["--map", str(Path(map_dir).resolve())]
+    out = subprocess.DEVNULL if quiet else None
+    return subprocess.Popen(cmd, env=env, cwd=root, stdout=out)
 
 
 def wait_ready(url: str, proc: subprocess.Popen[bytes] | None, timeout: float = 600.0) -> None:

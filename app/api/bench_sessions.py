@@ -36,16 +36,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _http(map_dir: Path, url: str | None, paths: list[Path], rounds: int) -> dict[str, Any]:
-    from app.cli.places_session import start_server
     from app.client import content_type
 
-    from .bench import free_port, wait_ready
+    from .bench import free_port, start_server, wait_ready
 
     proc = None
     if url is None:
         port = free_port()
         url = f"http://127.0.0.1:{port}"
-        proc = start_server(map_dir, port)
+        proc = start_server(map_dir, port, workers=1, quiet=True)
     wall: dict[str, list[float]] = {"plain": [], "session": []}
     server: dict[str, list[float]] = {"plain": [], "session": []}
     track_ms: list[float] = []

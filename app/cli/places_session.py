@@ -19,7 +19,6 @@ from __future__ import annotations
 import csv
 import os
 import subprocess
-import sys
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -28,7 +27,7 @@ from typing import Any
 import httpx
 import numpy as np
 
-from app.api.bench import free_port, wait_ready
+from app.api.bench import free_port, start_server, wait_ready
 from app.client import content_type
 from app.evaluation.track import (
     TrackedFrame,
@@ -38,18 +37,6 @@ from app.evaluation.track import (
     track_figures,
 )
 from app.maps.model import ReferenceMap
-
-
-def start_server(map_dir: Path, port: int) -> subprocess.Popen[bytes]:
-    """``python -m app serve`` of this checkout's ``app`` on the map, one worker."""
-    root = str(Path(__file__).resolve().parents[2])
-    env = dict(os.environ)
-    env["PYTHONPATH"] = os.pathsep.join(p for p in (root, env.get("PYTHONPATH")) if p)
-    env["VPR_WORKERS"] = "1"
-    cmd = [sys.executable, "-m", "app", "serve", "--map", str(map_dir), "--port", str(port)]
-    return subprocess.Popen(
-        [*cmd, "--log-level", "warning"], env=env, cwd=root, stdout=subprocess.DEVNULL
-    )
 
 
 def post(
@@ -120,7 +107,7 @@ def evaluate_session(
     if url is None:
         port = free_port()
         url = f"http://127.0.0.1:{port}"
-        proc = start_server(map_dir, port)
+        proc = start_server(map_dir, port, workers=1, quiet=True)
     played: dict[str, list[TrackedFrame]] = {}
     state_bytes = None
     try:

@@ -1,1 +1,1 @@
-"""Reference maps: storage, FAISS index, importers and the synthetic scene (no web code)."""
+"""Reference maps: storage, FAISS index, generations, importers (no web code)."""
