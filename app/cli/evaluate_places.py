@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from pathlib import Path
 
 
@@ -98,5 +99,9 @@ def _run(args: argparse.Namespace) -> int:
         with open(out / "report.md", "a") as f:
             f.write(session_markdown(report))
     print(json.dumps(report))
-    print(f"wrote report.json, queries.csv, precision_recall.png, report.md to {args.out}")
+    if report.get("figures_missing"):
+        print(f"note: {report['figures_missing']}", file=sys.stderr)
+        print(f"wrote report.json, queries.csv, report.md to {args.out}")
+    else:
+        print(f"wrote report.json, queries.csv, precision_recall.png, report.md to {args.out}")
     return 0

@@ -29,6 +29,7 @@ import numpy as np
 
 from app.api.bench import free_port, start_server, wait_ready
 from app.client import content_type
+from app.evaluation.figures import can_draw, pyplot
 from app.evaluation.track import (
     TrackedFrame,
     kidnap_figures,
@@ -144,7 +145,8 @@ def evaluate_session(
         report.update(lost_figures(played["lost"][half:], played["outside"]))
     out.mkdir(parents=True, exist_ok=True)
     write_track_csv(out / "track.csv", queries, played["walk"], truth, tolerance)
-    write_track_png(out / "track.png", played["walk"], truth, tolerance, report)
+    if can_draw():  # else report.json's figures_missing already says the PNGs are left out
+        write_track_png(out / "track.png", played["walk"], truth, tolerance, report)
     return report
 
 
@@ -183,11 +185,7 @@ def write_track_png(
     report: dict[str, Any],
 ) -> None:
     """Distance to the truth frame by frame, per-frame answers against the track's."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = pyplot()
     fd = np.array([_distance(f.frame_position, t) for f, t in zip(frames, truth, strict=True)])
     td = np.array([_distance(f.track_position, t) for f, t in zip(frames, truth, strict=True)])
     loc = np.array([f.track_localized for f in frames], bool)

@@ -68,9 +68,11 @@ def write_markdown(
         f"| {report['localized_correct']} | {'-' if prec is None else f'{prec:.3f}'} "
         f"| {report['auc_pr']:.3f} | {report['query_ms_median']:.0f} |",
         "",
+        f"{report['figures_missing']}." if report.get("figures_missing") else
         "`precision_recall.png`: queries ranked by the top match's confidence; the red point "
-        "is the service's own decision (`localized: true`). `queries.csv`: one row per query.",
-    ]
+        "is the service's own decision (`localized: true`).",
+        "`queries.csv`: one row per query.",
+    ]  # fmt: skip
     wrong = [r for r in rows if r.localized and not r.recognised]
     if wrong:
         lines += ["", "Answers given as `localized: true` that were wrong:", ""]
@@ -90,11 +92,21 @@ def write_outputs(
     tolerance: float,
     backend: str,
 ) -> list[str]:
+    """Write the four files into ``out`` (created; three without matplotlib, and the report
+    then says so under ``figures_missing``, as ``evaluate`` and ``evaluate pose`` do); returns
+    their names."""
+    from app.evaluation.figures import NO_FIGURES, can_draw
+
     out.mkdir(parents=True, exist_ok=True)
-    (out / "report.json").write_text(json.dumps(report, indent=1) + "\n")
+    files = ["report.json", "queries.csv", "precision_recall.png", "report.md"]
     write_rows_csv(out / "queries.csv", rows)
-    write_pr(out / "precision_recall.png", rows, report)
+    if can_draw():
+        write_pr(out / "precision_recall.png", rows, report)
+    else:
+        files.remove("precision_recall.png")
+        report["figures_missing"] = NO_FIGURES
+    (out / "report.json").write_text(json.dumps(report, indent=1) + "\n")
     meta = {"map": ref_map.name, "images": len(ref_map.image_ids), "backend": backend,
             "tolerance": tolerance}  # fmt: skip
     write_markdown(out / "report.md", report, rows, meta)
-    return ["report.json", "queries.csv", "precision_recall.png", "report.md"]
+    return files

@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import json
 import shutil
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -86,3 +87,15 @@ def test_average_precision_hand_checked() -> None:
     hit = np.array([True, False, False, True])
     assert average_precision(conf, hit) == pytest.approx((1.0 + 2.0 / 3.0) / 4.0)
     assert average_precision(np.zeros(3), np.zeros(3, bool)) == 0.0
+
+
+def test_evaluate_places_without_matplotlib_writes_all_but_the_figure(
+    small_even_map_dir: Path, queries_dir: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setitem(sys.modules, "matplotlib", None)  # as in the container image
+    report = evaluate_places(open_map(small_even_map_dir), load_source(queries_dir, "csv"), 3.0,
+                             tmp_path)  # fmt: skip
+    assert "vpr-localize[figures]" in report["figures_missing"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["queries.csv", "report.json", "report.md"]
+    assert json.loads((tmp_path / "report.json").read_text()) == report
+    assert report["figures_missing"] in (tmp_path / "report.md").read_text()
