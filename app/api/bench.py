@@ -56,6 +56,16 @@ def load_frames(folder: Path, n: int, keep_size: bool = False) -> list[bytes]:
     return frames
 
 
+def bench_map(map_dir: Path | str | None) -> Path:
+    """The map a benchmark runs on: ``map_dir``, or the embedded default map (built first if
+    it is missing)."""
+    if map_dir is not None:
+        return Path(map_dir)
+    from app.localize.prepare import ensure_default_map
+
+    return Path(ensure_default_map())
+
+
 def start_server(
     map_dir: Path | None, port: int, *, workers: int | None = None, quiet: bool = False
 ) -> subprocess.Popen[bytes]:
@@ -209,11 +219,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    map_dir = args.map
-    if map_dir is None:
-        from app.localize.prepare import ensure_default_map
-
-        map_dir = Path(ensure_default_map())
+    map_dir = bench_map(args.map)
     frames_dir = args.frames
     if frames_dir is None:
         from app.maps.store import open_map

@@ -32,7 +32,7 @@ import cv2
 import httpx
 import numpy as np
 
-from app.api.bench import free_port, start_server, wait_ready
+from app.api.bench import bench_map, free_port, start_server, wait_ready
 
 ROBOT_SIZE = (640, 480)
 
@@ -204,11 +204,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    map_dir = args.map
-    if map_dir is None:
-        from app.localize.prepare import ensure_default_map
-
-        map_dir = Path(ensure_default_map())
+    map_dir = bench_map(args.map)
     big, frames = photos(Path(map_dir), args.megapixels, min(args.clients, 8))
     port = free_port()
     url = f"http://127.0.0.1:{port}"

@@ -109,12 +109,9 @@ def main(args: argparse.Namespace) -> int:
     from app.maps.extract import read_gray
     from app.maps.store import open_map
 
-    if args.map is None:
-        from app.localize.prepare import ensure_default_map
+    from .bench import bench_map
 
-        map_dir = Path(ensure_default_map())
-    else:
-        map_dir = Path(args.map)
+    map_dir = bench_map(args.map)
     ref_map = open_map(map_dir)
     ids = np.asarray(ref_map.image_ids)
     picks = ids[np.linspace(0, ids.size - 1, min(args.frames, ids.size)).astype(int)]

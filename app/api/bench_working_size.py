@@ -24,6 +24,7 @@ from typing import Any
 import cv2
 import numpy as np
 
+from app.api.bench import bench_map
 from app.api.uploads import decode_photo
 
 
@@ -42,11 +43,7 @@ def main(args: argparse.Namespace) -> int:
     from app.features._jit import set_threads
     from app.maps.store import open_map
 
-    map_dir = args.map
-    if map_dir is None:
-        from app.localize.prepare import ensure_default_map
-
-        map_dir = Path(ensure_default_map())
+    map_dir = bench_map(args.map)
     set_threads(1)
     faiss.omp_set_num_threads(1)
     ref_map = open_map(map_dir)
