@@ -61,6 +61,24 @@ def pyplot() -> Any:
     return plt
 
 
+def saved_figure(
+    fig: Any,
+    out: Path,
+    name: str,
+    *,
+    number: int | None,
+    backend: str | None,
+    shows: str,
+    data: dict[str, Any],
+) -> dict[str, Any]:
+    """Lay ``fig`` out, write it to ``out/name`` and close it; returns the figure's entry of
+    figures.json (its paper number or None, file, backend, what it shows, the values drawn)."""
+    fig.tight_layout()
+    fig.savefig(out / name)
+    pyplot().close(fig)
+    return {"number": number, "file": name, "backend": backend, "shows": shows, "data": data}
+
+
 def choose_query(q: Photos, figure_query: int | None) -> int:
     """Index of the query of Figures 14-16: ``figure_query`` if given, else the paper's image
     101 when it is a query of this map, else the middle query."""
@@ -101,24 +119,22 @@ def matrix_figure(out: Path, run: BackendRun, number: int | None) -> dict[str, A
     ax.set_xlabel("reference (acquisition order)")
     ax.set_ylabel("query (acquisition order)")
     fig.colorbar(im, ax=ax)
-    fig.tight_layout()
-    name = f"{run.name}_matrix.png"
-    fig.savefig(out / name)
-    plt.close(fig)
-    return {
-        "number": number,
-        "file": name,
-        "backend": run.name,
-        "shows": f"{run.name}: every query's scores against every reference divided by their "
+    return saved_figure(
+        fig,
+        out,
+        f"{run.name}_matrix.png",
+        number=number,
+        backend=run.name,
+        shows=f"{run.name}: every query's scores against every reference divided by their "
         "mean (Equation 2); the diagonal holds the neighbours, lines parallel to it the "
         "other round",
-        "data": {
+        data={
             "mean": float(np.mean(run.scores)),
             "shape": list(run.scores.shape),
             "min": float(scaled.min()),
             "max": float(scaled.max()),
         },
-    }
+    )
 
 
 def query_figure(
@@ -149,18 +165,16 @@ def query_figure(
     ax.set_title(f"{run.name}: scores of query {qs or chosen} against every reference")
     ax.set_xlabel(xlabel)
     ax.set_ylabel("score (higher better)" if run.higher_is_better else "distance (lower better)")
-    fig.tight_layout()
-    name = f"{run.name}_query.png"
-    fig.savefig(out / name)
-    plt.close(fig)
-    return {
-        "number": number,
-        "file": name,
-        "backend": run.name,
-        "shows": f"{run.name}: the scores of query #{qs or chosen} against every reference, its "
+    return saved_figure(
+        fig,
+        out,
+        f"{run.name}_query.png",
+        number=number,
+        backend=run.name,
+        shows=f"{run.name}: the scores of query #{qs or chosen} against every reference, its "
         "true neighbours (squares), the best reference and the strongest other peaks "
         "(labelled with their reference numbers)",
-        "data": {
+        data={
             "query_index": int(chosen),
             "query_id": int(q.ids[chosen]),
             "query_seq": qs,
@@ -171,7 +185,7 @@ def query_figure(
                 {"ref_id": int(refs.ids[c]), "x": int(x[c]), "score": float(row[c])} for c in peaks
             ],
         },
-    }
+    )
 
 
 def write_figures(

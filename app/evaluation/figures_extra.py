@@ -20,7 +20,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from app.evaluation.figures import pyplot
+from app.evaluation.figures import pyplot, saved_figure
 
 if TYPE_CHECKING:
     from app.evaluation.analysis import Analysis, BackendRun, Photos
@@ -53,18 +53,16 @@ def error_figure(
     ax.set_xlabel("query number" if np.all(q.sequences > 0) else "query")
     ax.set_ylabel("error (map units)")
     ax.legend(loc="best", fontsize=7)
-    fig.tight_layout()
-    name = f"errors_v{version}.png"
-    fig.savefig(out / name)
-    plt.close(fig)
-    return {
-        "number": 11 + version,
-        "file": name,
-        "backend": None,
-        "shows": f"every query's version-{version} error ({what}) per backend, queries in "
+    return saved_figure(
+        fig,
+        out,
+        f"errors_v{version}.png",
+        number=11 + version,
+        backend=None,
+        shows=f"every query's version-{version} error ({what}) per backend, queries in "
         "acquisition order (our reading of the paper's figure)",
-        "data": data,
-    }
+        data=data,
+    )
 
 
 def positions_figure(
@@ -92,24 +90,22 @@ def positions_figure(
     ax.set_xlabel("x (map units)")
     ax.set_ylabel("y (map units)")
     ax.legend(loc="upper right", fontsize=7)
-    fig.tight_layout()
-    name = f"{run.name}_positions.png"
-    fig.savefig(out / name)
-    plt.close(fig)
-    return {
-        "number": PAPER_POSITIONS.get(run.name),
-        "file": name,
-        "backend": run.name,
-        "shows": f"{run.name}: a top view of each query's true camera and the position the "
+    return saved_figure(
+        fig,
+        out,
+        f"{run.name}_positions.png",
+        number=PAPER_POSITIONS.get(run.name),
+        backend=run.name,
+        shows=f"{run.name}: a top view of each query's true camera and the position the "
         f"service answers ({label}, the average this map calibrated for it), joined by the "
         "error (our reading of the paper's figure)",
-        "data": {
+        data={
             "n": int(n),
             "truth": q.positions[:, :2].round(6).tolist(),
             "answer": estimate[:, :2].round(6).tolist(),
             "errors": [float(v) for v in err],
         },
-    }
+    )
 
 
 def salient_figure(out: Path, points: np.ndarray, masks: dict[str, np.ndarray]) -> dict[str, Any]:
@@ -123,19 +119,17 @@ def salient_figure(out: Path, points: np.ndarray, masks: dict[str, np.ndarray]) 
         ax.set_aspect("equal", adjustable="datalim")
         ax.set_xlabel("x (map units)")
         ax.set_ylabel("y (map units)")
-    fig.tight_layout()
-    name = "icp_bp_salient.png"
-    fig.savefig(out / name)
-    plt.close(fig)
-    return {
-        "number": None,
-        "file": name,
-        "backend": "icp_bp",
-        "shows": "the map's 3D points from above (grey) and the salient points (red) that "
+    return saved_figure(
+        fig,
+        out,
+        "icp_bp_salient.png",
+        number=None,
+        backend="icp_bp",
+        shows="the map's 3D points from above (grey) and the salient points (red) that "
         "each ICP-BP variant compares",
-        "data": {label: int(mask.sum()) for label, mask in masks.items()}
+        data={label: int(mask.sum()) for label, mask in masks.items()}
         | {"n_points": int(len(points))},
-    }
+    )
 
 
 def write_extra_figures(

@@ -25,7 +25,7 @@ import numpy as np
 
 from app.backends.emd import emd_distances
 from app.errors import InvalidSource
-from app.evaluation.figures import pyplot
+from app.evaluation.figures import pyplot, saved_figure
 from app.maps.model import ReferenceMap
 
 
@@ -125,18 +125,16 @@ def photometric_figure(out: Path, evidence: dict[str, Any], labels: tuple[str, s
     ax.set_ylabel("Equation 1 distance (grey levels)")
     ax.set_title("Grey-level histogram change: tone (jitter) vs one step of view")
     ax.legend(loc="best", fontsize=7)
-    fig.tight_layout()
-    name = "photometric.png"
-    fig.savefig(out / name)
-    plt.close(fig)
-    return {
-        "number": None,
-        "file": name,
-        "backend": "emd",
-        "shows": "per photo, the histogram distance (Equation 1) between the same view in the "
+    return saved_figure(
+        fig,
+        out,
+        "photometric.png",
+        number=None,
+        backend="emd",
+        shows="per photo, the histogram distance (Equation 1) between the same view in the "
         "two renders (tone alone) and between neighbouring views of one render",
-        "data": {k: evidence[k] for k in ("tone_median", "view_this_median", "view_other_median")},
-    }
+        data={k: evidence[k] for k in ("tone_median", "view_this_median", "view_other_median")},
+    )
 
 
 def versus_summary(
