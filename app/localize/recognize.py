@@ -13,7 +13,9 @@ recognition"):
    (``round``) are checked by fundamental-matrix RANSAC on the matches the k-NN search already
    found, in the map's working pixels; the reference with most inliers wins, appearance
    breaking ties.
-4. Decision (``app.localize.decision``): localized when the winner's inliers are well above
+4. Zoom (``app.localize.zoom``): of the winner's place, the reference taken where the query
+   was, from the trend of the inliers' keypoint sizes (when the trend is significant).
+5. Decision (``app.localize.decision``): localized when the winner's inliers are well above
    what chance gives and no far-away reference verifies nearly as well; a confidence 0..1.
 
 Everything the decision saw is kept in ``Evidence``, over all references: a caller that
@@ -25,14 +27,15 @@ from __future__ import annotations
 import threading
 import time
 import weakref
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from scipy.spatial import cKDTree
 
 from app.localize.decision import Decision, DecisionConfig, confidence_of, decide, place_radius
 from app.localize.fusion import fuse, shortlist
-from app.localize.verify import MIN_MATCHES, fundamental_inliers, knn_putatives, one_to_one
+from app.localize.verify import MIN_MATCHES, fundamental_mask, knn_putatives, one_to_one
+from app.localize.zoom import along_route, log_zoom
 from app.maps.extract import ImageFeatures, map_extract_config
 from app.maps.global_desc import vlad
 from app.maps.model import ReferenceMap
@@ -54,7 +57,8 @@ class RecognitionConfig:
     day_left -> night_right 0.53 / 0.57, day_right -> night_right 0.82 / 0.81;
     ransac_threshold: the epipolar distance of
     an inlier as a fraction of the working width (2 px at 640); use_vlad, use_hog: the
-    whole-image cues (when the map has them); decision: ``DecisionConfig``.
+    whole-image cues (when the map has them); use_zoom: answer the reference of the
+    winner's place nearest zero zoom (``app.localize.zoom``); decision: ``DecisionConfig``.
     """
 
     query_descriptors: int = 1000
@@ -66,6 +70,7 @@ class RecognitionConfig:
     ransac_threshold: float = 2.0 / 640.0
     use_vlad: bool = True
     use_hog: bool = True
+    use_zoom: bool = True
     decision: DecisionConfig = field(default_factory=DecisionConfig)
 
     def __post_init__(self) -> None:
@@ -89,7 +94,9 @@ class Evidence:
     reference_ids, verified, best fused first; inliers (S,) int64 their fundamental-matrix
     inliers; winner: index into reference_ids of the answer (-1: none); second_inliers: the
     most inliers of a shortlisted reference farther than ``radius`` (map units) from it
-    (``app.localize.place_calibration.place_radius``).
+    (``app.localize.place_calibration.place_radius``); zoom, zoom_se (S,) float64 the median
+    log size ratio (query / reference) of each shortlisted pair's inliers and its standard
+    error (NaN: no inliers; ``app.localize.zoom``).
 
     A caller that follows a robot over many frames (a sequence filter) reads the shortlist as
     plain arrays: ``shortlisted_ids`` (S,) image ids, ``shortlisted_positions`` (S, 3),
@@ -108,6 +115,8 @@ class Evidence:
     winner: int
     second_inliers: int
     radius: float
+    zoom: np.ndarray | None = None
+    zoom_se: np.ndarray | None = None
 
     @property
     def shortlisted_ids(self) -> np.ndarray:
@@ -217,13 +226,19 @@ def recognize(
     fused = fuse([votes, vlad_sim, hog_sim])
     cand = shortlist(fused, refs.conditions, cfg.shortlist)
     t1 = time.perf_counter()
-    inliers = _verify(ref_map, refs, query, cand, rows, cand_of, dids, d1, cfg)
+    inliers, zoom, zoom_se = _verify(ref_map, refs, query, cand, rows, cand_of, dids, d1, cfg)
     t2 = time.perf_counter()
     decision = decide(inliers, np.arange(len(cand)), refs.positions[cand], radius, cfg.decision)
+    if cfg.use_zoom:
+        there = along_route(
+            decision.winner, inliers, zoom, zoom_se, refs.positions[cand], 2.0 * radius,
+            cfg.decision.null_inliers, cfg.decision.ambiguity,
+        )  # fmt: skip
+        decision = replace(decision, winner=there)
     winner = int(cand[decision.winner]) if decision.winner >= 0 else -1
     evidence = Evidence(
         refs.image_ids, refs.positions, refs.conditions, votes, vlad_sim, hog_sim, fused,
-        cand, inliers, winner, decision.second, radius,
+        cand, inliers, winner, decision.second, radius, zoom, zoom_se,
     )  # fmt: skip
     order, conf = _answer_order(fused, cand, inliers, decision, refs.positions, radius, cfg, n)
     return Recognition(evidence, decision, order, conf, (t1 - t0) * 1e3, (t2 - t1) * 1e3)
@@ -259,25 +274,34 @@ def _verify(
     dids: np.ndarray,
     d1: np.ndarray,
     cfg: RecognitionConfig,
-) -> np.ndarray:
-    """(S,) int64 fundamental-matrix inliers of each candidate, from its putative matches."""
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(S,) int64 fundamental-matrix inliers of each candidate, from its putative matches,
+    and (S,) float64 the median log size ratio of those inliers and its standard error."""
     width = refs.working_width or int(query.width)
     px = cfg.ransac_threshold * width
     keypoint = np.asarray(ref_map.desc_keypoint)
     lo = np.searchsorted(cand_of, cand, side="left")
     hi = np.searchsorted(cand_of, cand, side="right")
     out = np.zeros(len(cand), np.int64)
+    zoom = np.full(len(cand), np.nan)
+    zoom_se = np.full(len(cand), np.nan)
     for j, c in enumerate(cand):
         if hi[j] - lo[j] < MIN_MATCHES:
             continue
         sl = slice(lo[j], hi[j])
         keep = one_to_one(rows[sl], dids[sl], d1[sl])
-        image_id = int(refs.image_ids[c])
-        ref_xy = np.asarray(ref_map.features(image_id).xy)[keypoint[dids[sl][keep]]]
-        xa = to_working_pixels(np.asarray(query.xy)[rows[sl][keep]], int(query.width), width)
-        xb = to_working_pixels(ref_xy, int(refs.widths[c]), width)
-        out[j] = fundamental_inliers(xa, xb, px)
-    return out
+        ref = ref_map.features(int(refs.image_ids[c]))
+        qi, ri = rows[sl][keep], keypoint[dids[sl][keep]]
+        xa = to_working_pixels(np.asarray(query.xy)[qi], int(query.width), width)
+        xb = to_working_pixels(np.asarray(ref.xy)[ri], int(refs.widths[c]), width)
+        mask = fundamental_mask(xa, xb, px)
+        out[j] = int(mask.sum())
+        if out[j]:
+            zoom[j], zoom_se[j] = log_zoom(
+                np.asarray(query.size)[qi[mask]] / float(query.width),
+                np.asarray(ref.size)[ri[mask]] / float(refs.widths[c]),
+            )
+    return out, zoom, zoom_se
 
 
 def _answer_order(

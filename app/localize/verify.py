@@ -91,10 +91,12 @@ def one_to_one(qi: np.ndarray, ri: np.ndarray, dist: np.ndarray) -> np.ndarray:
     return order[first]
 
 
-def fundamental_inliers(xa: np.ndarray, xb: np.ndarray, threshold_px: float) -> int:
-    """Inliers of the fundamental matrix RANSAC finds for matches xa, xb (M, 2) pixels."""
+def fundamental_mask(xa: np.ndarray, xb: np.ndarray, threshold_px: float) -> np.ndarray:
+    """(M,) bool: the matches xa, xb (M, 2) pixels that agree with the fundamental matrix
+    RANSAC finds (none with fewer than ``MIN_MATCHES`` or a degenerate sample)."""
+    none = np.zeros(len(xa), bool)
     if len(xa) < MIN_MATCHES:
-        return 0
+        return none
     try:
         F, mask = cv2.findFundamentalMat(
             np.ascontiguousarray(xa, np.float64),
@@ -105,10 +107,15 @@ def fundamental_inliers(xa: np.ndarray, xb: np.ndarray, threshold_px: float) -> 
             2000,
         )
     except cv2.error:  # USAC asserts on some degenerate sample sets (e.g. all on a line)
-        return 0
+        return none
     if F is None or mask is None:
-        return 0
-    return int(mask.sum())
+        return none
+    return mask.reshape(-1).astype(bool)
+
+
+def fundamental_inliers(xa: np.ndarray, xb: np.ndarray, threshold_px: float) -> int:
+    """Inliers of the fundamental matrix RANSAC finds for matches xa, xb (M, 2) pixels."""
+    return int(fundamental_mask(xa, xb, threshold_px).sum())
 
 
 def verify_references(
