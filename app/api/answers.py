@@ -61,6 +61,7 @@ def to_response(
             "search": round(result.timings.search_ms, 3),
             "verify": round(result.timings.verify_ms, 3),
             "pose": round(result.timings.pose_ms, 3),
+            "knn": round(result.timings.knn_ms, 3),
             "total": round(total_ms, 3),
             "track": None if track_ms is None else round(track_ms, 3),
         },

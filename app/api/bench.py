@@ -179,6 +179,7 @@ class InProcess:
         localize(self.ref_map, self.grays[0])  # warm-up (index pages, numba compile)
         self.surf_ms: list[float] = []
         self.search_ms: list[float] = []
+        self.knn_ms: list[float] = []
 
     def time_frames(self) -> None:
         from app.features import SurfConfig, detect_and_describe
@@ -191,7 +192,9 @@ class InProcess:
             t0 = time.perf_counter()
             detect_and_describe(g, paper)
             self.surf_ms.append((time.perf_counter() - t0) * 1e3)
-            self.search_ms.append(localize(self.ref_map, g).timings.search_ms)
+            timings = localize(self.ref_map, g).timings
+            self.search_ms.append(timings.search_ms)
+            self.knn_ms.append(timings.knn_ms)
 
 
 def in_process(map_dir: Path, frames: list[bytes], repeats: int = 3) -> tuple[float, float]:
@@ -258,7 +261,11 @@ def main(args: argparse.Namespace) -> int:
     print(f"map {map_dir}  frames {len(frames)} x {size} JPEG  concurrency {args.concurrency}")
     print(f"requests {n}  errors {errors}  wall {wall:.1f} s  throughput {len(lat) / wall:.2f} /s")
     print(f"latency ms  p50 {pct[50]:.1f}  p95 {pct[95]:.1f}  p99 {pct[99]:.1f}")
-    print(f"in-process  SURF {surf_ms:.1f} ms  search {search_ms:.1f} ms (medians)")
+    knn_ms = float(np.median(runner.knn_ms))
+    print(
+        f"in-process  SURF {surf_ms:.1f} ms  search {search_ms:.1f} ms, of which k-NN "
+        f"{knn_ms:.1f} ms (medians)"
+    )
     if served:
         dec, feat, srch, tot = np.median(np.asarray(served), axis=0)
         print(

@@ -64,6 +64,7 @@ class PlaceRow:
     search_ms: float
     verify_ms: float
     pose_ms: float
+    knn_ms: float = 0.0
 
 
 def judge(truth: np.ndarray, result: LocalizeResult, tolerance: float) -> tuple[float, bool, bool]:
@@ -101,6 +102,7 @@ def query_row(image: Any, result: LocalizeResult, tolerance: float, ms: float) -
         search_ms=float(result.timings.search_ms),
         verify_ms=float(result.timings.verify_ms),
         pose_ms=float(result.timings.pose_ms),
+        knn_ms=float(result.timings.knn_ms),
     )
 
 
@@ -133,6 +135,8 @@ def summarise(rows: list[PlaceRow]) -> dict[str, Any]:
         "precision": n_ok / n_loc if n_loc else None,
         "auc_pr": average_precision(conf, rec),
         "query_ms_median": float(np.median([r.query_ms for r in rows])) if n else 0.0,
+        "search_ms_median": float(np.median([r.search_ms for r in rows])) if n else 0.0,
+        "knn_ms_median": float(np.median([r.knn_ms for r in rows])) if n else 0.0,
     }
 
 

@@ -73,6 +73,12 @@ def write_markdown(
         "is the service's own decision (`localized: true`).",
         "`queries.csv`: one row per query.",
     ]  # fmt: skip
+    if "knn_ms_median" in report:
+        lines[8:8] = [
+            f"Medians per query: search and fusion {report['search_ms_median']:.1f} ms, of "
+            f"which the k-NN search {report['knn_ms_median']:.1f} ms.",
+            "",
+        ]
     wrong = [r for r in rows if r.localized and not r.recognised]
     if wrong:
         lines += ["", "Answers given as `localized: true` that were wrong:", ""]

@@ -12,6 +12,7 @@ The pose step reuses recognition's two-view inliers instead of verifying referen
 from __future__ import annotations
 
 import time
+from dataclasses import replace
 
 import numpy as np
 
@@ -95,7 +96,7 @@ def localize_place(
             "the map has no reference photos", Timings((t1 - t0) * 1e3, 0.0), n_features, BACKEND
         )
     rec = recognize(ref_map, query, cfg)
-    timings = Timings((t1 - t0) * 1e3, rec.search_ms, 0.0, rec.verify_ms)
+    timings = Timings((t1 - t0) * 1e3, rec.search_ms, 0.0, rec.verify_ms, rec.knn_ms)
     matches = _matches(ref_map, rec, k)
     decision, ev = rec.decision, rec.evidence
     reason: str | None = decision.reason
@@ -119,7 +120,7 @@ def localize_place(
     elif rerank:
         matches = with_inliers(matches, _kept(matches), True)
     averages, estimate = averages_and_estimate(ref_map, BACKEND, matches)
-    timings = Timings(timings.features_ms, timings.search_ms, geo.ms, timings.verify_ms)
+    timings = replace(timings, pose_ms=geo.ms)
     return LocalizeResult(
         True, None, matches, averages, estimate, timings, n_features, BACKEND, geo.pose,
         geo.reason, ev,

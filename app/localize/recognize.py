@@ -139,7 +139,8 @@ class Recognition:
     """The evidence, the decision (its ``winner`` indexes the shortlist), the references in
     answer order (R,) int64 indices (the winner, the other verified ones by inliers, then
     the rest by appearance), a confidence per reference (R,) float64 (NaN: not verified) and
-    the milliseconds of the search (with the fusion) and of the verification."""
+    the milliseconds of the search (with the fusion), of the verification and, of the search,
+    of the k-NN search alone."""
 
     evidence: Evidence
     decision: Decision
@@ -147,6 +148,7 @@ class Recognition:
     confidences: np.ndarray
     search_ms: float
     verify_ms: float
+    knn_ms: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -217,7 +219,7 @@ def recognize(
     n = len(refs.image_ids)
     t0 = time.perf_counter()
     desc = np.ascontiguousarray(query.descriptors[: cfg.query_descriptors], np.float32)
-    rows, cand_of, dids, d1, votes = _search(ref_map, refs, desc, cfg)
+    rows, cand_of, dids, d1, votes, knn_ms = _search(ref_map, refs, desc, cfg)
     vlad_sim = hog_sim = None
     if cfg.use_vlad and refs.vlad is not None and refs.words is not None and len(desc):
         vlad_sim = refs.vlad @ vlad(desc, refs.words).astype(np.float64)
@@ -241,19 +243,24 @@ def recognize(
         cand, inliers, winner, decision.second, radius, zoom, zoom_se,
     )  # fmt: skip
     order, conf = _answer_order(fused, cand, inliers, decision, refs.positions, radius, cfg, n)
-    return Recognition(evidence, decision, order, conf, (t1 - t0) * 1e3, (t2 - t1) * 1e3)
+    return Recognition(
+        evidence, decision, order, conf, (t1 - t0) * 1e3, (t2 - t1) * 1e3, knn_ms
+    )  # fmt: skip
 
 
 def _search(
     ref_map: ReferenceMap, refs: _References, desc: np.ndarray, cfg: RecognitionConfig
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, float]:
     """(query rows, reference indices, descriptor ids, squared distances) of the putative
-    matches, sorted by reference, and the votes (R,) float64, from one k-NN search."""
+    matches, sorted by reference, the votes (R,) float64, from one k-NN search, and the
+    milliseconds of that search."""
     n = len(refs.image_ids)
     if len(desc) == 0 or n == 0:
         e = np.zeros(0, np.int64)
-        return e, e, e, np.zeros(0), np.zeros(n)
+        return e, e, e, np.zeros(0), np.zeros(n), 0.0
+    t0 = time.perf_counter()
     dist, ids = ref_map.search(desc, cfg.knn, cfg.ef_search)
+    knn_ms = (time.perf_counter() - t0) * 1e3
     image = np.where(ids >= 0, np.asarray(ref_map.desc_image)[np.maximum(ids, 0)], -1)
     owner = np.where(image >= 0, refs.row_of_image[np.maximum(image, 0)], -1)
     rows, cand_of, dids, d1 = knn_putatives(dist, ids, owner, cfg.match_ratio)
@@ -261,7 +268,7 @@ def _search(
     if voted is None:
         voted = knn_putatives(dist, ids, owner, cfg.vote_ratio)[1]
     votes = np.bincount(voted, minlength=n).astype(np.float64)
-    return rows, cand_of, dids, d1, votes
+    return rows, cand_of, dids, d1, votes, knn_ms
 
 
 def _verify(

@@ -57,12 +57,13 @@ class Estimate:
 class Timings:
     """Milliseconds spent extracting query features, scoring references (for SURF place
     recognition: the k-NN search and the fusion), verifying the shortlist, and on the pose
-    (2D-3D matching, PnP)."""
+    (2D-3D matching, PnP); of the scoring, the k-NN search over the map's descriptors alone."""
 
     features_ms: float
     search_ms: float
     pose_ms: float = 0.0
     verify_ms: float = 0.0
+    knn_ms: float = 0.0
 
 
 @dataclass(frozen=True)

@@ -56,7 +56,8 @@ def test_answer_fields(live: Any, client: httpx.Client) -> None:
     assert body["averages"][est["n"] - 1]["position"] == est["position"]
     assert est["method"] in {"best", "mean_top2", "mean_top3", "mean_top4"}
     t = body["timing_ms"]
-    assert set(t) == {"decode", "features", "search", "verify", "pose", "total", "track"}
+    assert set(t) == {"decode", "features", "search", "verify", "pose", "knn", "total", "track"}
+    assert 0 < t["knn"] <= t["search"]  # the k-NN search is part of the scoring
     assert t["track"] is None and body["track"] is None  # no session
     parts = t["decode"] + t["features"] + t["search"] + t["verify"] + t["pose"]
     assert t["total"] >= parts - 1e-6

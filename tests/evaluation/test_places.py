@@ -67,6 +67,8 @@ def test_evaluate_places_writes_its_report(
     assert all(recognised[:8]) and not any(localized[8:])
     assert report["precision"] == 1.0 and report["localized"] >= 6
     assert all(float(r["query_ms"]) >= float(r["features_ms"]) for r in rows)
+    assert all(0 < float(r["knn_ms"]) <= float(r["search_ms"]) for r in rows)
+    assert 0 < report["knn_ms_median"] <= report["search_ms_median"]
     assert (tmp_path / "precision_recall.png").read_bytes()[:4] == b"\x89PNG"
     assert "| recall@1 |" in (tmp_path / "report.md").read_text()
 

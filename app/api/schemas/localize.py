@@ -66,6 +66,7 @@ class TimingOut(BaseModel):
     search: float
     verify: float = 0.0
     pose: float = 0.0
+    knn: float = Field(default=0.0, description="of search: the k-NN search alone (ms)")
     total: float
     track: float | None = Field(default=None, description="the session's track step (ms)")
 
