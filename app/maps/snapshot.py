@@ -17,6 +17,7 @@ from app.errors import MapError, NotFound
 from app.maps import db
 from app.maps import index as fx
 from app.maps import pose_points as pose
+from app.maps.delta_index import DeltaIndex, delta_index
 from app.maps.descriptor_buffer import DescriptorBuffer, grow_descriptors
 from app.maps.extract import KEYPOINT_FIELDS, ExtractConfig, ImageFeatures
 from app.maps.global_desc import vlad
@@ -106,10 +107,10 @@ class Map:
         self.desc_keypoint = np.concatenate(dk).astype(np.int32)
         dl = [np.asarray(ba["desc_laplacian"])] + [f.laplacian for _, f in delta]
         self.desc_laplacian = np.concatenate(dl).astype(np.int8)
-        self._delta_index = None
-        if delta:
-            d_desc = np.concatenate([f.descriptors for _, f in delta]).reshape(-1, self.dim)
-            self._delta_index = fx.build_index(d_desc, np.arange(nb, start), fx.IndexSpec("flat"))
+        self._delta_index: DeltaIndex | None = delta_index(
+            delta, nb, self.dim, self.index_spec,
+            parent._delta_index if parent is not None and parent._base is base else None,
+        )  # fmt: skip
         self.config = self.extract_config.surf_config()
         last = None
         if parent is not None:
@@ -255,7 +256,8 @@ class Map:
         q = np.ascontiguousarray(descriptors, np.float32).reshape(-1, self.dim)
         res = fx.search(self._base.index, q, k, self._excluded, ef_search)
         if self._delta_index is not None:
-            res = fx.merge_knn(res, fx.search(self._delta_index, q, k, self._excluded), k)
+            got = self._delta_index.search(q, k, self._excluded, ef_search)
+            res = fx.merge_knn(res, got, k)
         return res
 
     def info(self) -> dict[str, Any]:
