@@ -23,7 +23,8 @@ from typing import Any
 
 import numpy as np
 
-from app.localize.recognize import RecognitionConfig, recognize, references
+from app.localize.recognize import RecognitionConfig, recognize
+from app.localize.references import references
 from app.maps.model import ReferenceMap
 
 MAX_QUERIES = 60

@@ -24,19 +24,17 @@ follows a robot over many frames can weigh it itself.
 
 from __future__ import annotations
 
-import threading
 import time
-import weakref
 from dataclasses import dataclass, field, replace
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from app.localize.decision import Decision, DecisionConfig, confidence_of, decide, place_radius
 from app.localize.fusion import fuse, shortlist
+from app.localize.references import References, references
 from app.localize.verify import MIN_MATCHES, fundamental_mask, knn_putatives, one_to_one
 from app.localize.zoom import along_route, log_zoom
-from app.maps.extract import ImageFeatures, map_extract_config
+from app.maps.extract import ImageFeatures
 from app.maps.global_desc import vlad
 from app.maps.model import ReferenceMap
 from app.maps.photo_prep import to_working_pixels
@@ -151,63 +149,6 @@ class Recognition:
     knn_ms: float = 0.0
 
 
-@dataclass(frozen=True)
-class _References:
-    image_ids: np.ndarray
-    row_of_image: np.ndarray  # image id -> row (-1: not a reference)
-    positions: np.ndarray
-    conditions: np.ndarray
-    widths: np.ndarray
-    spacing: float
-    hog: np.ndarray | None
-    vlad: np.ndarray | None
-    words: np.ndarray | None
-    working_width: int | None
-
-
-_REFS: weakref.WeakKeyDictionary[object, _References] = weakref.WeakKeyDictionary()
-_REFS_LOCK = threading.Lock()
-
-
-def reference_spacing(positions: np.ndarray) -> float:
-    """The median distance from each distinct reference position to the nearest other one
-    (inf with fewer than two distinct positions): rounds of one route share their spacing."""
-    distinct = np.unique(np.round(np.asarray(positions, np.float64), 9), axis=0)
-    if len(distinct) < 2:
-        return float("inf")
-    d, _ = cKDTree(distinct).query(distinct, k=2)
-    return float(np.median(d[:, 1]))
-
-
-def references(ref_map: ReferenceMap) -> _References:
-    """The map's references as recognition reads them, made once per snapshot."""
-    with _REFS_LOCK:
-        refs = _REFS.get(ref_map)
-    if refs is not None:
-        return refs
-    ids = np.asarray(ref_map.image_ids, np.int64)
-    records = [ref_map.image(int(i)) for i in ids]
-    top = int(max(ids.max(initial=0), np.asarray(ref_map.desc_image).max(initial=0)))
-    row_of = np.full(top + 2, -1, np.int64)
-    row_of[ids] = np.arange(len(ids))
-    positions = np.asarray(ref_map.positions, np.float64).reshape(-1, 3)
-    refs = _References(
-        image_ids=ids,
-        row_of_image=row_of,
-        positions=positions,
-        conditions=np.array([r.round for r in records], np.int64),
-        widths=np.array([r.width for r in records], np.int64),
-        spacing=reference_spacing(positions),
-        hog=getattr(ref_map, "global_hog", None),
-        vlad=getattr(ref_map, "global_vlad", None),
-        words=getattr(ref_map, "vlad_words", None),
-        working_width=map_extract_config(ref_map).working_width or None,
-    )
-    with _REFS_LOCK:
-        _REFS[ref_map] = refs
-    return refs
-
-
 def recognize(
     ref_map: ReferenceMap, query: ImageFeatures, config: RecognitionConfig | None = None
 ) -> Recognition:
@@ -249,7 +190,7 @@ def recognize(
 
 
 def _search(
-    ref_map: ReferenceMap, refs: _References, desc: np.ndarray, cfg: RecognitionConfig
+    ref_map: ReferenceMap, refs: References, desc: np.ndarray, cfg: RecognitionConfig
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, float]:
     """(query rows, reference indices, descriptor ids, squared distances) of the putative
     matches, sorted by reference, the votes (R,) float64, from one k-NN search, and the
@@ -273,7 +214,7 @@ def _search(
 
 def _verify(
     ref_map: ReferenceMap,
-    refs: _References,
+    refs: References,
     query: ImageFeatures,
     cand: np.ndarray,
     rows: np.ndarray,

@@ -12,7 +12,7 @@ import pytest
 from app.localize import localize
 from app.localize.decision import DecisionConfig, confidence_of, decide, place_radius
 from app.localize.fusion import fuse, shortlist, zscore
-from app.localize.recognize import reference_spacing
+from app.localize.references import reference_spacing
 from app.localize.verify import knn_putatives, one_to_one
 from app.maps.writer import MapWriter
 
