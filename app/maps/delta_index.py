@@ -7,7 +7,7 @@ search, until a compaction folds them into the base. Past ``EXACT_MAX`` descript
 whose base is approximate, the delta is an HNSW graph of its own; each write extends a copy of
 the parent snapshot's graph with the newly added photos (a copy: a snapshot is never
 mutated, readers may still search the old one), so an add costs the new photos' insertion,
-not a rebuild.
+not a rebuild; a write that adds no photo shares the parent's graph.
 """
 
 from __future__ import annotations
@@ -77,6 +77,8 @@ def delta_index(
         and images[: len(parent.images)] == parent.images
     )
     if reuse and parent is not None:
+        if len(images) == len(parent.images):
+            return parent  # same photos (a meta change, a removal): the graph is shared as is
         new = delta[len(parent.images) :]
         desc = np.concatenate([f.descriptors for _, f in new] or [np.zeros((0, dim))])
         ids = np.arange(parent.count, count)

@@ -71,6 +71,8 @@ def test_each_write_extends_a_copy_of_the_parents_graph() -> None:
     q, rows = _queries(delta, 5)
     _, ids = child.search(q, 4, np.zeros(0, np.int64), 16)
     assert np.mean(ids[:, 0] == rows + 1000) > 0.95
+    # no new photo (a meta change, a removal): the same graph, shared
+    assert delta_index(delta, 1000, DIM, HNSW, child) is child
     # another base (after a compaction) or another order: built afresh, still right
     other = delta_index(delta[1:], 500, DIM, HNSW, parent)
     assert other is not None and other.index.ntotal == 6500
@@ -106,6 +108,8 @@ def test_a_round_added_to_an_hnsw_map_is_searched_through_its_own_graph(
         if snap.info()["added_since_base"] < len(added):
             break  # compacted: the test's premise is gone
     delta = graphs[-1]
+    writer.set_meta("note", "a write without photos")
+    assert writer.snapshot._delta_index is delta  # shared, not copied
     assert delta is not None and delta.approximate and delta.count > EXACT_MAX
     first = next(g for g in graphs if g is not None and g.approximate)
     assert first.index.ntotal < delta.index.ntotal  # the earlier snapshot's graph untouched
