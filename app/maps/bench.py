@@ -31,6 +31,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--workers", type=int, default=None, help="processes (default: cores)")
     p.add_argument("--repeat", type=int, default=3, help="runs per repeated figure")
     p.add_argument("--reuse", action="store_true", help="reuse an existing map at --out")
+    p.add_argument(
+        "--add-round",
+        type=int,
+        default=0,
+        metavar="N",
+        help="also add N photos one by one as a second round (as POST /admin/references "
+        "does) and time the adds and the k-NN search before and after",
+    )
 
 
 def _du(path: Path) -> int:
@@ -200,6 +208,11 @@ def main(args: argparse.Namespace) -> int:
     print(f"add one image: {fig['add_ms']:.0f} ms (of which SURF {fig['extract_one_ms']:.0f} ms)")
     fig["load_after_adds_s"] = _median_s(lambda: open_map(work), args.repeat)
     shutil.rmtree(work, ignore_errors=True)
+    if args.add_round > 0:
+        from app.maps.bench_round import added_round, print_round
+
+        fig["added_round"] = added_round(args.out, args.scene, args.add_round, args.repeat)
+        print_round(fig["added_round"])
     fig["ann"] = ann_figures(m, args.repeat)
     a = fig["ann"]
     print(
