@@ -68,17 +68,14 @@ def write_markdown(
         f"| {report['localized_correct']} | {'-' if prec is None else f'{prec:.3f}'} "
         f"| {report['auc_pr']:.3f} | {report['query_ms_median']:.0f} |",
         "",
+        f"Medians per query: search and fusion {report['search_ms_median']:.1f} ms, of which "
+        f"the k-NN search {report['knn_ms_median']:.1f} ms.",
+        "",
         f"{report['figures_missing']}." if report.get("figures_missing") else
         "`precision_recall.png`: queries ranked by the top match's confidence; the red point "
         "is the service's own decision (`localized: true`).",
         "`queries.csv`: one row per query.",
     ]  # fmt: skip
-    if "knn_ms_median" in report:
-        lines[8:8] = [
-            f"Medians per query: search and fusion {report['search_ms_median']:.1f} ms, of "
-            f"which the k-NN search {report['knn_ms_median']:.1f} ms.",
-            "",
-        ]
     wrong = [r for r in rows if r.localized and not r.recognised]
     if wrong:
         lines += ["", "Answers given as `localized: true` that were wrong:", ""]

@@ -171,10 +171,11 @@ def recognize(
     t1 = time.perf_counter()
     inliers, zoom, zoom_se = _verify(ref_map, refs, query, cand, rows, cand_of, dids, d1, cfg)
     t2 = time.perf_counter()
-    decision = decide(inliers, np.arange(len(cand)), refs.positions[cand], radius, cfg.decision)
+    cand_pos = refs.positions[cand]
+    decision = decide(inliers, np.arange(len(cand)), cand_pos, radius, cfg.decision)
     if cfg.use_zoom:
         there = along_route(
-            decision.winner, inliers, zoom, zoom_se, refs.positions[cand], 2.0 * radius,
+            decision.winner, inliers, zoom, zoom_se, cand_pos, 2.0 * radius,
             cfg.decision.null_inliers, cfg.decision.ambiguity,
         )  # fmt: skip
         decision = replace(decision, winner=there)

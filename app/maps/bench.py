@@ -45,7 +45,8 @@ def _du(path: Path) -> int:
     return sum(p.stat().st_size for p in path.rglob("*") if p.is_file())
 
 
-def _median_s(fn: Any, repeat: int) -> float:
+def median_s(fn: Any, repeat: int) -> float:
+    """The median seconds of ``repeat`` calls of ``fn()``."""
     times = []
     for _ in range(repeat):
         t0 = time.perf_counter()
@@ -77,7 +78,7 @@ def ann_figures(m: Any, repeat: int, n_query_images: int = 3) -> dict[str, Any]:
         "k": 2,
         "query_descriptors": int(np.mean([len(q) for q in queries])),
     }
-    t_exact = sum(_median_s(lambda q=q: fx.search(exact, q, 2), repeat) for q in queries)
+    t_exact = sum(median_s(lambda q=q: fx.search(exact, q, 2), repeat) for q in queries)
     truth = [fx.search(exact, q, 2)[1] for q in queries]
     out["exact_ms_per_photo"] = 1000 * t_exact / len(queries)
     own = m._base.index if m.index_spec.kind != "flat" else None
@@ -97,7 +98,7 @@ def ann_figures(m: Any, repeat: int, n_query_images: int = 3) -> dict[str, Any]:
             got = [fx.search(index, q, 2, skip)[1] for q in queries]
             rec = float(np.mean([fx.recall_at_k(g, t) for g, t in zip(got, truth, strict=True)]))
             t = sum(
-                _median_s(lambda q=q, ix=index: fx.search(ix, q, 2, skip), repeat) for q in queries
+                median_s(lambda q=q, ix=index: fx.search(ix, q, 2, skip), repeat) for q in queries
             )
             sweep.append(
                 {
@@ -147,7 +148,7 @@ def _quantized_hnsw(
             got = [fx.search(index, q, 2, skip)[1] for q in queries]
             rec = float(np.mean([fx.recall_at_k(g, t) for g, t in zip(got, truth, strict=True)]))
             t = sum(
-                _median_s(lambda q=q, ix=index: fx.search(ix, q, 2, skip), repeat) for q in queries
+                median_s(lambda q=q, ix=index: fx.search(ix, q, 2, skip), repeat) for q in queries
             )
             rows.append({"vectors": name, "index_mib": round(mib, 1), "ef_search": ef,
                          "recall_at_2": round(rec, 4), "ms_per_photo": 1000 * t / len(queries),
@@ -179,7 +180,7 @@ def main(args: argparse.Namespace) -> int:
     fig["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     fig["size_on_disk_mb"] = _du(args.out) / 2**20
     fig["photos_mb"] = _du(args.out / "images") / 2**20
-    fig["load_s"] = _median_s(lambda: open_map(args.out), args.repeat)
+    fig["load_s"] = median_s(lambda: open_map(args.out), args.repeat)
     m = open_map(args.out)
     fig["images"], fig["descriptors"] = len(m.image_ids), len(m.descriptors)
     print(
@@ -188,7 +189,7 @@ def main(args: argparse.Namespace) -> int:
         f"peak RSS {fig['peak_rss_mb']:.0f} MB; load {fig['load_s']:.2f} s"
     )
     q = m.image_features(int(m.image_ids[1])).descriptors
-    fig["search_ms"] = 1000 * _median_s(lambda: m.search(q, 2), max(args.repeat, 5))
+    fig["search_ms"] = 1000 * median_s(lambda: m.search(q, 2), max(args.repeat, 5))
     print(f"search {len(q)} descriptors, k=2: {fig['search_ms']:.1f} ms")
     # add: on a copy, so the benchmark map stays as built
     work = args.out.parent / f"{args.out.name}-addbench"
@@ -197,7 +198,7 @@ def main(args: argparse.Namespace) -> int:
     photos = sorted((args.scene / "images").iterdir())[: max(args.repeat, 3)]
     writer = MapWriter(work)
     fig["extract_one_ms"] = 1000 * statistics.median(
-        _median_s(lambda p=p: describe_file(p, m.extract_config), 1) for p in photos
+        median_s(lambda p=p: describe_file(p, m.extract_config), 1) for p in photos
     )
     adds = []
     for n, p in enumerate(photos):
@@ -206,7 +207,7 @@ def main(args: argparse.Namespace) -> int:
         adds.append(time.perf_counter() - t0)
     fig["add_ms"] = 1000 * statistics.median(adds)
     print(f"add one image: {fig['add_ms']:.0f} ms (of which SURF {fig['extract_one_ms']:.0f} ms)")
-    fig["load_after_adds_s"] = _median_s(lambda: open_map(work), args.repeat)
+    fig["load_after_adds_s"] = median_s(lambda: open_map(work), args.repeat)
     shutil.rmtree(work, ignore_errors=True)
     if args.add_round > 0:
         from app.maps.bench_round import added_round, print_round

@@ -18,18 +18,15 @@ from typing import Any
 
 import numpy as np
 
+from app.maps.bench import median_s
+
 QUERY_DESCRIPTORS = 1000
 KNN = 16
 EF_SEARCH = 16
 
 
 def _search_ms(snapshot: Any, queries: np.ndarray, repeat: int) -> float:
-    times = []
-    for _ in range(max(repeat, 5)):
-        t0 = time.perf_counter()
-        snapshot.search(queries, KNN, EF_SEARCH)
-        times.append(time.perf_counter() - t0)
-    return 1000 * statistics.median(times)
+    return 1000 * median_s(lambda: snapshot.search(queries, KNN, EF_SEARCH), max(repeat, 5))
 
 
 def added_round(out: Path, scene: Path, n: int, repeat: int, bar: bool = True) -> dict[str, Any]:

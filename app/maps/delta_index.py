@@ -70,19 +70,17 @@ def delta_index(
         flat = fx.build_index(desc, np.arange(offset, offset + count), fx.IndexSpec("flat"))
         return DeltaIndex(flat, 0, images, count)
     graph = fx.IndexSpec("hnsw", m=fx.HNSW_M, ef_search=spec.ef_search or fx.HNSW_EF_SEARCH)
-    reuse = (
+    if (
         parent is not None
         and parent.approximate
         and parent.offset == offset
         and images[: len(parent.images)] == parent.images
-    )
-    if reuse and parent is not None:
+    ):
         if len(images) == len(parent.images):
             return parent  # same photos (a meta change, a removal): the graph is shared as is
-        new = delta[len(parent.images) :]
-        desc = np.concatenate([f.descriptors for _, f in new] or [np.zeros((0, dim))])
+        new = np.concatenate([f.descriptors for _, f in delta[len(parent.images) :]])
         ids = np.arange(parent.count, count)
-        index = fx.extend_index(parent.index, desc.reshape(-1, dim), ids)
+        index = fx.extend_index(parent.index, new.reshape(-1, dim), ids)
         return DeltaIndex(index, offset, images, count)
     desc = np.concatenate([f.descriptors for _, f in delta]).reshape(-1, dim)
     return DeltaIndex(fx.build_index(desc, np.arange(count), graph), offset, images, count)
