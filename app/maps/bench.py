@@ -18,6 +18,8 @@ from typing import Any
 
 import numpy as np
 
+from app.maps.bench_timing import median_s
+
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
@@ -43,16 +45,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def _du(path: Path) -> int:
     return sum(p.stat().st_size for p in path.rglob("*") if p.is_file())
-
-
-def median_s(fn: Any, repeat: int) -> float:
-    """The median seconds of ``repeat`` calls of ``fn()``."""
-    times = []
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times)
 
 
 def ann_figures(m: Any, repeat: int, n_query_images: int = 3) -> dict[str, Any]:

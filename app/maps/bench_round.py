@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from app.maps.bench import median_s
+from app.maps.bench_timing import median_s
 
 QUERY_DESCRIPTORS = 1000
 KNN = 16
