@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from app.localize.recognize import RecognitionConfig, recognize
+from app.localize.recognize import RecognitionConfig, recognition_config, recognize
 from app.localize.references import references
 from app.maps.model import ReferenceMap
 
@@ -36,7 +36,7 @@ def place_extent(
     """{"spacing", "ridge_median", "ridge_p90", "n_queries"} of the map (map units; ridge
     values None when no photo verified against another); at most ``max_queries`` photos,
     evenly spread over the map."""
-    cfg = config or RecognitionConfig()
+    cfg = config or recognition_config(ref_map)
     refs = references(ref_map)
     ids = np.asarray(ref_map.image_ids, np.int64)
     if len(ids) > max_queries:

@@ -18,7 +18,7 @@ import numpy as np
 
 from app.localize.pose import PoseConfig, PoseOutcome
 from app.localize.pose_step import pose_possible, pose_step, with_inliers
-from app.localize.recognize import Recognition, RecognitionConfig, recognize
+from app.localize.recognize import Recognition, RecognitionConfig, recognition_config, recognize
 from app.localize.result import (
     LocalizeResult,
     Match,
@@ -78,7 +78,7 @@ def localize_place(
     config: RecognitionConfig | None = None,
 ) -> LocalizeResult:
     """The SURF place-recognition answer for a (H, W) uint8 photo (``app.localize.localize``)."""
-    cfg = config or RecognitionConfig()
+    cfg = config or recognition_config(ref_map)
     t0 = time.perf_counter()
     seek_pose = with_pose and pose_possible(ref_map, intrinsics)
     keypoints = max(cfg.query_descriptors, pose.query_keypoints if seek_pose else 0)
@@ -100,7 +100,8 @@ def localize_place(
     matches = _matches(ref_map, rec, k)
     decision, ev = rec.decision, rec.evidence
     reason: str | None = decision.reason
-    if reason is None and ev.votes[ev.winner] < min_matches:
+    # Votes count the k-NN search's matches; a pair-matched detector's inliers are its own.
+    if reason is None and cfg.pair_ratio is None and ev.votes[ev.winner] < min_matches:
         reason = (
             f"no reference with enough matches (the answer has {int(ev.votes[ev.winner])} < "
             f"{min_matches}); the photo may show a place the map does not cover"

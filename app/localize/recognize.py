@@ -32,9 +32,15 @@ import numpy as np
 from app.localize.decision import Decision, DecisionConfig, confidence_of, decide, place_radius
 from app.localize.fusion import fuse, shortlist
 from app.localize.references import References, references
-from app.localize.verify import MIN_MATCHES, fundamental_mask, knn_putatives, one_to_one
-from app.localize.zoom import along_route, log_zoom
-from app.maps.extract import ImageFeatures
+from app.localize.verify import (
+    MIN_MATCHES,
+    fundamental_mask,
+    knn_putatives,
+    mutual_matches,
+    one_to_one,
+)
+from app.localize.zoom import along_route, log_spread_zoom, log_zoom
+from app.maps.extract import ImageFeatures, map_extract_config
 from app.maps.global_desc import vlad
 from app.maps.model import ReferenceMap
 from app.maps.photo_prep import to_working_pixels
@@ -57,6 +63,11 @@ class RecognitionConfig:
     an inlier as a fraction of the working width (2 px at 640); use_vlad, use_hog: the
     whole-image cues (when the map has them); use_zoom: answer the reference of the
     winner's place nearest zero zoom (``app.localize.zoom``); decision: ``DecisionConfig``.
+    pair_ratio: None verifies on the k-NN search's putatives; a ratio matches each
+    shortlisted reference exhaustively instead (mutual nearest neighbours passing that ratio
+    within the pair, ``app.localize.verify.mutual_matches``); zoom_cue: ``size`` (the
+    inliers' keypoint sizes) or ``spread`` (their distances to their centre, for features
+    without a scale). ``recognition_config`` gives each detector's values.
     """
 
     query_descriptors: int = 1000
@@ -70,8 +81,14 @@ class RecognitionConfig:
     use_hog: bool = True
     use_zoom: bool = True
     decision: DecisionConfig = field(default_factory=DecisionConfig)
+    pair_ratio: float | None = None
+    zoom_cue: str = "size"
 
     def __post_init__(self) -> None:
+        if self.pair_ratio is not None and not 0.0 < self.pair_ratio <= 1.0:
+            raise ValueError(f"pair_ratio must be None or in (0, 1], got {self.pair_ratio}")
+        if self.zoom_cue not in ("size", "spread"):
+            raise ValueError(f"zoom_cue must be 'size' or 'spread', got {self.zoom_cue!r}")
         if self.query_descriptors < 1 or self.knn < 2 or self.shortlist < 1:
             raise ValueError("query_descriptors and shortlist must be >= 1, knn >= 2")
         for name in ("vote_ratio", "match_ratio"):
@@ -79,6 +96,32 @@ class RecognitionConfig:
                 raise ValueError(f"{name} must be in (0, 1), got {getattr(self, name)}")
         if not 0.0 < self.ransac_threshold < 0.1:
             raise ValueError(f"ransac_threshold must be in (0, 0.1), got {self.ransac_threshold}")
+
+
+# Inliers nearer their centre than this share of the working width are left out of the
+# spread zoom (2 % of 640: 13 px, where 1 px of noise is under 8 % of the ratio).
+SPREAD_MIN_RADIUS = 0.02
+
+# XFeat (``app.features.xfeat``): its descriptors are less distinctive one by one than SURF's:
+# a reference's correspondences are lost among the k nearest of a whole map of neighbouring
+# photos, so each shortlisted reference is matched exhaustively (mutual nearest neighbours,
+# ratio 0.9 within the pair), and its features have no scale, so the zoom reads their spread.
+# Chance, measured with these settings as for SURF (``app.localize.decision``): at most 16
+# inliers (129 photos of other places against two GardensPoint maps, 300 GardensPoint frames
+# against the fountain and the Herz-Jesus map); localized from 1.5 x that; a genuine
+# day-to-day match has ~70.
+XFEAT_RECOGNITION = RecognitionConfig(
+    pair_ratio=0.9,
+    zoom_cue="spread",
+    decision=DecisionConfig(null_inliers=16, min_inliers=24, sure_inliers=70),
+)
+
+
+def recognition_config(ref_map: ReferenceMap) -> RecognitionConfig:
+    """The recognition settings for a map's detector (``ExtractConfig.detector``)."""
+    if map_extract_config(ref_map).detector == "xfeat":
+        return XFEAT_RECOGNITION
+    return RecognitionConfig()
 
 
 @dataclass(frozen=True)
@@ -154,7 +197,7 @@ def recognize(
 ) -> Recognition:
     """Recognise the place of a query's features (``app.maps.extract.describe_upload``,
     strongest first, pixels of the photo) among the map's references."""
-    cfg = config or RecognitionConfig()
+    cfg = config or recognition_config(ref_map)
     refs = references(ref_map)
     radius = place_radius(ref_map.meta, refs.spacing, cfg.decision.radius_spacings)
     n = len(refs.image_ids)
@@ -235,17 +278,25 @@ def _verify(
     zoom = np.full(len(cand), np.nan)
     zoom_se = np.full(len(cand), np.nan)
     for j, c in enumerate(cand):
-        if hi[j] - lo[j] < MIN_MATCHES:
-            continue
-        sl = slice(lo[j], hi[j])
-        keep = one_to_one(rows[sl], dids[sl], d1[sl])
         ref = ref_map.features(int(refs.image_ids[c]))
-        qi, ri = rows[sl][keep], keypoint[dids[sl][keep]]
+        if cfg.pair_ratio is not None:
+            qi, ri = mutual_matches(query.descriptors[: cfg.query_descriptors],
+                                    ref.descriptors, cfg.pair_ratio)  # fmt: skip
+        elif hi[j] - lo[j] >= MIN_MATCHES:
+            sl = slice(lo[j], hi[j])
+            keep = one_to_one(rows[sl], dids[sl], d1[sl])
+            qi, ri = rows[sl][keep], keypoint[dids[sl][keep]]
+        else:
+            continue
         xa = to_working_pixels(np.asarray(query.xy)[qi], int(query.width), width)
         xb = to_working_pixels(np.asarray(ref.xy)[ri], int(refs.widths[c]), width)
         mask = fundamental_mask(xa, xb, px)
         out[j] = int(mask.sum())
-        if out[j]:
+        if not out[j]:
+            continue
+        if cfg.zoom_cue == "spread":
+            zoom[j], zoom_se[j] = log_spread_zoom(xa[mask], xb[mask], SPREAD_MIN_RADIUS * width)
+        else:
             zoom[j], zoom_se[j] = log_zoom(
                 np.asarray(query.size)[qi[mask]] / float(query.width),
                 np.asarray(ref.size)[ri[mask]] / float(refs.widths[c]),

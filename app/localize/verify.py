@@ -82,6 +82,28 @@ def knn_putatives(
     return key[pick] % q, key[pick] // q, flat[pick], d[pick]
 
 
+def mutual_matches(
+    query_desc: np.ndarray, ref_desc: np.ndarray, ratio: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """(query rows, reference rows) (M,) int64 of mutual nearest neighbours between two sets
+    of unit descriptors (Q, D), (R, D) whose nearest is closer than ``ratio`` times the second
+    nearest in the reference (distances, not squared); exhaustive, Q x R dot products."""
+    e = np.zeros(0, np.int64)
+    if len(query_desc) == 0 or len(ref_desc) < 2:
+        return e, e
+    sim = np.asarray(query_desc, np.float32) @ np.asarray(ref_desc, np.float32).T
+    best = sim.argmax(axis=1)
+    mutual = sim.argmax(axis=0)[best] == np.arange(len(sim))
+    rows = np.arange(len(sim))
+    s1 = sim[rows, best]
+    sim[rows, best] = -np.inf
+    s2 = sim.max(axis=1)
+    d1 = np.maximum(2.0 - 2.0 * s1, 0.0)
+    d2 = np.maximum(2.0 - 2.0 * s2, 0.0)
+    keep = mutual & (d1 < ratio * ratio * d2)
+    return rows[keep].astype(np.int64), best[keep].astype(np.int64)
+
+
 def one_to_one(qi: np.ndarray, ri: np.ndarray, dist: np.ndarray) -> np.ndarray:
     """Indices into matches (qi, ri, dist) (M,) keeping, for each reference keypoint ri, only
     its closest query keypoint."""

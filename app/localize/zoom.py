@@ -26,6 +26,10 @@ import numpy as np
 MEDIAN_EFFICIENCY = 1.2533  # standard error of a median / that of a mean (normal errors)
 MAD_TO_SIGMA = 1.4826
 MIN_SPREAD = 0.05  # the least per-inlier spread of log sizes assumed (SURF's scale steps)
+# The least standard error of a spread zoom: which points survive as inliers changes the
+# spread of a pair beyond what the per-inlier scatter says (a pair-level error that does not
+# shrink with more inliers); 0.03 is a 3 % scale, one 1 m step at 30 m.
+SPREAD_SE_FLOOR = 0.03
 
 
 def log_zoom(query_size: np.ndarray, ref_size: np.ndarray) -> tuple[float, float]:
@@ -34,9 +38,38 @@ def log_zoom(query_size: np.ndarray, ref_size: np.ndarray) -> tuple[float, float
     q = np.asarray(query_size, np.float64)
     r = np.asarray(ref_size, np.float64)
     ok = (q > 0) & (r > 0)
-    if not ok.any():
+    return _median_se(np.log(q[ok] / r[ok]))
+
+
+def log_spread_zoom(
+    query_xy: np.ndarray, ref_xy: np.ndarray, min_radius: float
+) -> tuple[float, float]:
+    """The zoom of a pair from where its inliers lie, for features without a scale (XFeat).
+
+    query_xy, ref_xy (N, 2): the inliers in the same working pixels. Moving toward a scene
+    spreads its image about the point it heads for; each inlier's log ratio of its distance
+    to the median inlier, query over reference, is log(depth in the reference / depth in the
+    query) like the size ratio of ``log_zoom``. Inliers nearer than ``min_radius`` pixels to
+    that centre (where a pixel of noise is a large ratio) are left out. Returns (median, its
+    standard error, at least ``SPREAD_SE_FLOOR``), (nan, nan) with fewer than 3 usable
+    inliers.
+    """
+    q = np.asarray(query_xy, np.float64).reshape(-1, 2)
+    r = np.asarray(ref_xy, np.float64).reshape(-1, 2)
+    if len(q) < 3:
         return float("nan"), float("nan")
-    lr = np.log(q[ok] / r[ok])
+    dq = np.linalg.norm(q - np.median(q, axis=0), axis=1)
+    dr = np.linalg.norm(r - np.median(r, axis=0), axis=1)
+    ok = (dq > min_radius) & (dr > min_radius)
+    if ok.sum() < 3:
+        return float("nan"), float("nan")
+    med, se = _median_se(np.log(dq[ok] / dr[ok]))
+    return med, max(se, SPREAD_SE_FLOOR)
+
+
+def _median_se(lr: np.ndarray) -> tuple[float, float]:
+    if lr.size == 0:
+        return float("nan"), float("nan")
     med = float(np.median(lr))
     spread = max(MAD_TO_SIGMA * float(np.median(np.abs(lr - med))), MIN_SPREAD)
     return med, MEDIAN_EFFICIENCY * spread / float(np.sqrt(lr.size))

@@ -33,6 +33,7 @@ DEFAULT_MAX_KEYPOINTS = 1000
 # carries them under the same names (plus the photo's histogram, HOG and size).
 KEYPOINT_FIELDS = ("xy", "size", "angle", "response", "octave", "laplacian", "descriptors")
 
+DETECTORS = ("surf", "xfeat")
 AUTO_WIDTH = 0  # working_width to be chosen from the map's photos when it is built
 RECOGNITION_WIDTH = 640  # working width of maps without full cameras (see resolve_working_width)
 
@@ -49,6 +50,9 @@ class ExtractConfig:
     Keypoints are stored in pixels of the photo itself, whatever its working size.
     upright: U-SURF (Bay et al. 2008, sec. 4.1), for cameras that do not roll.
     preset: the name of the preset these values started from (``PRESETS``).
+    detector: ``surf`` (ours, ``app.features``) or ``xfeat`` (the learned features of
+    ``app.features.xfeat``: 64-D too, so everything after extraction is shared; the SURF
+    settings then do not apply, ``max_keypoints`` does).
     """
 
     hessian_threshold: float = DEFAULT_HESSIAN
@@ -58,8 +62,15 @@ class ExtractConfig:
     clahe_clip: float = 0.0
     working_width: int | None = None
     preset: str = "paper"
+    detector: str = "surf"
 
     def __post_init__(self) -> None:
+        if self.detector not in DETECTORS:
+            raise ValueError(
+                f"detector must be one of {', '.join(DETECTORS)}, got {self.detector!r}"
+            )
+        if self.detector == "xfeat" and self.extended:
+            raise ValueError("xfeat descriptors are 64-D: extended does not apply")
         w = self.working_width
         if w is not None and (isinstance(w, bool) or not isinstance(w, int) or w < 0):
             raise ValueError(f"working_width must be None or an integer >= 0, got {w!r}")
@@ -95,7 +106,9 @@ class ExtractConfig:
 # GardensPoint dev half, README.md "Place recognition"): a common working width (night and
 # day photos then show the scene at one scale), CLAHE (clip 2), upright SURF at Hessian 100
 # (more of a dark photo described; the orientation is unstable on noisy night photos, and a
-# robot's camera does not roll), the strongest 1000 per photo.
+# robot's camera does not roll), the strongest 1000 per photo. "xfeat": the learned features
+# (``app.features.xfeat``) at the same working width, the strongest 1000, no CLAHE (the
+# network normalises its input itself): what holds at night (README.md, "Place recognition").
 PRESETS: dict[str, ExtractConfig] = {
     "paper": ExtractConfig(),
     "robust": ExtractConfig(
@@ -105,6 +118,12 @@ PRESETS: dict[str, ExtractConfig] = {
         clahe_clip=2.0,
         working_width=AUTO_WIDTH,
         preset="robust",
+    ),
+    "xfeat": ExtractConfig(
+        max_keypoints=1000,
+        working_width=AUTO_WIDTH,
+        preset="xfeat",
+        detector="xfeat",
     ),
 }
 DEFAULT_PRESET = "robust"  # of `map build`; the embedded default map names its own values
@@ -195,8 +214,9 @@ def read_gray(path: Path) -> np.ndarray:
 def describe_gray(
     gray: np.ndarray, config: ExtractConfig, max_keypoints: int | None = None
 ) -> ImageFeatures:
-    """SURF (``app.features.detect_and_describe``) on one grey image prepared as ``config``
-    says (``app.maps.photo_prep``), capped at ``max_keypoints`` (default the config's)."""
+    """SURF (``app.features.detect_and_describe``) or XFeat, as ``config.detector`` says, on
+    one grey image prepared as ``config`` says (``app.maps.photo_prep``), capped at
+    ``max_keypoints`` (default the config's)."""
     from app.features import detect_and_describe
     from app.maps.global_desc import hog_descriptor
     from app.maps.photo_prep import prepare_gray, to_photo_pixels
@@ -205,11 +225,16 @@ def describe_gray(
         raise InvalidImage(
             f"expected a non-empty (H, W) uint8 image, got {gray.shape} {gray.dtype}"
         )
-    surf = config.surf_config()
-    if max_keypoints is not None:
-        surf = dataclasses.replace(surf, max_keypoints=max_keypoints)
     work, scale = prepare_gray(gray, config.working_width, config.clahe_clip)
-    f = detect_and_describe(work, surf)  # capped at max_keypoints
+    if config.detector == "xfeat":
+        from app.features.xfeat import detect_and_describe_xfeat
+
+        f = detect_and_describe_xfeat(work, max_keypoints or config.max_keypoints)
+    else:
+        surf = config.surf_config()
+        if max_keypoints is not None:
+            surf = dataclasses.replace(surf, max_keypoints=max_keypoints)
+        f = detect_and_describe(work, surf)  # capped at max_keypoints
     n = len(f.xy)
     xy, size = to_photo_pixels(np.asarray(f.xy, np.float32).reshape(n, 2), f.size, scale)
     return ImageFeatures(
@@ -258,10 +283,12 @@ def _init_worker() -> None:
     """One SURF thread per worker process: the pool already has one process per core, and
     numba's parallel kernels in every worker would run cores x workers threads on the cores
     (measured on the paper scene, 2 cores, 2 workers: 1 thread per worker extracts about
-    twice as fast as 2 threads per worker, which spin against each other)."""
+    twice as fast as 2 threads per worker, which spin against each other); OpenCV's (the
+    XFeat network, resizes) likewise."""
     from app.features._jit import set_threads
 
     set_threads(1)
+    cv2.setNumThreads(1)
 
 
 def _worker(args: tuple[int, str, ExtractConfig]) -> tuple[int, ImageFeatures]:

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from app.localize.recognize import recognize
-from app.localize.zoom import along_route, log_zoom
+from app.localize.zoom import along_route, log_spread_zoom, log_zoom
 from app.maps.extract import describe_upload
 from app.maps.store import open_map
 
@@ -71,10 +71,10 @@ def _view(wall: np.ndarray, step: int, size: tuple[int, int] = (640, 480)) -> np
     return cv2.resize(wall[y0 : y0 + ch, x0 : x0 + cw], size, interpolation=cv2.INTER_AREA)
 
 
-@pytest.fixture(scope="module")
-def walk_map(surf_reference: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+def _walk(surf_reference: Path, tmp_path_factory: pytest.TempPathFactory, preset: str) -> Path:
     """A map of nine photos taken one metre apart walking straight at a graffiti wall."""
     from app.localize.prepare import prepare_map
+    from app.maps.extract import preset_config
     from app.maps.importers import load_source
 
     wall = cv2.imread(str(surf_reference / "images" / "graf1.png"), cv2.IMREAD_GRAYSCALE)
@@ -85,18 +85,32 @@ def walk_map(surf_reference: Path, tmp_path_factory: pytest.TempPathFactory) -> 
         lines.append(f"{k:02d}.png,walk,{k},0,0")
     (src / "poses.csv").write_text("\n".join(lines) + "\n")
     out = tmp_path_factory.mktemp("walk-map") / "map"
-    prepare_map(load_source(src, "csv"), out)
+    prepare_map(load_source(src, "csv"), out, config=preset_config(preset))
     return out
+
+
+@pytest.fixture(scope="module")
+def walk_map(surf_reference: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return _walk(surf_reference, tmp_path_factory, "robust")
+
+
+@pytest.fixture(scope="module")
+def xfeat_walk_map(surf_reference: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return _walk(surf_reference, tmp_path_factory, "xfeat")
+
+
+def _query(surf_reference: Path) -> np.ndarray:
+    """The photo of step 4 taken again: other light, sensor noise."""
+    wall = cv2.imread(str(surf_reference / "images" / "graf1.png"), cv2.IMREAD_GRAYSCALE)
+    rng = np.random.default_rng(0)
+    photo = _view(wall, 4).astype(np.float32) ** 0.8 * 255**0.2 * 0.9
+    return np.clip(photo + rng.normal(0, 4, photo.shape), 0, 255).astype(np.uint8)
 
 
 def test_zoom_of_real_photos_follows_the_walk(walk_map: Path, surf_reference: Path) -> None:
     """SURF sizes of the inliers give each reference's zoom as the walk made it: positive
     behind the query, negative ahead, (k - 4) log 0.92 in all; the answer is taken at its spot."""
-    wall = cv2.imread(str(surf_reference / "images" / "graf1.png"), cv2.IMREAD_GRAYSCALE)
-    # the photo of step 4 taken again: other light, sensor noise
-    rng = np.random.default_rng(0)
-    photo = _view(wall, 4).astype(np.float32) ** 0.8 * 255**0.2 * 0.9
-    query = np.clip(photo + rng.normal(0, 4, photo.shape), 0, 255).astype(np.uint8)
+    query = _query(surf_reference)
     ref_map = open_map(walk_map)
     rec = recognize(ref_map, describe_upload(ref_map, query, 1000))
     ev = rec.evidence
@@ -107,4 +121,32 @@ def test_zoom_of_real_photos_follows_the_walk(walk_map: Path, surf_reference: Pa
     expected = (step - 4) * np.log(STEP)
     np.testing.assert_allclose(ev.zoom[verified], expected[verified], atol=0.06)
     assert np.all(ev.zoom_se[verified] < 0.05)
+    assert rec.decision.localized and ev.positions[rec.order[0], 0] == 4
+
+
+def test_log_spread_zoom_reads_the_scale_from_where_inliers_lie() -> None:
+    rng = np.random.default_rng(5)
+    ref = rng.uniform(0, 640, (300, 2))
+    centre = np.array([300.0, 200.0])
+    query = (ref - centre) * 1.2 + centre + rng.normal(0, 0.7, ref.shape)
+    med, se = log_spread_zoom(query, ref, 13.0)
+    assert med == pytest.approx(np.log(1.2), abs=0.01)
+    assert se == pytest.approx(0.03)  # the floor: a pair's inlier set says no more than that
+    assert all(np.isnan(log_spread_zoom(query[:2], ref[:2], 13.0)))
+
+
+def test_spread_zoom_of_real_xfeat_photos_follows_the_walk(
+    xfeat_walk_map: Path, surf_reference: Path
+) -> None:
+    """XFeat keypoints have no size: the zoom of each verified reference comes from the spread
+    of its inliers, (k - 4) log 0.92 as the walk made it, and the answer is taken at its spot."""
+    ref_map = open_map(xfeat_walk_map)
+    assert ref_map.extract_config.detector == "xfeat"
+    rec = recognize(ref_map, describe_upload(ref_map, _query(surf_reference)))
+    ev = rec.evidence
+    assert ev.zoom is not None
+    step = ev.positions[ev.shortlist, 0]
+    verified = ev.inliers >= 24
+    assert verified.sum() >= 5
+    np.testing.assert_allclose(ev.zoom[verified], (step - 4)[verified] * np.log(STEP), atol=0.06)
     assert rec.decision.localized and ev.positions[rec.order[0], 0] == 4

@@ -11,6 +11,7 @@ from prometheus_client import CONTENT_TYPE_LATEST
 
 from app.api.deps import HolderDep, MetricsDep
 from app.api.schemas import Health, Ready
+from app.maps.extract import map_extract_config
 
 router = APIRouter(tags=["ops"])
 
@@ -41,6 +42,7 @@ def ready(holder: HolderDep) -> Any:
         "generation": int(ref_map.generation),
         "images": int(len(ref_map.image_ids)),
         "descriptors": int(ref_map.descriptors.shape[0]),
+        "features": map_extract_config(ref_map).detector,
         "read_only": holder.read_only is not None,
         "pid": os.getpid(),
         "warm_up": holder.warm_up_result,

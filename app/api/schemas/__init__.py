@@ -7,7 +7,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from pydantic import BaseModel, ConfigDict
+from pydantic import BaseModel, ConfigDict, Field
 
 from app.api.schemas.admin import Deleted as Deleted
 from app.api.schemas.admin import JobAccepted as JobAccepted
@@ -53,6 +53,9 @@ class Ready(BaseModel):
     generation: int | None = None
     images: int | None = None
     descriptors: int | None = None
+    features: str | None = Field(
+        default=None, description="the map's local features: surf or xfeat (its preset)"
+    )
     read_only: bool | None = None
     pid: int | None = None
     warm_up: dict[str, Any] | None = None
