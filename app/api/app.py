@@ -17,6 +17,7 @@ from app.api.metrics import Metrics, RequestLogMiddleware
 from app.api.protocol import STATE_CALLBACK, STATE_TIMEOUT
 from app.api.routes import admin, compare, localize, ops, sessions
 from app.api.sessions import Sessions, make_store
+from app.api.threads import numpy_blas_single_thread
 from app.api.uploads import BodyLimitMiddleware
 from app.api.workers import Workers
 from app.jobs import JobRunner
@@ -51,6 +52,7 @@ def create_app(settings: Settings | None = None, ref_map: ReferenceMap | None = 
         # its own worker thread's count (app.api.threads.threads_for), because
         # OpenMP's count is per thread and the event loop's does not reach the thread pool.
         faiss.omp_set_num_threads(settings.search_threads or 1)
+        numpy_blas_single_thread()
         holder.start_loading()
         # read by app.api.protocol.DeadlineH11Protocol, on each connection of this worker
         yield {STATE_TIMEOUT: settings.read_timeout_s, STATE_CALLBACK: on_read_timeout}

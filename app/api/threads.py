@@ -52,3 +52,22 @@ def threads_for(configured: int | None, running: int, cores: int) -> int:
     if configured is not None:
         return max(1, min(configured, cores))
     return cores if running <= 1 else 1
+
+
+def numpy_blas_single_thread() -> int:
+    """Run numpy's and scipy's BLAS on one thread in this process; returns how many BLAS
+    libraries that limited.
+
+    Their OpenBLAS starts a thread per core for every product, also from each of the
+    server's worker threads at once: two requests then run four spinning threads on two
+    cores. A request's products are small (the 1000 x 1000 descriptor similarities of XFeat's
+    pair matching, VLAD, HOG), where one thread loses little alone: measured on the 100-photo
+    XFeat map of GardensPoint, 2 cores, two clients: p50 310 -> 200 ms, 6.2 -> 9.5 requests
+    a second. OpenCV's and FAISS's own BLAS keep their threads (FAISS's follow each request's
+    count, ``threads_for``).
+    """
+    from threadpoolctl import ThreadpoolController
+
+    numpy_blas = ThreadpoolController().select(prefix="libscipy_openblas")
+    numpy_blas.limit(limits=1)
+    return len(numpy_blas.lib_controllers)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import threading
+from typing import Any
 
 from app.api.routes.localize import InFlight, threads_for
 
@@ -38,3 +39,14 @@ def test_in_flight_counts_running_requests() -> None:
     release.set()
     t.join(5)
     assert seen == [1] and gauge.count == 0
+
+
+def test_a_started_server_runs_numpy_blas_on_one_thread(live: Any) -> None:
+    """Serving limits numpy's (and scipy's) OpenBLAS to one thread, and only theirs."""
+    import numpy as np
+    from threadpoolctl import threadpool_info
+
+    np.ones((64, 64)) @ np.ones((64, 64))  # numpy's BLAS is loaded
+    libs = [i for i in threadpool_info() if i["internal_api"] == "openblas"]
+    numpy_blas = [i for i in libs if i["prefix"] == "libscipy_openblas"]
+    assert numpy_blas and all(i["num_threads"] == 1 for i in numpy_blas)
