@@ -17,6 +17,9 @@ verifications (``null_inliers``). The rule:
 The confidence rises from 0 at the null level to ~0.98 at ``sure_inliers`` (40, a typical
 genuine day-to-day match) as 1 - exp(-(n - null) / ((sure - null) / 4)), times the
 uniqueness 1 - second / n; an answer that is not localized is capped below 0.5.
+
+These are SURF's values; a map of XFeat features has its own, measured the same way
+(``app.localize.recognize.XFEAT_RECOGNITION``: chance 16, localized from 24, sure at 70).
 """
 
 from __future__ import annotations

@@ -137,7 +137,8 @@ class Evidence:
     most inliers of a shortlisted reference farther than ``radius`` (map units) from it
     (``app.localize.place_calibration.place_radius``); zoom, zoom_se (S,) float64 the median
     log size ratio (query / reference) of each shortlisted pair's inliers and its standard
-    error (NaN: no inliers; ``app.localize.zoom``).
+    error (NaN: no inliers; ``app.localize.zoom``); rule: the decision's settings the inliers
+    were judged by (their chance level depends on the map's features).
 
     A caller that follows a robot over many frames (a sequence filter) reads the shortlist as
     plain arrays: ``shortlisted_ids`` (S,) image ids, ``shortlisted_positions`` (S, 3),
@@ -158,6 +159,7 @@ class Evidence:
     radius: float
     zoom: np.ndarray | None = None
     zoom_se: np.ndarray | None = None
+    rule: DecisionConfig | None = None
 
     @property
     def shortlisted_ids(self) -> np.ndarray:
@@ -220,12 +222,13 @@ def recognize(
         there = along_route(
             decision.winner, inliers, zoom, zoom_se, cand_pos, 2.0 * radius,
             cfg.decision.null_inliers, cfg.decision.ambiguity,
+            nearest_zero=cfg.zoom_cue == "spread",
         )  # fmt: skip
         decision = replace(decision, winner=there)
     winner = int(cand[decision.winner]) if decision.winner >= 0 else -1
     evidence = Evidence(
         refs.image_ids, refs.positions, refs.conditions, votes, vlad_sim, hog_sim, fused,
-        cand, inliers, winner, decision.second, radius, zoom, zoom_se,
+        cand, inliers, winner, decision.second, radius, zoom, zoom_se, cfg.decision,
     )  # fmt: skip
     order, conf = _answer_order(fused, cand, inliers, decision, refs.positions, radius, cfg, n)
     return Recognition(

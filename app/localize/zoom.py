@@ -85,13 +85,20 @@ def along_route(
     min_inliers: float,
     share: float,
     z: float = 3.0,
+    nearest_zero: bool = False,
 ) -> int:
     """The candidate (index into the arrays) of the winner's place nearest zero zoom.
 
     winner: the most-inlier candidate; inliers, zoom, zoom_se (S,) per candidate (nan: none);
     positions (S, 3); the place: candidates within ``reach`` map units of the winner with at
     least ``min_inliers`` and ``share`` of the winner's inliers. Returns the winner when the
-    place has fewer than three such references or no significant trend.
+    place has fewer than three such references or no significant trend; with
+    ``nearest_zero``, a place without a trend whose winner's own zoom is beyond ``z``
+    standard errors (it was taken well behind or ahead of the query) answers its reference
+    of least zoom instead. That needs a zoom fine enough to rank neighbours by: the spread
+    zoom (``log_spread_zoom``), not SURF's sizes, which come in filter-size steps (measured on
+    the GardensPoint dev half, R@1 day_left -> day_right: XFeat 0.96 -> 0.98, SURF 0.99 ->
+    0.97).
     """
     if winner < 0:
         return winner
@@ -122,5 +129,7 @@ def along_route(
     scatter = float((w * (y - a - b * s) ** 2).sum()) / dof if dof > 0 else 1.0
     slope_se = float(np.sqrt(cov[1, 1] * max(scatter, 1.0)))
     if not abs(b) > z * slope_se:
+        if nearest_zero and abs(zoom[winner]) > z * se[winner]:
+            return int(place[np.argmin(np.abs(y))])
         return winner
     return int(place[np.argmin(np.abs(s + a / b))])

@@ -8,6 +8,7 @@ import cv2
 import numpy as np
 import pytest
 
+from app.localize.evidence import track_evidence
 from app.localize.recognize import recognize
 from app.localize.zoom import along_route, log_spread_zoom, log_zoom
 from app.maps.extract import describe_upload
@@ -61,6 +62,19 @@ def test_along_route_keeps_the_winner_without_a_trend() -> None:
         assert along_route(2, inliers, flat, se, pos, 5.0, 10, 0.5) == 2
     no_zoom = np.full(len(pos), np.nan)
     assert along_route(2, inliers, no_zoom, se, pos, 5.0, 10, 0.5) == 2
+
+
+def test_nearest_zero_moves_a_winner_whose_own_zoom_says_it_is_elsewhere() -> None:
+    """No trend along the place, but the winner's zoom is far from zero (it was taken well
+    behind the query): with ``nearest_zero`` the place's reference of least zoom answers."""
+    pos, _, se = _route(0.0, 6)
+    inliers = np.array([60, 50, 45, 40, 35, 30])
+    zoom = np.array([0.2, -0.2, 0.2, -0.01, 0.2, -0.2])  # no line through these
+    assert along_route(0, inliers, zoom, se, pos, 9.0, 10, 0.5) == 0
+    assert along_route(0, inliers, zoom, se, pos, 9.0, 10, 0.5, nearest_zero=True) == 3
+    near_zero = zoom.copy()
+    near_zero[0] = 0.04  # within 3 standard errors of zero: the winner stays
+    assert along_route(0, inliers, near_zero, se, pos, 9.0, 10, 0.5, nearest_zero=True) == 0
 
 
 def _view(wall: np.ndarray, step: int, size: tuple[int, int] = (640, 480)) -> np.ndarray:
@@ -122,6 +136,8 @@ def test_zoom_of_real_photos_follows_the_walk(walk_map: Path, surf_reference: Pa
     np.testing.assert_allclose(ev.zoom[verified], expected[verified], atol=0.06)
     assert np.all(ev.zoom_se[verified] < 0.05)
     assert rec.decision.localized and ev.positions[rec.order[0], 0] == 4
+    seen = track_evidence(ev)
+    assert seen is not None and (seen.null_count, seen.min_count) == (10, 15)
 
 
 def test_log_spread_zoom_reads_the_scale_from_where_inliers_lie() -> None:
@@ -150,3 +166,6 @@ def test_spread_zoom_of_real_xfeat_photos_follows_the_walk(
     assert verified.sum() >= 5
     np.testing.assert_allclose(ev.zoom[verified], (step - 4)[verified] * np.log(STEP), atol=0.06)
     assert rec.decision.localized and ev.positions[rec.order[0], 0] == 4
+    # a robot session's track judges the frame by XFeat's chance level, not SURF's
+    seen = track_evidence(ev)
+    assert seen is not None and (seen.null_count, seen.min_count) == (16, 24)
