@@ -93,15 +93,18 @@ def mutual_matches(
         return e, e
     sim = np.asarray(query_desc, np.float32) @ np.asarray(ref_desc, np.float32).T
     best = sim.argmax(axis=1)
-    mutual = sim.argmax(axis=0)[best] == np.arange(len(sim))
     rows = np.arange(len(sim))
     s1 = sim[rows, best]
-    sim[rows, best] = -np.inf
-    s2 = sim.max(axis=1)
-    d1 = np.maximum(2.0 - 2.0 * s1, 0.0)
-    d2 = np.maximum(2.0 - 2.0 * s2, 0.0)
-    keep = mutual & (d1 < ratio * ratio * d2)
-    return rows[keep].astype(np.int64), best[keep].astype(np.int64)
+    # mutual: the row is its column's best too (a column maximum, cheaper than its argmax)
+    rows = rows[s1 >= sim.max(axis=0)[best]]
+    if rows.size == 0:
+        return e, e
+    mine = sim[rows]
+    mine[np.arange(rows.size), best[rows]] = -np.inf
+    d1 = np.maximum(2.0 - 2.0 * s1[rows], 0.0)
+    d2 = np.maximum(2.0 - 2.0 * mine.max(axis=1), 0.0)
+    keep = d1 < ratio * ratio * d2
+    return rows[keep].astype(np.int64), best[rows[keep]].astype(np.int64)
 
 
 def one_to_one(qi: np.ndarray, ri: np.ndarray, dist: np.ndarray) -> np.ndarray:
