@@ -19,7 +19,7 @@ genuine day-to-day match) as 1 - exp(-(n - null) / ((sure - null) / 4)), times t
 uniqueness 1 - second / n; an answer that is not localized is capped below 0.5.
 
 These are SURF's values; a map of XFeat features has its own, measured the same way
-(``app.localize.recognize.XFEAT_RECOGNITION``: chance 16, localized from 24, sure at 70).
+(``app.localize.recognition_config.XFEAT_RECOGNITION``: chance 16, localized from 24, sure at 70).
 """
 
 from __future__ import annotations

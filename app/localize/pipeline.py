@@ -29,7 +29,7 @@ from app.localize.evidence import FrameEvidence, score_evidence
 from app.localize.place_step import localize_place, refused_result
 from app.localize.pose import PoseConfig
 from app.localize.pose_step import pose_step, with_inliers
-from app.localize.recognize import RecognitionConfig
+from app.localize.recognition_config import RecognitionConfig
 from app.localize.result import (
     LocalizeResult,
     Match,

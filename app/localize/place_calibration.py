@@ -23,7 +23,8 @@ from typing import Any
 
 import numpy as np
 
-from app.localize.recognize import RecognitionConfig, recognition_config, recognize
+from app.localize.recognition_config import RecognitionConfig, recognition_config
+from app.localize.recognize import recognize
 from app.localize.references import references
 from app.maps.model import ReferenceMap
 

@@ -18,7 +18,8 @@ import numpy as np
 
 from app.localize.pose import PoseConfig, PoseOutcome
 from app.localize.pose_step import pose_possible, pose_step, with_inliers
-from app.localize.recognize import Recognition, RecognitionConfig, recognition_config, recognize
+from app.localize.recognition_config import RecognitionConfig, recognition_config
+from app.localize.recognize import Recognition, recognize
 from app.localize.result import (
     LocalizeResult,
     Match,

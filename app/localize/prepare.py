@@ -20,13 +20,13 @@ from app.errors import MapError
 from app.localize.calibration import calibrate_map
 from app.maps.build import build_map
 from app.maps.default import INDEX_DIR, RECIPE, is_current, read_recipe, recipe_digest
-from app.maps.extract import ExtractConfig, ProgressFn
+from app.maps.extract import ExtractConfig
 from app.maps.generation import read_manifest
 from app.maps.importers import load_source
 from app.maps.model import MapSource
 from app.maps.snapshot import Map
 from app.maps.writer import MapWriter
-from app.progress import Reporter, both, duration
+from app.progress import ProgressFn, Reporter, both, duration
 from app.scene import render_scene
 
 

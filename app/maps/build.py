@@ -15,7 +15,8 @@ import numpy as np
 from app.errors import InvalidSource, MapError
 from app.maps import db
 from app.maps import index as fx
-from app.maps.extract import ExtractConfig, ProgressFn, extract_all, resolve_working_width
+from app.maps.extract import ExtractConfig, resolve_working_width
+from app.maps.extract_pool import extract_all
 from app.maps.generation import write_manifest
 from app.maps.generation_write import point_descriptors, write_generation
 from app.maps.model import MapSource
@@ -24,7 +25,7 @@ from app.maps.pose_points import write_arrays as write_pose_arrays
 from app.maps.records import feature_bytes, gen_name, make_row, new_manifest
 from app.maps.snapshot import Map
 from app.maps.store import open_map
-from app.progress import Stage
+from app.progress import ProgressFn, Stage
 
 
 def _place_image(src: Path, dst: Path) -> None:

@@ -1,18 +1,14 @@
-"""Feature extraction for map photos: SURF keypoints + descriptors and grey-level histograms.
+"""Feature extraction for map photos: SURF (or XFeat) keypoints + descriptors and grey-level
+histograms, one photo at a time (many at once: ``app.maps.extract_pool``).
 
-Runs in a process pool across cores (SURF is per-photo independent), with an optional tqdm
-bar and a ``progress(done, total)`` callback (the HTTP job status). The histogram is the
-256-bin grey-level histogram normalised to sum 1 that the EMD backend compares (Yasin et al.,
-after Rubner et al. 1998).
+The histogram is the 256-bin grey-level histogram normalised to sum 1 that the EMD backend
+compares (Yasin et al., after Rubner et al. 1998).
 """
 
 from __future__ import annotations
 
 import dataclasses
-import multiprocessing as mp
-import os
 from collections.abc import Sequence
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -21,7 +17,6 @@ import cv2
 import numpy as np
 
 from app.errors import InvalidImage, InvalidSource
-from app.progress import ProgressFn
 
 # The paper preset's values, chosen for the service: ~1000 strongest keypoints keep a 478-photo
 # map near 0.5 M descriptors (fast to load and to search) while leaving hundreds per photo for
@@ -277,73 +272,3 @@ def describe_upload(
 
 def describe_file(path: Path, config: ExtractConfig) -> ImageFeatures:
     return describe_gray(read_gray(path), config)
-
-
-def _init_worker() -> None:
-    """One SURF thread per worker process: the pool already has one process per core, and
-    numba's parallel kernels in every worker would run cores x workers threads on the cores
-    (measured on the paper scene, 2 cores, 2 workers: 1 thread per worker extracts about
-    twice as fast as 2 threads per worker, which spin against each other); OpenCV's (the
-    XFeat network, resizes) likewise."""
-    from app.features._jit import set_threads
-
-    set_threads(1)
-    cv2.setNumThreads(1)
-
-
-def _worker(args: tuple[int, str, ExtractConfig]) -> tuple[int, ImageFeatures]:
-    i, path, config = args
-    return i, describe_file(Path(path), config)
-
-
-def _pool_context() -> Any:
-    # Not fork: a parent that already ran OpenMP code (FAISS, numba) cannot fork safely, and
-    # the server runs threads. forkserver workers start clean and are forked from a server
-    # that has imported the SURF code once.
-    if "forkserver" in mp.get_all_start_methods():
-        ctx = mp.get_context("forkserver")
-        ctx.set_forkserver_preload(["app.maps.extract", "app.features"])
-        return ctx
-    return mp.get_context("spawn")
-
-
-def extract_all(
-    paths: Sequence[Path],
-    config: ExtractConfig,
-    workers: int | None = None,
-    progress: ProgressFn | None = None,
-    bar: bool = False,
-) -> list[ImageFeatures]:
-    """Features of every path, in order; ``workers`` defaults to the number of cores."""
-    total = len(paths)
-    workers = max(1, min(workers or os.cpu_count() or 1, total or 1))
-    out: list[ImageFeatures | None] = [None] * total
-    tq = None
-    if bar:
-        from tqdm import tqdm
-
-        tq = tqdm(total=total, desc="extract", unit="img")
-
-    def done(n: int) -> None:
-        if tq is not None:
-            tq.update(1)
-        if progress is not None:
-            progress(n, total)
-
-    try:
-        jobs = [(i, str(p), config) for i, p in enumerate(paths)]
-        if workers == 1:
-            for n, job in enumerate(jobs, 1):
-                i, feats = _worker(job)
-                out[i] = feats
-                done(n)
-        else:
-            ctx = _pool_context()
-            with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_init_worker) as pool:
-                for n, (i, feats) in enumerate(pool.map(_worker, jobs, chunksize=1), 1):
-                    out[i] = feats
-                    done(n)
-    finally:
-        if tq is not None:
-            tq.close()
-    return [f for f in out if f is not None]
