@@ -39,7 +39,9 @@ class DecisionConfig:
     sure_inliers: where the confidence nears 1; ambiguity: share of the winner's inliers a
     far reference may not reach; radius_spacings: the neighbourhood radius in median
     spacings between the map's distinct reference positions (GardensPoint: one frame ~ 1 m,
-    so 2.5 frames, the +-2 frames a place-recognition answer is allowed).
+    so 2.5 frames, the +-2 frames a place-recognition answer is allowed); trusted_inliers:
+    the count at which a robot session's track takes one frame alone as certain (None:
+    min_inliers; ``app.localize.evidence``).
     """
 
     null_inliers: int = 10
@@ -47,10 +49,13 @@ class DecisionConfig:
     sure_inliers: int = 40
     ambiguity: float = 0.5
     radius_spacings: float = 2.5
+    trusted_inliers: int | None = None
 
     def __post_init__(self) -> None:
         if not 0 <= self.null_inliers < self.min_inliers < self.sure_inliers:
             raise ValueError("need 0 <= null_inliers < min_inliers < sure_inliers")
+        if self.trusted_inliers is not None and not self.trusted_inliers > self.null_inliers:
+            raise ValueError("trusted_inliers must be None or > null_inliers")
         if not 0.0 < self.ambiguity <= 1.0:
             raise ValueError(f"ambiguity must be in (0, 1], got {self.ambiguity}")
         if not self.radius_spacings > 0:

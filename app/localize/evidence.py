@@ -150,8 +150,9 @@ def recognition_evidence(
     """Evidence of SURF place recognition (``app.localize.recognize.Evidence``): appearance
     is its fused z-scores over every reference (votes, VLAD, HOG), the shortlist is verified
     by its fundamental-matrix inliers, with the decision's chance level (``null_inliers``)
-    and the count one photo alone is trusted at (``min_inliers``): ``decision``, else the
-    rule the frame was judged by (``Evidence.rule``: XFeat's chance level is not SURF's)."""
+    and the count one photo alone is trusted at (``trusted_inliers``, else ``min_inliers``):
+    ``decision``, else the rule the frame was judged by (``Evidence.rule``: XFeat's levels are
+    not SURF's)."""
     rule = decision or evidence.rule or DecisionConfig()
     return FrameEvidence(
         np.asarray(evidence.fused, dtype=np.float64),
@@ -159,7 +160,7 @@ def recognition_evidence(
         np.asarray(evidence.shortlist, dtype=np.int64),
         np.asarray(evidence.inliers, dtype=np.float64),
         null_count=float(rule.null_inliers),
-        min_count=float(rule.min_inliers),
+        min_count=float(rule.trusted_inliers or rule.min_inliers),
     )
 
 

@@ -72,11 +72,15 @@ class RecognitionConfig:
 # Chance, measured with these settings as for SURF (``app.localize.decision``): at most 16
 # inliers (129 photos of other places against two GardensPoint maps, 300 GardensPoint frames
 # against the fountain and the Herz-Jesus map); localized from 1.5 x that; a genuine
-# day-to-day match has ~70.
+# day-to-day match has ~70. A session's track takes one frame as certain only there: XFeat's
+# wrong answers between day and night verify with up to ~23 inliers (58 on a repeated
+# facade), and a track that trusted 24 followed them (dev half, day_left -> night_right,
+# --session: track R@1 0.86, precision 0.91; trusted at 48-70: 1.00 and 1.00, the other two
+# protocols within a frame; SURF's track is the same at its 15 and at 40).
 XFEAT_RECOGNITION = RecognitionConfig(
     pair_ratio=0.9,
     zoom_cue="spread",
-    decision=DecisionConfig(null_inliers=16, min_inliers=24, sure_inliers=70),
+    decision=DecisionConfig(null_inliers=16, min_inliers=24, sure_inliers=70, trusted_inliers=70),
 )
 
 

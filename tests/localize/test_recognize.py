@@ -71,6 +71,12 @@ def test_decision_needs_inliers_above_chance_and_one_place() -> None:
     assert decide(np.zeros(0, np.int64), order[:0], pos[:0], 2.5, cfg).winner == -1
 
 
+def test_trusted_inliers_must_lie_above_chance() -> None:
+    with pytest.raises(ValueError, match="trusted_inliers"):
+        DecisionConfig(trusted_inliers=10)
+    assert DecisionConfig(trusted_inliers=11).trusted_inliers == 11
+
+
 def test_confidence_rises_with_inliers_and_falls_with_a_rival() -> None:
     cfg = DecisionConfig()
     c = [confidence_of(n, 0, cfg) for n in (0, 10, 15, 25, 40, 80)]

@@ -166,6 +166,6 @@ def test_spread_zoom_of_real_xfeat_photos_follows_the_walk(
     assert verified.sum() >= 5
     np.testing.assert_allclose(ev.zoom[verified], (step - 4)[verified] * np.log(STEP), atol=0.06)
     assert rec.decision.localized and ev.positions[rec.order[0], 0] == 4
-    # a robot session's track judges the frame by XFeat's chance level, not SURF's
+    # a robot session's track judges the frame by XFeat's levels, not SURF's
     seen = track_evidence(ev)
-    assert seen is not None and (seen.null_count, seen.min_count) == (16, 24)
+    assert seen is not None and (seen.null_count, seen.min_count) == (16, 70)
