@@ -23,7 +23,7 @@ import numpy as np
 
 from app.evaluation.places_report import write_outputs
 from app.localize import LocalizeResult, localize
-from app.maps.extract import read_gray
+from app.maps.extract import map_extract_config, read_gray
 from app.maps.model import MapSource, ReferenceMap, SourceImage
 
 REPORT_KEYS = (
@@ -176,13 +176,17 @@ def evaluate_places(
     backend: str = "surf",
     progress: Callable[[int, int], None] | None = None,
 ) -> dict[str, Any]:
-    """Run and judge every query; write OUT/report.json (``REPORT_KEYS``), queries.csv,
-    precision_recall.png and report.md. Returns the report."""
+    """Run and judge every query; write OUT/report.json (``REPORT_KEYS``, then the map's
+    ``features`` and ``preset``), queries.csv, precision_recall.png and report.md. Returns
+    the report."""
     if not tolerance > 0:
         raise ValueError(f"tolerance must be > 0 map units, got {tolerance}")
     if not queries.images:
         raise ValueError("the query folder has no photos")
     rows = run_queries(ref_map, ordered_queries(queries), tolerance, backend, progress)
     report = summarise(rows)
+    extract = map_extract_config(ref_map)
+    report["features"] = extract.detector  # what the map's photos were described with
+    report["preset"] = extract.preset
     write_outputs(Path(out), report, rows, ref_map, tolerance, backend)
     return report

@@ -59,7 +59,8 @@ def write_markdown(
         f"# Place recognition: {meta['map']}",
         "",
         f"{report['n_queries']} queries against {meta['images']} references (backend "
-        f"{meta['backend']}); a query is recognised when the top match lies within "
+        f"{meta['backend']}, features {report.get('features', 'surf')}); a query is "
+        "recognised when the top match lies within "
         f"{meta['tolerance']:g} map units of its true position.",
         "",
         "| recall@1 | recall@5 | localized | of which right | precision | AUC-PR | ms / query |",

@@ -71,6 +71,7 @@ def test_evaluate_places_writes_its_report(
     assert 0 < report["knn_ms_median"] <= report["search_ms_median"]
     assert (tmp_path / "precision_recall.png").read_bytes()[:4] == b"\x89PNG"
     assert "| recall@1 |" in (tmp_path / "report.md").read_text()
+    assert (report["features"], report["preset"]) == ("surf", ref_map.extract_config.preset)
 
 
 def test_evaluate_places_refuses_bad_arguments(small_even_map_dir: Path, tmp_path: Path) -> None:
