@@ -40,7 +40,6 @@ from app.features.image import to_gray
 from app.features.types import Features
 
 WEIGHTS = Path(__file__).with_name("weights") / "xfeat.onnx"
-DIM = 64
 CELL = 8  # pixels per cell of the 1/8 maps
 STRIDE = 32  # the network's input sides must be multiples of this
 THRESHOLD = 0.05  # keypoint probability a candidate needs (the paper's detection threshold)
@@ -204,13 +203,3 @@ def detect_and_describe_xfeat(image: np.ndarray, top_k: int | None = DEFAULT_TOP
         laplacian=np.ones(n, np.int8),
         descriptors=np.ascontiguousarray(desc, np.float32),
     )
-
-
-def warm_up_xfeat() -> float:
-    """Load the network and run it once; returns the seconds it took."""
-    import time
-
-    t0 = time.perf_counter()
-    yy, xx = np.mgrid[0:64, 0:96]
-    detect_and_describe_xfeat((128 + 100 * np.sin(xx / 5.0) * np.cos(yy / 7.0)).astype(np.uint8))
-    return time.perf_counter() - t0

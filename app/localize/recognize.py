@@ -11,10 +11,11 @@ recognition"):
    summed.
 3. Verification (``app.localize.verify``): the ``shortlist`` best references of each condition
    (``round``) are checked by fundamental-matrix RANSAC on the matches the k-NN search already
-   found, in the map's working pixels; the reference with most inliers wins, appearance
-   breaking ties.
+   found (XFeat maps: on mutual nearest neighbours of the pair, ``pair_ratio``), in the map's
+   working pixels; the reference with most inliers wins, appearance breaking ties.
 4. Zoom (``app.localize.zoom``): of the winner's place, the reference taken where the query
-   was, from the trend of the inliers' keypoint sizes (when the trend is significant).
+   was, from the trend of the inliers' keypoint sizes, or their spread for features without
+   a scale (when the trend is significant).
 5. Decision (``app.localize.decision``): localized when the winner's inliers are well above
    what chance gives and no far-away reference verifies nearly as well; a confidence 0..1.
 
@@ -63,9 +64,9 @@ class Evidence:
     inliers; winner: index into reference_ids of the answer (-1: none); second_inliers: the
     most inliers of a shortlisted reference farther than ``radius`` (map units) from it
     (``app.localize.place_calibration.place_radius``); zoom, zoom_se (S,) float64 the median
-    log size ratio (query / reference) of each shortlisted pair's inliers and its standard
-    error (NaN: no inliers; ``app.localize.zoom``); rule: the decision's settings the inliers
-    were judged by (their chance level depends on the map's features).
+    log size (or spread) ratio, query / reference, of each shortlisted pair's inliers and its
+    standard error (NaN: no inliers; ``app.localize.zoom``); rule: the decision's settings
+    the inliers were judged by (their chance level depends on the map's features).
 
     A caller that follows a robot over many frames (a sequence filter) reads the shortlist as
     plain arrays: ``shortlisted_ids`` (S,) image ids, ``shortlisted_positions`` (S, 3),
@@ -141,7 +142,9 @@ def recognize(
     fused = fuse([votes, vlad_sim, hog_sim])
     cand = shortlist(fused, refs.conditions, cfg.shortlist)
     t1 = time.perf_counter()
-    inliers, zoom, zoom_se = _verify(ref_map, refs, query, cand, rows, cand_of, dids, d1, cfg)
+    inliers, zoom, zoom_se = _verify(
+        ref_map, refs, query, desc, cand, rows, cand_of, dids, d1, cfg
+    )  # fmt: skip
     t2 = time.perf_counter()
     cand_pos = refs.positions[cand]
     decision = decide(inliers, np.arange(len(cand)), cand_pos, radius, cfg.decision)
@@ -190,6 +193,7 @@ def _verify(
     ref_map: ReferenceMap,
     refs: References,
     query: ImageFeatures,
+    desc: np.ndarray,
     cand: np.ndarray,
     rows: np.ndarray,
     cand_of: np.ndarray,
@@ -197,8 +201,9 @@ def _verify(
     d1: np.ndarray,
     cfg: RecognitionConfig,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(S,) int64 fundamental-matrix inliers of each candidate, from its putative matches,
-    and (S,) float64 the median log size ratio of those inliers and its standard error."""
+    """(S,) int64 fundamental-matrix inliers of each candidate, from its putative matches (or,
+    with ``pair_ratio``, from matching the query's searched descriptors ``desc`` with it
+    exhaustively), and (S,) float64 the zoom of those inliers and its standard error."""
     width = refs.working_width or int(query.width)
     px = cfg.ransac_threshold * width
     keypoint = np.asarray(ref_map.desc_keypoint)
@@ -208,16 +213,15 @@ def _verify(
     zoom = np.full(len(cand), np.nan)
     zoom_se = np.full(len(cand), np.nan)
     for j, c in enumerate(cand):
+        if cfg.pair_ratio is None and hi[j] - lo[j] < MIN_MATCHES:
+            continue
         ref = ref_map.features(int(refs.image_ids[c]))
         if cfg.pair_ratio is not None:
-            qi, ri = mutual_matches(query.descriptors[: cfg.query_descriptors],
-                                    ref.descriptors, cfg.pair_ratio)  # fmt: skip
-        elif hi[j] - lo[j] >= MIN_MATCHES:
+            qi, ri = mutual_matches(desc, ref.descriptors, cfg.pair_ratio)
+        else:
             sl = slice(lo[j], hi[j])
             keep = one_to_one(rows[sl], dids[sl], d1[sl])
             qi, ri = rows[sl][keep], keypoint[dids[sl][keep]]
-        else:
-            continue
         xa = to_working_pixels(np.asarray(query.xy)[qi], int(query.width), width)
         xb = to_working_pixels(np.asarray(ref.xy)[ri], int(refs.widths[c]), width)
         mask = fundamental_mask(xa, xb, px)
