@@ -64,8 +64,8 @@ def small_scene(small_scene_dir: Path) -> Path:
 def small_map(small_scene: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A map of the small scene (paper-mat import, storage only: no calibration); treat as
     read-only, copy to modify."""
+    from app.describe.config import ExtractConfig
     from app.maps.build import build_map
-    from app.maps.extract import ExtractConfig
     from app.maps.importers import load_source
 
     out = tmp_path_factory.mktemp("maps") / "small"

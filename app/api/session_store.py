@@ -1,6 +1,6 @@
 """Where robot sessions live: in this process, or in a SQLite file that all workers share.
 
-A session is one record: its track state (``app.localize.track.TrackState``), the map
+A session is one record: its track state (``app.localize.tracking.filter.TrackState``), the map
 generation that state belongs to, frame counts and times. ``step(id, now, change)`` reads
 the record, lets ``change`` compute the new one and writes it back as one atomic step, so
 frames of one session never interleave, whichever worker receives them:
@@ -26,7 +26,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Protocol
 
-from app.localize.track import TrackState, decode_state, encode_state
+from app.localize.tracking.filter import TrackState, decode_state, encode_state
 
 log = logging.getLogger("app.api")
 

@@ -1,6 +1,6 @@
 """Robot sessions: each frame of a session moves that session's track one step.
 
-The filter itself is ``app.localize.track`` (no web code); this module keeps one track per
+The filter itself is ``app.localize.tracking.filter`` (no web code); this module keeps one track per
 session id in a ``SessionStore`` and shapes what the routes answer. A session's track
 belongs to one map generation: a frame that arrives after the map changed starts the track
 over, and its answer says so (``restarted``, ``reason``).
@@ -18,9 +18,9 @@ import numpy as np
 
 from app.api.session_store import MemoryStore, SessionRecord, SessionStore, SqliteStore, touched
 from app.errors import NotFound
-from app.localize.evidence import track_evidence
-from app.localize.route import route_of
-from app.localize.track import TrackConfig, TrackEstimate, estimate, update
+from app.localize.evidence import Evidence
+from app.localize.tracking.filter import TrackConfig, TrackEstimate, estimate, update
+from app.localize.tracking.motion import route_of
 from app.maps.model import ReferenceMap
 from app.settings import Settings
 
@@ -78,15 +78,14 @@ class Sessions:
         self,
         session_id: str,
         ref_map: ReferenceMap,
-        evidence: object,
+        evidence: Evidence | None,
         odometry: np.ndarray | None = None,
         now: float | None = None,
     ) -> TrackAnswer:
         """One frame of ``session_id`` on ``ref_map``: the session's track one step on, by
-        the frame's ``evidence`` (a localize result's, ``app.localize.evidence.
-        track_evidence``; None: the frame gave none)."""
+        the frame's ``evidence`` (a localize result's; None: the frame gave none)."""
         now = time.time() if now is None else now
-        frame = track_evidence(evidence)
+        frame = evidence
         route = route_of(ref_map, self.config.motion)
         out: dict[str, Any] = {}
 

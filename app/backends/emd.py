@@ -25,8 +25,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from app.backends.refusal import Judged, Rule, contrast, judge, read_limits
+from app.describe.extract import grey_histogram as map_histogram
 from app.errors import InvalidImage, MapError, NotFound
-from app.maps.extract import grey_histogram as map_histogram
 from app.maps.model import ReferenceMap
 
 N_BINS = 256
@@ -60,7 +60,7 @@ def grey_histogram(gray: np.ndarray) -> np.ndarray:
         raise InvalidImage(f"expected a non-empty (H, W) greyscale image, got shape {arr.shape}")
     if arr.dtype != np.uint8:
         raise InvalidImage(f"expected a uint8 greyscale image, got dtype {arr.dtype}")
-    # The same histogram the map stores for its references (app.maps.extract).
+    # The same histogram the map stores for its references (app.describe.extract).
     return map_histogram(arr).astype(np.float64)
 
 

@@ -147,8 +147,8 @@ class Uploads:
         """(map points matched by an uploaded (H, W) uint8 photo, distinctive matches, its
         SURF feature count)."""
         # Imported here: the SURF extractor is only needed for uploaded photos.
+        from app.describe.extract import describe_upload
         from app.features import to_gray
-        from app.maps.extract import describe_upload
 
         features = describe_upload(self.scorer.ref_map, to_gray(gray)).keypoints()
         lifted, distinctive = self.lift_descriptors(features.descriptors)

@@ -27,8 +27,8 @@ from typing import Any
 
 import numpy as np
 
-CALIBRATION_KEY = "calibration"
-CALIBRATION_VERSION = 2  # 2: + the extent of a place (app.localize.place_calibration)
+from app.maps.calibration_meta import MapCalibration
+
 DEFAULT_QUANTILE = 0.99
 
 
@@ -142,13 +142,4 @@ def calibrate_limits(
 
 def read_limits(meta: Mapping[str, Any] | None, backend: str) -> dict[str, float] | None:
     """The calibrated limits of ``backend`` in a map's meta (None when not calibrated)."""
-    if not meta:
-        return None
-    cal = meta.get(CALIBRATION_KEY)
-    if not isinstance(cal, dict):
-        return None
-    entry = cal.get("backends", {}).get(backend, {})
-    limits = entry.get("refusal", {}).get("limits") if isinstance(entry, dict) else None
-    if not isinstance(limits, dict):
-        return None
-    return {str(k): float(v) for k, v in limits.items() if isinstance(v, int | float)}
+    return MapCalibration.of(meta).limits(backend)

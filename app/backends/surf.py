@@ -19,8 +19,8 @@ from dataclasses import dataclass, replace
 import faiss
 import numpy as np
 
+from app.describe.extract import describe_upload
 from app.features import Features, SurfConfig, to_gray
-from app.maps.extract import describe_upload
 from app.maps.model import ReferenceMap
 
 # Above this many descriptors a subset index is approximate (IVF), below it exact.
@@ -195,7 +195,7 @@ class SurfScorer:
 
     def score_image(self, gray: np.ndarray) -> np.ndarray:
         """(R,) float64 votes of an uploaded photo, prepared and extracted as the map's photos
-        were (``app.maps.extract.describe_upload``)."""
+        were (``app.describe.extract.describe_upload``)."""
         cap = self.query_surf_config().max_keypoints
         features = describe_upload(self.ref_map, to_gray(gray), cap).keypoints()
         return self.score_features(features)

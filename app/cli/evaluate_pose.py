@@ -40,7 +40,7 @@ def _run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from app.evaluation.pose import evaluate_pose
-    from app.localize.pose import PoseConfig
+    from app.localize.pose.estimate import PoseConfig
     from app.maps.importers import load_source
     from app.maps.store import open_map
 

@@ -10,7 +10,7 @@ from typing import Any
 def add_extract_flags(p: argparse.ArgumentParser, defaults: bool) -> None:
     """``--preset``, the SURF and working-size flags, ``--index``, ``--workers``, ``--quiet``;
     ``defaults``: a new map (the preset's values) rather than a rebuild (the map's own)."""
-    from app.maps.extract import DEFAULT_PRESET, PRESETS
+    from app.describe.config import DEFAULT_PRESET, PRESETS
 
     of = "the preset's" if defaults else "the map's"
     p.add_argument(
@@ -55,7 +55,7 @@ def add_extract_flags(p: argparse.ArgumentParser, defaults: bool) -> None:
 
 def parse_working_width(value: str | None) -> object:
     """``--working-width``: pixels, AUTO_WIDTH, None (native), or ``...`` when not given."""
-    from app.maps.extract import AUTO_WIDTH
+    from app.describe.config import AUTO_WIDTH
 
     if value is None:
         return ...  # not given: keep
@@ -73,7 +73,7 @@ def extract_config(args: argparse.Namespace, base: Any) -> Any:
     """``base`` (an ExtractConfig), or the ``--preset``'s, with the flags given applied."""
     from dataclasses import replace
 
-    from app.maps.extract import preset_config
+    from app.describe.config import preset_config
 
     if args.preset is not None:
         base = preset_config(args.preset)

@@ -44,8 +44,8 @@ def add_build_arguments(p: argparse.ArgumentParser) -> None:
 def cmd_build(args: argparse.Namespace) -> int:
     import time
 
+    from app.describe.config import DEFAULT_PRESET, preset_config
     from app.localize.prepare import prepare_map
-    from app.maps.extract import DEFAULT_PRESET, preset_config
     from app.maps.importers import load_source
     from app.progress import Reporter
 
@@ -101,7 +101,7 @@ def add_add_arguments(p: argparse.ArgumentParser) -> None:
 
 @_friendly
 def cmd_add(args: argparse.Namespace) -> int:
-    from app.localize.camera import check_intrinsics
+    from app.localize.pose.camera import check_intrinsics
     from app.maps.writer import MapWriter
 
     writer = MapWriter(args.map)

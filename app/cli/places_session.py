@@ -27,7 +27,7 @@ from typing import Any
 import httpx
 import numpy as np
 
-from app.api.bench import free_port, start_server, wait_ready
+from app.bench.harness import free_port, start_server, wait_ready
 from app.client import content_type
 from app.evaluation.figures import can_draw, pyplot
 from app.evaluation.track import (

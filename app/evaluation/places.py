@@ -21,9 +21,9 @@ from typing import Any
 
 import numpy as np
 
+from app.describe.extract import map_extract_config, read_gray
 from app.evaluation.places_report import write_outputs
 from app.localize import LocalizeResult, localize
-from app.maps.extract import map_extract_config, read_gray
 from app.maps.model import MapSource, ReferenceMap, SourceImage
 
 REPORT_KEYS = (

@@ -26,13 +26,13 @@ from typing import Any
 
 import numpy as np
 
+from app.describe.extract import read_gray
 from app.evaluation.pose_report import write_outputs
 from app.localize import localize
-from app.localize.pose import PoseConfig
-from app.maps.cameras import camera_of, rotation_angle_deg
-from app.maps.extract import read_gray
-from app.maps.importers.common import matrix_from_quaternion
+from app.localize.pose.estimate import PoseConfig
+from app.maps.cameras import camera_of
 from app.maps.model import MapSource, ReferenceMap
+from app.rotations import matrix_from_quaternion, rotation_angle_deg
 
 THRESHOLDS = {"within_0_25m_2deg": (0.25, 2.0), "within_0_5m_5deg": (0.5, 5.0)}
 NEAREST = 2  # a top reference among the query's 2 nearest references counts as recognised

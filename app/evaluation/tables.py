@@ -251,7 +251,3 @@ def read_csv(path: Path) -> tuple[list[str], list[dict[str, str]]]:
     with open(path, newline="") as f:
         reader = csv.DictReader(f)
         return list(reader.fieldnames or []), list(reader)
-
-
-def as_float(rows: list[dict[str, str]], col: str) -> np.ndarray:
-    return np.array([float(r[col]) for r in rows], dtype=np.float64)

@@ -7,9 +7,9 @@ builds and rebuilds maps with that calibration (and the embedded default map).
 """
 
 from app.localize.calibration import calibrate_average_selection, calibrate_map
+from app.localize.evidence import Evidence
 from app.localize.pipeline import DEFAULT_MIN_FEATURES, DEFAULT_MIN_MATCHES, localize
-from app.localize.recognition_config import RecognitionConfig
-from app.localize.recognize import Evidence
+from app.localize.place.settings import RecognitionConfig
 from app.localize.result import (
     MAX_AVERAGE,
     Average,

@@ -13,7 +13,7 @@ from their stored features and histograms, ICP-BP lifted from their stored descr
 
 Stored in the map's meta as ``calibration`` = {"version", "quantile", "backends": {name:
 {"average_selection", "refusal"} or {"error"}}, "places": the extent of one place for SURF
-place recognition's decision (``app.localize.place_calibration``)}; SURF's selection is also
+place recognition's decision (``app.localize.place.extent``)}; SURF's selection is also
 kept under ``average_selection``, where maps built before per-backend calibration had it.
 """
 
@@ -25,15 +25,11 @@ from typing import Any
 import numpy as np
 
 from app.backends.base import backend_names, get_backend
-from app.backends.refusal import (
-    CALIBRATION_KEY,
-    CALIBRATION_VERSION,
-    DEFAULT_QUANTILE,
-    calibrate_limits,
-)
+from app.backends.refusal import DEFAULT_QUANTILE, calibrate_limits
 from app.errors import BackendUnavailable
-from app.localize.place_calibration import place_extent
+from app.localize.place.extent import place_extent
 from app.localize.result import MAX_AVERAGE, rank
+from app.maps.calibration_meta import CALIBRATION_KEY, CALIBRATION_VERSION
 from app.maps.model import ReferenceMap
 from app.maps.writer import MapWriter
 

@@ -25,11 +25,10 @@ import numpy as np
 from app.backends.base import Scorer, get_backend
 from app.backends.refusal import Judged
 from app.features import to_gray
-from app.localize.evidence import FrameEvidence, score_evidence
-from app.localize.place_step import localize_place, refused_result
-from app.localize.pose import PoseConfig
-from app.localize.pose_step import pose_step, with_inliers
-from app.localize.recognition_config import RecognitionConfig
+from app.localize.evidence import Evidence, score_evidence
+from app.localize.place.settings import RecognitionConfig
+from app.localize.pose.estimate import PoseConfig
+from app.localize.pose.step import pose_step, with_inliers
 from app.localize.result import (
     LocalizeResult,
     Match,
@@ -37,6 +36,7 @@ from app.localize.result import (
     averages_and_estimate,
     rank,
 )
+from app.localize.surf_answer import localize_place, refused_result
 from app.maps.model import ReferenceMap
 
 DEFAULT_MIN_MATCHES = 12
@@ -82,7 +82,7 @@ def localize(
 ) -> LocalizeResult:
     """Localize a (H, W) uint8 greyscale photo against ``ref_map``.
 
-    Backend ``surf`` is place recognition with SURF (``app.localize.place_step``: k-NN
+    Backend ``surf`` is place recognition with SURF (``app.localize.surf_answer``: k-NN
     votes, VLAD and HOG fused, the shortlist verified geometrically, a calibrated decision;
     ``recognition`` its parameters); the paper's SURF voting alone is
     ``app.backends.surf.SurfScorer``, which the comparison runs. Other backends score every
@@ -116,7 +116,11 @@ def localize(
     top = rank(scores, scorer.higher_is_better, k)
     matches = tuple(_match(ref_map, scorer, i, r, float(scores[i])) for r, i in enumerate(top))
     scored = judged is None or judged.scored
-    evidence = score_evidence(scores, scorer.higher_is_better) if scored else None
+    evidence = None
+    if scored:
+        ids = np.asarray(scorer.reference_ids, np.int64)
+        positions = np.stack([ref_map.image(int(i)).position for i in ids])
+        evidence = score_evidence(ids, positions, scores, scorer.higher_is_better)
     if judged is not None and not judged.verdict.ok:
         shown = matches if judged.scored else ()
         return _refused(
@@ -149,7 +153,7 @@ def _refused(
     n_features: int,
     backend: str,
     matches: tuple[Match, ...] = (),
-    evidence: FrameEvidence | None = None,
+    evidence: Evidence | None = None,
 ) -> LocalizeResult:
     timings = Timings((t1 - t0) * 1e3, (t2 - t1) * 1e3)
     return refused_result(reason, timings, n_features, backend, matches, evidence)

@@ -15,12 +15,12 @@ import time
 from pathlib import Path
 from typing import Any
 
-from app.backends.refusal import CALIBRATION_KEY, CALIBRATION_VERSION
+from app.describe.config import ExtractConfig
 from app.errors import MapError
 from app.localize.calibration import calibrate_map
 from app.maps.build import build_map
+from app.maps.calibration_meta import MapCalibration
 from app.maps.default import INDEX_DIR, RECIPE, is_current, read_recipe, recipe_digest
-from app.maps.extract import ExtractConfig
 from app.maps.generation import read_manifest
 from app.maps.importers import load_source
 from app.maps.model import MapSource
@@ -55,9 +55,7 @@ def rebuild_map(writer: MapWriter, **rebuild_options: Any) -> Map:
 def is_calibrated(map_dir: Path) -> bool:
     """True when the map's manifest holds the current version of the per-backend calibration
     (``app.localize.calibration``); a map built before it answers without its refusal bounds."""
-    meta = read_manifest(map_dir).get("meta", {})
-    cal = meta.get(CALIBRATION_KEY)
-    return isinstance(cal, dict) and cal.get("version") == CALIBRATION_VERSION
+    return MapCalibration.of(read_manifest(map_dir).get("meta", {})).current
 
 
 def ensure_default_map(

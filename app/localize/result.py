@@ -7,21 +7,19 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from app.localize.pose import Pose
+from app.localize.pose.estimate import Pose
+from app.maps.calibration_meta import MAX_AVERAGE, MapCalibration
+from app.maps.model import ReferenceMap
 
 if TYPE_CHECKING:
-    from app.localize.evidence import FrameEvidence
-    from app.localize.recognize import Evidence
-    from app.maps.model import ReferenceMap
-
-MAX_AVERAGE = 4  # the paper averages the 1st to the 4th best
+    from app.localize.evidence import Evidence
 
 
 @dataclass(frozen=True)
 class Match:
     """One of the top-k references. position: (3,) float64; orientation: (4,) or None;
-    inliers: geometric verification (``app.localize.pose``), None when not verified;
-    confidence: 0..1 that this reference shows the query's place (``app.localize.decision``),
+    inliers: geometric verification (``app.localize.pose.estimate``), None when not verified;
+    confidence: 0..1 that this reference shows the query's place (``app.localize.place.decision``),
     None when the backend does not verify its answers."""
 
     rank: int
@@ -70,8 +68,7 @@ class Timings:
 class LocalizeResult:
     """The answer to one query. ``estimate`` is None exactly when ``localized`` is False;
     ``pose`` is the verified camera pose, or None and ``pose_reason`` says why; ``evidence``
-    is what SURF place recognition saw over every reference (``Evidence``), or another
-    backend's scores of every reference (``app.localize.evidence.FrameEvidence``), for a
+    is what the backend saw over every reference (``app.localize.evidence.Evidence``), for a
     track of several frames; None when the photo gave nothing to score."""
 
     localized: bool
@@ -84,7 +81,7 @@ class LocalizeResult:
     backend: str
     pose: Pose | None = None
     pose_reason: str | None = None
-    evidence: Evidence | FrameEvidence | None = None
+    evidence: Evidence | None = None
 
 
 def average_method(n: int) -> str:
@@ -102,17 +99,9 @@ def top_averages(positions: np.ndarray, scores: np.ndarray) -> tuple[Average, ..
 
 
 def selected_average(ref_map: ReferenceMap, backend: str = "surf") -> int:
-    """The n calibrated for ``backend`` in the map's meta (``app.localize.calibration``); SURF
-    falls back to the older ``average_selection`` key; 1 if none."""
-    meta = ref_map.meta or {}
-    cal = meta.get("calibration")
-    entry = cal.get("backends", {}).get(backend) if isinstance(cal, dict) else None
-    sel = entry.get("average_selection") if isinstance(entry, dict) else None
-    if sel is None and backend == "surf":
-        sel = meta.get("average_selection")
-    if isinstance(sel, dict) and isinstance(sel.get("n"), int) and 1 <= sel["n"] <= MAX_AVERAGE:
-        return int(sel["n"])
-    return 1
+    """The n calibrated for ``backend`` in the map's meta (``app.localize.calibration``); 1 if
+    none."""
+    return MapCalibration.of(ref_map.meta).average_n(backend) or 1
 
 
 def averages_and_estimate(

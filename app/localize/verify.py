@@ -13,14 +13,27 @@ alike; it needs no camera intrinsics. The threshold is relative to the photo's s
 
 from __future__ import annotations
 
+from typing import Any
+
 import cv2
 import faiss
 import numpy as np
 
-from app.localize.pnp import search_one_thread
 from app.maps.model import ReferenceMap
 
 MIN_MATCHES = 8  # the fundamental matrix needs 8 correspondences (7 minimal, 8 stable)
+
+
+def search_one_thread(index: faiss.Index, queries: np.ndarray, k: int) -> tuple[Any, Any]:
+    """index.search on this thread alone: for a per-query index of a few thousand rows,
+    OpenMP threads cost more than they bring (measured at 1536x1024, 1000 query keypoints
+    against ~2000 points: 12 ms on one thread, 19 ms on two)."""
+    previous = faiss.omp_get_max_threads()
+    faiss.omp_set_num_threads(1)
+    try:
+        return index.search(np.ascontiguousarray(queries, np.float32), k)
+    finally:
+        faiss.omp_set_num_threads(previous)
 
 
 def tentative_matches(

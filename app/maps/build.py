@@ -12,11 +12,11 @@ from pathlib import Path
 
 import numpy as np
 
+from app.describe.config import ExtractConfig, resolve_working_width
+from app.describe.pool import extract_all
 from app.errors import InvalidSource, MapError
 from app.maps import db
 from app.maps import index as fx
-from app.maps.extract import ExtractConfig, resolve_working_width
-from app.maps.extract_pool import extract_all
 from app.maps.generation import write_manifest
 from app.maps.generation_write import point_descriptors, write_generation
 from app.maps.model import MapSource

@@ -40,7 +40,7 @@ def camera_of(
     or None when its intrinsics or its orientation are unknown."""
     if intrinsics is None or orientation is None:
         return None
-    from app.maps.importers.common import matrix_from_quaternion
+    from app.rotations import matrix_from_quaternion
 
     q = np.asarray(orientation, np.float64)
     R = matrix_from_quaternion(q / np.linalg.norm(q))
@@ -74,10 +74,3 @@ def fundamental(a: Camera, b: Camera) -> np.ndarray:
     t = b.R.T @ (a.C - b.C)
     tx = np.array([[0.0, -t[2], t[1]], [t[2], 0.0, -t[0]], [-t[1], t[0], 0.0]])
     return np.linalg.inv(b.K).T @ (tx @ R_ba) @ np.linalg.inv(a.K)
-
-
-def rotation_angle_deg(Ra: np.ndarray, Rb: np.ndarray) -> float:
-    """Angle (degrees) of the rotation Ra^T Rb. Uses |Ra - Rb|_F = 2 sqrt(2) sin(angle / 2),
-    which keeps small angles exact (the arccos of the trace loses them below ~0.01 deg)."""
-    f = float(np.linalg.norm(np.asarray(Ra) - np.asarray(Rb))) / (2.0 * np.sqrt(2.0))
-    return float(np.degrees(2.0 * np.arcsin(min(f, 1.0))))

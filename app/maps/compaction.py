@@ -9,8 +9,9 @@ from typing import Any
 
 import numpy as np
 
+from app.describe.config import ExtractConfig
+from app.describe.extract import ImageFeatures
 from app.maps import index as fx
-from app.maps.extract import ExtractConfig, ImageFeatures
 from app.maps.generation import VERSION
 from app.maps.generation_write import point_descriptors, write_generation
 from app.maps.pose_build import base_pose_points

@@ -18,8 +18,8 @@ from typing import Any
 import faiss
 import numpy as np
 
+from app.describe.extract import ImageFeatures
 from app.maps import index as fx
-from app.maps.extract import ImageFeatures
 
 EXACT_MAX = 5_000  # exact search of 1000 query descriptors over 5k: a few ms
 

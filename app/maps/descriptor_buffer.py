@@ -6,7 +6,7 @@ import threading
 
 import numpy as np
 
-from app.maps.extract import ImageFeatures
+from app.describe.extract import ImageFeatures
 
 
 class DescriptorBuffer:

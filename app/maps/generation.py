@@ -28,7 +28,7 @@ from app.maps.index import VECTOR_KINDS
 FORMAT = "vpr-map"
 # 2: the generation also holds the pose points (app.maps.pose_points);
 # 3: and the descriptors are stored once, in faiss.index, where it keeps them as they are;
-# 4: and the whole-image descriptors (app.maps.global_desc).
+# 4: and the whole-image descriptors (app.describe.global_desc).
 VERSION = 4
 READABLE_VERSIONS = (1, 2, 3, 4)
 MANIFEST = "manifest.json"
@@ -59,7 +59,7 @@ POSE_ARRAYS = (
     "pose_obs_image",  # (O,) int64 image id
     "pose_obs_kp",  # (O,) int32 keypoint index in that image's features
 )
-# Arrays of version-4 generations (app.maps.global_desc), rows aligned with image_ids.
+# Arrays of version-4 generations (app.describe.global_desc), rows aligned with image_ids.
 GLOBAL_ARRAYS = (
     "global_hog",  # (M, 3780) float32 unit rows: HOG of each photo's thumbnail
     "vlad_words",  # (K, D) float32 VLAD vocabulary (K = 0: too few descriptors to learn it)

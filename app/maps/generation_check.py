@@ -59,7 +59,7 @@ POSE_LAYOUT: dict[str, tuple[tuple[Any, ...], str, str]] = {
 }
 assert set(POSE_LAYOUT) == set(POSE_ARRAYS)
 
-# The whole-image descriptors of version-4 generations (app.maps.global_desc): "H" is the HOG
+# The whole-image descriptors of version-4 generations (app.describe.global_desc): "H" is the HOG
 # length, "K" the vocabulary size, "V" = K * D the VLAD length.
 GLOBAL_LAYOUT: dict[str, tuple[tuple[Any, ...], str, str]] = {
     "global_hog": (("H",), "float32", "M"),
@@ -149,7 +149,7 @@ def check_generation(
         sizes["O2"] = len(arrays["pose_obs_point"])
     dims = {"D": dim}
     if "global_hog" in arrays:
-        from app.maps.global_desc import HOG_DIM
+        from app.describe.global_desc import HOG_DIM
 
         layout.update(GLOBAL_LAYOUT)
         sizes["K"] = len(arrays["vlad_words"])

@@ -23,10 +23,11 @@ from typing import Any
 
 import numpy as np
 
+from app.describe.config import ExtractConfig
+from app.describe.extract import ImageFeatures, describe_gray, read_gray
 from app.errors import Conflict
 from app.maps import db
 from app.maps import index as fx
-from app.maps.extract import ExtractConfig, ImageFeatures, describe_gray, read_gray
 from app.maps.generation import VERSION, atomic_write_bytes, bytes_digest, read_manifest
 from app.maps.generation_write import point_descriptors, write_generation
 from app.maps.pose_build import base_pose_points

@@ -10,8 +10,9 @@ from typing import Any
 import numpy as np
 from scipy.spatial import cKDTree
 
+from app.describe.extract import ImageFeatures
+from app.describe.global_desc import HOG_DIM, train_vocabulary, vlad_many
 from app.maps import index as fx
-from app.maps.extract import ImageFeatures
 from app.maps.generation import (
     GEN_ARRAYS,
     INDEX_FILE,
@@ -21,7 +22,6 @@ from app.maps.generation import (
     save_array,
     stored_arrays,
 )
-from app.maps.global_desc import HOG_DIM, train_vocabulary, vlad_many
 from app.progress import ProgressFn
 
 POINT_RADIUS_PX = 3.0  # an observation takes the descriptor of a keypoint this close
@@ -129,7 +129,7 @@ def write_generation(
 def global_arrays(
     entries: list[tuple[int, ImageFeatures]], descriptors: np.ndarray
 ) -> dict[str, np.ndarray]:
-    """The whole-image descriptors of a generation (``app.maps.global_desc``): each image's
+    """The whole-image descriptors of a generation (``app.describe.global_desc``): each image's
     HOG (a zero row where its stored features predate HOG), a VLAD vocabulary learnt from all
     ``descriptors`` (N, D) and each image's VLAD over it."""
     hog = np.zeros((len(entries), HOG_DIM), np.float32)

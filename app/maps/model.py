@@ -146,7 +146,7 @@ class ReferenceMap(Protocol):
     def features(self, image_id: int) -> Features: ...
 
     def image_features(self, image_id: int) -> Any:
-        """The stored ``app.maps.extract.ImageFeatures`` of one image (with its HOG)."""
+        """The stored ``app.describe.extract.ImageFeatures`` of one image (with its HOG)."""
         ...
 
     def observed_points(self, image_id: int) -> np.ndarray:

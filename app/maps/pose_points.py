@@ -1,7 +1,7 @@
 """The map's pose points: 3D points tied to the keypoints that observe them.
 
 These are the points a query's keypoints are matched to for its 6-DoF pose
-(``app.localize.pose``). They are triangulated from the map's own SURF keypoints
+(``app.localize.pose.estimate``). They are triangulated from the map's own SURF keypoints
 (``app.maps.triangulate``), so they are derived data, like the FAISS index: they live in the
 base generation (``pose_*`` arrays, checksummed by the manifest) and are written again with
 every new base generation, while the SQLite points tables keep the points a source imported

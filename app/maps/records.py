@@ -15,10 +15,11 @@ from typing import Any
 import cv2
 import numpy as np
 
+from app.describe.config import ExtractConfig
+from app.describe.extract import ImageFeatures
 from app.errors import InvalidImage, InvalidSource
 from app.maps import db
 from app.maps import index as fx
-from app.maps.extract import ExtractConfig, ImageFeatures
 from app.maps.generation import FORMAT, VERSION, bytes_digest
 from app.maps.model import ImageRecord
 

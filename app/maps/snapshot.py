@@ -13,14 +13,15 @@ from typing import Any
 
 import numpy as np
 
+from app.describe.config import ExtractConfig
+from app.describe.extract import KEYPOINT_FIELDS, ImageFeatures
+from app.describe.global_desc import vlad
 from app.errors import MapError, NotFound
 from app.maps import db
 from app.maps import index as fx
 from app.maps import pose_points as pose
 from app.maps.delta_index import DeltaIndex, delta_index
 from app.maps.descriptor_buffer import DescriptorBuffer, grow_descriptors
-from app.maps.extract import KEYPOINT_FIELDS, ExtractConfig, ImageFeatures
-from app.maps.global_desc import vlad
 from app.maps.model import ImageRecord
 from app.maps.records import record_of
 
@@ -133,7 +134,7 @@ class Map:
     def _init_globals(
         self, order: list[db.ImageRow], base_row: dict[int, int], parent: Map | None
     ) -> None:
-        """Whole-image descriptors by row (``app.maps.global_desc``): ``global_hog`` (M, H)
+        """Whole-image descriptors by row (``app.describe.global_desc``): ``global_hog`` (M, H)
         and ``global_vlad`` (M, V) float32 unit rows, ``vlad_words`` (K, D); each None when
         the map lacks it (generations before version 4; HOG also when a photo's stored
         features predate it: then no photo's HOG is used)."""

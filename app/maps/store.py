@@ -21,10 +21,10 @@ from typing import Any
 
 import numpy as np
 
+from app.describe.extract import KEYPOINT_FIELDS, ImageFeatures
 from app.errors import MapError
 from app.maps import db
 from app.maps import index as fx
-from app.maps.extract import KEYPOINT_FIELDS, ImageFeatures
 from app.maps.generation import (
     IN_INDEX,
     INDEX_FILE,

@@ -4,7 +4,7 @@ Every reference with a full camera (intrinsics and orientation) is matched with 
 references under their known epipolar geometry (``app.maps.guided``), the matches are chained
 into tracks and triangulated (``app.maps.tracks``). Each point keeps the keypoints (photo,
 keypoint index) that observe it, so its descriptor is theirs: the query's keypoints match it
-directly, and PnP gets pixel-exact 2D-3D correspondences (``app.localize.pose``).
+directly, and PnP gets pixel-exact 2D-3D correspondences (``app.localize.pose.estimate``).
 
 Defaults were measured on Strecha's fountain-P11 and Herz-Jesus-P8 at 1536x1024 and on the
 synthetic paper scene: 2 neighbours within 60 degrees of viewing direction already connect

@@ -24,10 +24,11 @@ from typing import Any
 
 import numpy as np
 
+from app.describe.config import ExtractConfig, resolve_working_width
+from app.describe.extract import describe_gray
 from app.errors import Conflict, InvalidSource, MapReadOnly, NoFeaturesError, NotFound
 from app.maps import db
 from app.maps.compaction import compaction_due, write_base
-from app.maps.extract import ExtractConfig, describe_gray, resolve_working_width
 from app.maps.generation import atomic_write_bytes, read_manifest, write_manifest
 from app.maps.generation_swap import rebuild_lock, stage_generation, swap_in
 from app.maps.pose_build import store_added_points
@@ -266,7 +267,7 @@ class MapWriter:
         The map's calibrations (``meta``) are kept as they were: whoever rebuilds calibrates
         again (``app.localize.prepare.rebuild_map``).
         """
-        from app.maps.extract_pool import extract_all
+        from app.describe.pool import extract_all
 
         with self._rebuild_guard():
             with self._locked() as snap:  # the current state on disk

@@ -13,7 +13,8 @@ from pathlib import Path
 
 import numpy as np
 
-from app.scene.geometry import look_at, rotation_to_quaternion
+from app.rotations import quaternion_from_matrix
+from app.scene.geometry import look_at
 
 
 @dataclass(frozen=True)
@@ -157,7 +158,7 @@ def scene_cameras(config: SceneConfig) -> list[SceneCamera]:
                     _label(r, az),
                     C,
                     R,
-                    rotation_to_quaternion(R),
+                    quaternion_from_matrix(R),
                 )
             )
     return cams

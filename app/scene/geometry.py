@@ -197,12 +197,3 @@ def project(
     with np.errstate(divide="ignore", invalid="ignore"):
         xy = (Xc[:, :2] / z[:, None]) * np.array([K[0, 0], K[1, 1]]) + K[:2, 2]
     return xy, z
-
-
-def rotation_to_quaternion(R: np.ndarray) -> np.ndarray:
-    """(4,) float64 unit quaternion (qw, qx, qy, qz), qw >= 0, of a rotation matrix R."""
-    from scipy.spatial.transform import Rotation
-
-    x, y, z, w = Rotation.from_matrix(R).as_quat()
-    q = np.array([w, x, y, z])
-    return -q if q[0] < 0 else q

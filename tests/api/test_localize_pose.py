@@ -9,8 +9,9 @@ import httpx
 import numpy as np
 import pytest
 
-from app.maps.cameras import camera_of, rotation_angle_deg, scale_intrinsics
+from app.maps.cameras import camera_of, scale_intrinsics
 from app.maps.importers import load_source
+from app.rotations import rotation_angle_deg
 
 
 @pytest.fixture(scope="module")
@@ -28,7 +29,7 @@ def _error(body: dict, im: Any) -> tuple[float, float]:
     cam = camera_of(im.intrinsics, im.orientation, im.position)
     p = body["pose"]
     C = np.array([p["position"][a] for a in "xyz"])
-    from app.maps.importers.common import matrix_from_quaternion
+    from app.rotations import matrix_from_quaternion
 
     return float(np.linalg.norm(C - cam.C)), rotation_angle_deg(
         matrix_from_quaternion(np.array(p["orientation"])), cam.R

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from app.api.session_store import MemoryStore, SessionRecord, SqliteStore, touched
-from app.localize.track import TrackConfig, initial_state
+from app.localize.tracking.filter import TrackConfig, initial_state
 
 
 def bump(now: float):  # type: ignore[no-untyped-def]

@@ -31,8 +31,8 @@ def scene(surf_reference: Path) -> np.ndarray:
 
 @pytest.fixture(scope="module")
 def xfeat_map(scene: np.ndarray, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    from app.describe.config import preset_config
     from app.localize.prepare import prepare_map
-    from app.maps.extract import preset_config
     from app.maps.importers import load_source
 
     src = tmp_path_factory.mktemp("pan")

@@ -55,7 +55,7 @@ def test_localize_a_map_photo(small_map_dir: Path) -> None:
     ev = result.evidence
     assert ev is not None and ev.reference_ids[ev.winner] == rec.id
     two_view = dict(zip(ev.shortlisted_ids.tolist(), ev.inliers.tolist(), strict=True))
-    assert ev.shortlisted_fused.shape == ev.inliers.shape == (len(ev.shortlist),)
+    assert ev.shortlisted_scores.shape == ev.inliers.shape == (len(ev.shortlist),)
     np.testing.assert_allclose(
         ev.shortlisted_positions[0], ref_map.image(int(ev.shortlisted_ids[0])).position
     )

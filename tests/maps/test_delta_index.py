@@ -89,8 +89,8 @@ def test_a_round_added_to_an_hnsw_map_is_searched_through_its_own_graph(
     find that photo."""
     import cv2
 
+    from app.describe.config import ExtractConfig
     from app.maps.build import build_map
-    from app.maps.extract import ExtractConfig
     from app.maps.importers import load_source
     from app.maps.store import open_map
     from app.maps.writer import MapWriter

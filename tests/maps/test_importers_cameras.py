@@ -13,7 +13,7 @@ from scipy.spatial.transform import Rotation
 from app.errors import InvalidSource
 from app.maps.importers import load_source
 from app.maps.importers.camera_files import convert, read_camera_file
-from app.maps.importers.common import matrix_from_quaternion
+from app.rotations import matrix_from_quaternion
 
 HEADER = ["name", "label", "x", "y", "z", "qw", "qx", "qy", "qz", "fx", "fy", "cx", "cy"]
 

@@ -7,8 +7,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from app.describe.extract import describe_file
 from app.errors import InvalidSource, NotFound
-from app.maps.extract import describe_file
 from app.maps.generation import VERSION
 from app.maps.store import open_map
 from app.maps.writer import MapWriter
@@ -151,8 +151,8 @@ def test_keypoint_fields_are_those_of_features() -> None:
     """Feature files and Map.features() name the arrays after app.features.Features."""
     import dataclasses
 
+    from app.describe.extract import KEYPOINT_FIELDS
     from app.features import Features
-    from app.maps.extract import KEYPOINT_FIELDS
 
     assert tuple(f.name for f in dataclasses.fields(Features)) == KEYPOINT_FIELDS
 

@@ -26,7 +26,7 @@ from app.api.uploads import decode_cost, decode_photo, read_header
 from app.api.workers import lower_priority
 from app.errors import InvalidSource, NotFound
 from app.jobs import Job
-from app.localize.camera import check_intrinsics
+from app.localize.pose.camera import check_intrinsics
 from app.localize.prepare import rebuild_map
 from app.maps.model import ImageRecord, ReferenceMap
 from app.maps.records import normalise_name, unit_quaternion

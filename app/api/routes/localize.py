@@ -28,7 +28,7 @@ from app.backends.base import backend_names
 from app.errors import ImageTooLarge, InvalidImage, Overloaded
 from app.features._jit import max_threads, set_threads
 from app.localize import LocalizeResult, localize
-from app.localize.camera import check_intrinsics, to_working_size
+from app.localize.pose.camera import check_intrinsics, to_working_size
 
 router = APIRouter(tags=["localize"])
 

@@ -11,7 +11,7 @@ from prometheus_client import CONTENT_TYPE_LATEST
 
 from app.api.deps import HolderDep, MetricsDep
 from app.api.schemas import Health, Ready
-from app.maps.extract import map_extract_config
+from app.describe.extract import map_extract_config
 
 router = APIRouter(tags=["ops"])
 

@@ -15,8 +15,9 @@ from pathlib import Path
 import numpy as np
 
 from app.errors import InvalidSource
-from app.maps.importers.common import number, quaternion_from_matrix, sfm_source
+from app.maps.importers.common import number, sfm_source
 from app.maps.model import MapSource, SourceImage
+from app.rotations import quaternion_from_matrix
 
 FLIP = np.diag([1.0, -1.0, -1.0])
 

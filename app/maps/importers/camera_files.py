@@ -26,7 +26,8 @@ import numpy as np
 
 from app.errors import InvalidSource
 from app.maps.cameras import scale_intrinsics
-from app.maps.importers.common import IMAGE_SUFFIXES, image_dir, number, quaternion_from_matrix
+from app.maps.importers.common import IMAGE_SUFFIXES, image_dir, number
+from app.rotations import quaternion_from_matrix
 
 CAMERA_DIRS = ("gt_dense_cameras", "cameras", ".")
 

@@ -14,13 +14,9 @@ from pathlib import Path
 import numpy as np
 
 from app.errors import InvalidSource
-from app.maps.importers.common import (
-    matrix_from_quaternion,
-    number,
-    quaternion_from_matrix,
-    sfm_source,
-)
+from app.maps.importers.common import number, sfm_source
 from app.maps.model import MapSource, SourceImage
+from app.rotations import matrix_from_quaternion, quaternion_from_matrix
 
 FILES = ("cameras.txt", "images.txt", "points3D.txt")
 SINGLE_FOCAL = (

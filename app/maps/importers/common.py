@@ -48,23 +48,6 @@ def read_cameras_json(root: Path) -> tuple[np.ndarray | None, dict[str, dict[str
     return k, per
 
 
-def quaternion_from_matrix(R: np.ndarray) -> np.ndarray:
-    """(4,) unit quaternion qw, qx, qy, qz (qw >= 0) of a 3x3 rotation matrix (Shepperd)."""
-    from scipy.spatial.transform import Rotation
-
-    x, y, z, w = Rotation.from_matrix(np.asarray(R, np.float64)).as_quat()
-    q = np.array([w, x, y, z], np.float64)
-    return q if q[0] >= 0 else -q
-
-
-def matrix_from_quaternion(q: np.ndarray) -> np.ndarray:
-    """3x3 rotation of a quaternion qw, qx, qy, qz."""
-    from scipy.spatial.transform import Rotation
-
-    w, x, y, z = np.asarray(q, np.float64)
-    return Rotation.from_quat([x, y, z, w]).as_matrix()
-
-
 def sfm_source(
     images: list[SourceImage],
     xyz: list[Any],

@@ -1,0 +1,194 @@
+"""`python -m app bench http`: end-to-end latency and throughput of POST /localize over loopback.
+
+Starts a real server (``python -m app serve``) in a subprocess on a free loopback port unless
+``--url`` is given, sends 640x480 (``--keep-size``: their own size) JPEG frames from C
+concurrent keep-alive clients, and prints p50/p95/p99 latency, throughput and the error count,
+and times the same frames in process (SURF alone with the paper's settings, as OpenCV's SURF
+would run, and the search) so the HTTP and search overhead shows as a ratio.
+On a shared machine the load drifts within seconds, so the run is split into ``--rounds``
+rounds, each timing the frames in process and then sending its share of the requests: the
+ratio compares figures taken side by side. The server's own ``timing_ms`` (features,
+search) are reported too.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import threading
+import time
+from pathlib import Path
+
+import httpx
+import numpy as np
+
+from app.bench.harness import bench_map, free_port, load_frames, start_server, wait_ready
+
+_TIMINGS = ("decode", "features", "search", "total")
+
+
+def load_test(
+    url: str,
+    frames: list[bytes],
+    concurrency: int,
+    requests: int,
+    duration: float | None,
+    server_ms: list[tuple[float, ...]] | None = None,
+) -> tuple[list[float], int, float]:
+    """(latencies ms of successful requests, error count, wall seconds).
+
+    ``server_ms`` collects each answer's ``timing_ms`` (decode, features, search, total).
+    """
+    lock = threading.Lock()
+    counter = {"next": 0}
+    latencies: list[float] = []
+    errors = [0]
+    stop_at = time.perf_counter() + duration if duration else None
+
+    def take() -> int | None:
+        with lock:
+            i = counter["next"]
+            if stop_at is None and i >= requests:
+                return None
+            if stop_at is not None and time.perf_counter() >= stop_at:
+                return None
+            counter["next"] = i + 1
+            return i
+
+    def worker() -> None:
+        with httpx.Client(base_url=url, timeout=60.0) as client:
+            while (i := take()) is not None:
+                t0 = time.perf_counter()
+                try:
+                    r = client.post(
+                        "/localize", content=frames[i % len(frames)],
+                        headers={"content-type": "image/jpeg"},
+                    )  # fmt: skip
+                    ok = r.status_code == 200
+                except httpx.HTTPError:
+                    ok = False
+                ms = (time.perf_counter() - t0) * 1e3
+                timing = r.json().get("timing_ms", {}) if ok else {}
+                with lock:
+                    if ok:
+                        latencies.append(ms)
+                        if server_ms is not None and timing:
+                            server_ms.append(tuple(float(timing[f]) for f in _TIMINGS))
+                    else:
+                        errors[0] += 1
+
+    t0 = time.perf_counter()
+    threads = [threading.Thread(target=worker) for _ in range(concurrency)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    return latencies, errors[0], time.perf_counter() - t0
+
+
+class InProcess:
+    """The frames decoded, and the map opened, in this process; ``time_frames`` times one
+    pass of SURF extraction and of the search over all frames."""
+
+    def __init__(self, map_dir: Path, frames: list[bytes]) -> None:
+        import faiss
+
+        from app.api.uploads import decode_image
+        from app.localize import localize
+        from app.maps.store import open_map
+        from app.settings import Settings
+
+        # As the server does for a request that runs alone.
+        faiss.omp_set_num_threads(Settings().search_threads or os.cpu_count() or 1)
+        self.ref_map = open_map(map_dir)
+        self.grays = [decode_image(f, 10**9) for f in frames]
+        localize(self.ref_map, self.grays[0])  # warm-up (index pages, numba compile)
+        self.surf_ms: list[float] = []
+        self.search_ms: list[float] = []
+        self.knn_ms: list[float] = []
+
+    def time_frames(self) -> None:
+        from app.features import SurfConfig, detect_and_describe
+        from app.localize import localize
+
+        # the baseline: SURF alone as OpenCV's runs it (the paper's settings: Hessian 400,
+        # with orientation, every keypoint) on the frame as sent
+        paper = SurfConfig(hessian_threshold=400.0)
+        for g in self.grays:
+            t0 = time.perf_counter()
+            detect_and_describe(g, paper)
+            self.surf_ms.append((time.perf_counter() - t0) * 1e3)
+            timings = localize(self.ref_map, g).timings
+            self.search_ms.append(timings.search_ms)
+            self.knn_ms.append(timings.knn_ms)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--map", type=Path, default=None, help="map dir (default: default map)")
+    parser.add_argument("--url", default=None, help="use a running server instead of starting one")
+    parser.add_argument("--frames", type=Path, default=None, help="folder of frames to send")
+    parser.add_argument("--concurrency", type=int, default=2, help="concurrent clients")
+    parser.add_argument("--requests", type=int, default=100, help="requests in all")
+    parser.add_argument("--duration", type=float, default=None, help="run S seconds instead")
+    parser.add_argument("--n-frames", type=int, default=20, help="distinct frames to cycle")
+    parser.add_argument(
+        "--keep-size", action="store_true", help="send the frames at their own size, not 640x480"
+    )
+    parser.add_argument(
+        "--rounds", type=int, default=3, help="alternations of in-process timing and requests"
+    )
+
+
+def main(args: argparse.Namespace) -> int:
+    map_dir = bench_map(args.map)
+    frames_dir = args.frames
+    if frames_dir is None:
+        from app.maps.store import open_map
+
+        source = open_map(map_dir).meta.get("source")
+        frames_dir = Path(source) if source else map_dir
+    frames = load_frames(frames_dir, args.n_frames, args.keep_size)
+    proc = None
+    url = args.url
+    if url is None:
+        port = free_port()
+        url = f"http://127.0.0.1:{port}"
+        proc = start_server(map_dir, port)
+    try:
+        wait_ready(url, proc)
+        load_test(url, frames, 1, min(4, len(frames)), None)  # warm-up
+        runner = InProcess(map_dir, frames)
+        rounds = max(1, args.rounds)
+        lat: list[float] = []
+        errors, wall = 0, 0.0
+        served: list[tuple[float, ...]] = []
+        for r in range(rounds):
+            runner.time_frames()
+            share = args.requests // rounds + (r < args.requests % rounds)
+            duration = args.duration / rounds if args.duration else None
+            got = load_test(url, frames, args.concurrency, share, duration, served)
+            lat, errors, wall = lat + got[0], errors + got[1], wall + got[2]
+        surf_ms, search_ms = float(np.median(runner.surf_ms)), float(np.median(runner.search_ms))
+    finally:
+        if proc is not None:
+            proc.terminate()
+            proc.wait(timeout=30)
+    pct = {q: float(np.percentile(lat, q)) if lat else float("nan") for q in (50, 95, 99)}
+    n = len(lat) + errors
+    size = "own-size" if args.keep_size else "640x480"
+    print(f"map {map_dir}  frames {len(frames)} x {size} JPEG  concurrency {args.concurrency}")
+    print(f"requests {n}  errors {errors}  wall {wall:.1f} s  throughput {len(lat) / wall:.2f} /s")
+    print(f"latency ms  p50 {pct[50]:.1f}  p95 {pct[95]:.1f}  p99 {pct[99]:.1f}")
+    knn_ms = float(np.median(runner.knn_ms))
+    print(
+        f"in-process  SURF {surf_ms:.1f} ms  search {search_ms:.1f} ms, of which k-NN "
+        f"{knn_ms:.1f} ms (medians)"
+    )
+    if served:
+        dec, feat, srch, tot = np.median(np.asarray(served), axis=0)
+        print(
+            f"server      decode {dec:.1f}  SURF {feat:.1f}  search {srch:.1f}  "
+            f"total {tot:.1f} ms (medians of timing_ms)"
+        )
+    print(f"ratio p50 / in-process SURF = {pct[50] / surf_ms:.2f}")
+    return 0 if errors == 0 else 1

@@ -1,0 +1,88 @@
+"""Features of many map photos at once: a process pool across cores (each photo is
+independent), with an optional tqdm bar and a ``progress(done, total)`` callback (the HTTP
+job status)."""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+from collections.abc import Sequence
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+from typing import Any
+
+import cv2
+
+from app.describe.config import ExtractConfig
+from app.describe.extract import ImageFeatures, describe_file
+from app.progress import ProgressFn
+
+
+def _init_worker() -> None:
+    """One SURF thread per worker process: the pool already has one process per core, and
+    numba's parallel kernels in every worker would run cores x workers threads on the cores
+    (measured on the paper scene, 2 cores, 2 workers: 1 thread per worker extracts about
+    twice as fast as 2 threads per worker, which spin against each other); OpenCV's (the
+    XFeat network, resizes) likewise."""
+    from app.features._jit import set_threads
+
+    set_threads(1)
+    cv2.setNumThreads(1)
+
+
+def _worker(args: tuple[int, str, ExtractConfig]) -> tuple[int, ImageFeatures]:
+    i, path, config = args
+    return i, describe_file(Path(path), config)
+
+
+def _pool_context() -> Any:
+    # Not fork: a parent that already ran OpenMP code (FAISS, numba) cannot fork safely, and
+    # the server runs threads. forkserver workers start clean and are forked from a server
+    # that has imported the SURF code once.
+    if "forkserver" in mp.get_all_start_methods():
+        ctx = mp.get_context("forkserver")
+        ctx.set_forkserver_preload(["app.describe.pool", "app.features"])
+        return ctx
+    return mp.get_context("spawn")
+
+
+def extract_all(
+    paths: Sequence[Path],
+    config: ExtractConfig,
+    workers: int | None = None,
+    progress: ProgressFn | None = None,
+    bar: bool = False,
+) -> list[ImageFeatures]:
+    """Features of every path, in order; ``workers`` defaults to the number of cores."""
+    total = len(paths)
+    workers = max(1, min(workers or os.cpu_count() or 1, total or 1))
+    out: list[ImageFeatures | None] = [None] * total
+    tq = None
+    if bar:
+        from tqdm import tqdm
+
+        tq = tqdm(total=total, desc="extract", unit="img")
+
+    def done(n: int) -> None:
+        if tq is not None:
+            tq.update(1)
+        if progress is not None:
+            progress(n, total)
+
+    try:
+        jobs = [(i, str(p), config) for i, p in enumerate(paths)]
+        if workers == 1:
+            for n, job in enumerate(jobs, 1):
+                i, feats = _worker(job)
+                out[i] = feats
+                done(n)
+        else:
+            ctx = _pool_context()
+            with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_init_worker) as pool:
+                for n, (i, feats) in enumerate(pool.map(_worker, jobs, chunksize=1), 1):
+                    out[i] = feats
+                    done(n)
+    finally:
+        if tq is not None:
+            tq.close()
+    return [f for f in out if f is not None]

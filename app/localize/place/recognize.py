@@ -1,0 +1,221 @@
+"""Place recognition of one query photo: which reference shows the same place, verified.
+
+The pipeline (measured on the GardensPoint dev half by day and by night, README.md "Place
+recognition"):
+
+1. The query is prepared and described as the map's photos were (``app.describe.extract``); its
+   strongest ``query_descriptors`` are searched once over all reference descriptors (k-NN,
+   ``knn`` neighbours each, the map's FAISS index).
+2. Appearance (``app.localize.place.fusion``): ratio-test votes per reference from that search, the
+   cosine of VLAD and of HOG with each reference (when the map stores them), z-scored and
+   summed.
+3. Verification (``app.localize.verify``): the ``shortlist`` best references of each condition
+   (``round``) are checked by fundamental-matrix RANSAC on the matches the k-NN search already
+   found (XFeat maps: on mutual nearest neighbours of the pair, ``pair_ratio``), in the map's
+   working pixels; the reference with most inliers wins, appearance breaking ties.
+4. Zoom (``app.localize.place.zoom``): of the winner's place, the reference taken where the query
+   was, from the trend of the inliers' keypoint sizes, or their spread for features without
+   a scale (when the trend is significant).
+5. Decision (``app.localize.place.decision``): localized when the winner's inliers are well above
+   what chance gives and no far-away reference verifies nearly as well; a confidence 0..1.
+
+Everything the decision saw is kept in ``app.localize.evidence.Evidence``, over all
+references: a caller that follows a robot over many frames can weigh it itself.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from app.describe.extract import ImageFeatures
+from app.describe.global_desc import vlad
+from app.describe.photo_prep import to_working_pixels
+from app.localize.evidence import Evidence
+from app.localize.place.decision import (
+    Decision,
+    confidence_of,
+    decide,
+    place_radius,
+)
+from app.localize.place.fusion import fuse, shortlist
+from app.localize.place.references import References, references
+from app.localize.place.settings import RecognitionConfig, recognition_config
+from app.localize.place.zoom import along_route, log_spread_zoom, log_zoom
+from app.localize.verify import (
+    MIN_MATCHES,
+    fundamental_mask,
+    knn_putatives,
+    mutual_matches,
+    one_to_one,
+)
+from app.maps.model import ReferenceMap
+
+# Inliers nearer their centre than this share of the working width are left out of the
+# spread zoom (2 % of 640: 13 px, where 1 px of noise is under 8 % of the ratio).
+SPREAD_MIN_RADIUS = 0.02
+
+
+@dataclass(frozen=True)
+class Recognition:
+    """The evidence, the decision (its ``winner`` indexes the shortlist), the references in
+    answer order (R,) int64 indices (the winner, the other verified ones by inliers, then
+    the rest by appearance), a confidence per reference (R,) float64 (NaN: not verified) and
+    the milliseconds of the search (with the fusion), of the verification and, of the search,
+    of the k-NN search alone."""
+
+    evidence: Evidence
+    decision: Decision
+    order: np.ndarray
+    confidences: np.ndarray
+    search_ms: float
+    verify_ms: float
+    knn_ms: float = 0.0
+
+
+def recognize(
+    ref_map: ReferenceMap, query: ImageFeatures, config: RecognitionConfig | None = None
+) -> Recognition:
+    """Recognise the place of a query's features (``app.describe.extract.describe_upload``,
+    strongest first, pixels of the photo) among the map's references."""
+    cfg = config or recognition_config(ref_map)
+    refs = references(ref_map)
+    radius = place_radius(ref_map.meta, refs.spacing, cfg.decision.radius_spacings)
+    n = len(refs.image_ids)
+    t0 = time.perf_counter()
+    desc = np.ascontiguousarray(query.descriptors[: cfg.query_descriptors], np.float32)
+    rows, cand_of, dids, d1, votes, knn_ms = _search(ref_map, refs, desc, cfg)
+    vlad_sim = hog_sim = None
+    if cfg.use_vlad and refs.vlad is not None and refs.words is not None and len(desc):
+        vlad_sim = refs.vlad @ vlad(desc, refs.words).astype(np.float64)
+    if cfg.use_hog and refs.hog is not None and query.hog is not None:
+        hog_sim = refs.hog @ np.asarray(query.hog, np.float64)
+    fused = fuse([votes, vlad_sim, hog_sim])
+    cand = shortlist(fused, refs.conditions, cfg.shortlist)
+    t1 = time.perf_counter()
+    inliers, zoom, zoom_se = _verify(
+        ref_map, refs, query, desc, cand, rows, cand_of, dids, d1, cfg
+    )  # fmt: skip
+    t2 = time.perf_counter()
+    cand_pos = refs.positions[cand]
+    decision = decide(inliers, np.arange(len(cand)), cand_pos, radius, cfg.decision)
+    if cfg.use_zoom:
+        there = along_route(
+            decision.winner, inliers, zoom, zoom_se, cand_pos, 2.0 * radius,
+            cfg.decision.null_inliers, cfg.decision.ambiguity,
+            nearest_zero=cfg.zoom_cue == "spread",
+        )  # fmt: skip
+        decision = replace(decision, winner=there)
+    winner = int(cand[decision.winner]) if decision.winner >= 0 else -1
+    rule = cfg.decision
+    evidence = Evidence(
+        refs.image_ids, refs.positions, refs.conditions, fused, 0.0, cand, inliers,
+        float(rule.null_inliers), float(rule.trusted_inliers or rule.min_inliers), winner,
+        decision.second, radius, votes, vlad_sim, hog_sim, zoom, zoom_se,
+    )  # fmt: skip
+    order, conf = _answer_order(fused, cand, inliers, decision, refs.positions, radius, cfg, n)
+    return Recognition(
+        evidence, decision, order, conf, (t1 - t0) * 1e3, (t2 - t1) * 1e3, knn_ms
+    )  # fmt: skip
+
+
+def _search(
+    ref_map: ReferenceMap, refs: References, desc: np.ndarray, cfg: RecognitionConfig
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, float]:
+    """(query rows, reference indices, descriptor ids, squared distances) of the putative
+    matches, sorted by reference, the votes (R,) float64, from one k-NN search, and the
+    milliseconds of that search."""
+    n = len(refs.image_ids)
+    if len(desc) == 0 or n == 0:
+        e = np.zeros(0, np.int64)
+        return e, e, e, np.zeros(0), np.zeros(n), 0.0
+    t0 = time.perf_counter()
+    dist, ids = ref_map.search(desc, cfg.knn, cfg.ef_search)
+    knn_ms = (time.perf_counter() - t0) * 1e3
+    image = np.where(ids >= 0, np.asarray(ref_map.desc_image)[np.maximum(ids, 0)], -1)
+    owner = np.where(image >= 0, refs.row_of_image[np.maximum(image, 0)], -1)
+    rows, cand_of, dids, d1 = knn_putatives(dist, ids, owner, cfg.match_ratio)
+    voted = cand_of if cfg.vote_ratio == cfg.match_ratio else None
+    if voted is None:
+        voted = knn_putatives(dist, ids, owner, cfg.vote_ratio)[1]
+    votes = np.bincount(voted, minlength=n).astype(np.float64)
+    return rows, cand_of, dids, d1, votes, knn_ms
+
+
+def _verify(
+    ref_map: ReferenceMap,
+    refs: References,
+    query: ImageFeatures,
+    desc: np.ndarray,
+    cand: np.ndarray,
+    rows: np.ndarray,
+    cand_of: np.ndarray,
+    dids: np.ndarray,
+    d1: np.ndarray,
+    cfg: RecognitionConfig,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(S,) int64 fundamental-matrix inliers of each candidate, from its putative matches (or,
+    with ``pair_ratio``, from matching the query's searched descriptors ``desc`` with it
+    exhaustively), and (S,) float64 the zoom of those inliers and its standard error."""
+    width = refs.working_width or int(query.width)
+    px = cfg.ransac_threshold * width
+    keypoint = np.asarray(ref_map.desc_keypoint)
+    lo = np.searchsorted(cand_of, cand, side="left")
+    hi = np.searchsorted(cand_of, cand, side="right")
+    out = np.zeros(len(cand), np.int64)
+    zoom = np.full(len(cand), np.nan)
+    zoom_se = np.full(len(cand), np.nan)
+    for j, c in enumerate(cand):
+        if cfg.pair_ratio is None and hi[j] - lo[j] < MIN_MATCHES:
+            continue
+        ref = ref_map.features(int(refs.image_ids[c]))
+        if cfg.pair_ratio is not None:
+            qi, ri = mutual_matches(desc, ref.descriptors, cfg.pair_ratio)
+        else:
+            sl = slice(lo[j], hi[j])
+            keep = one_to_one(rows[sl], dids[sl], d1[sl])
+            qi, ri = rows[sl][keep], keypoint[dids[sl][keep]]
+        xa = to_working_pixels(np.asarray(query.xy)[qi], int(query.width), width)
+        xb = to_working_pixels(np.asarray(ref.xy)[ri], int(refs.widths[c]), width)
+        mask = fundamental_mask(xa, xb, px)
+        out[j] = int(mask.sum())
+        if not out[j]:
+            continue
+        if cfg.zoom_cue == "spread":
+            zoom[j], zoom_se[j] = log_spread_zoom(xa[mask], xb[mask], SPREAD_MIN_RADIUS * width)
+        else:
+            zoom[j], zoom_se[j] = log_zoom(
+                np.asarray(query.size)[qi[mask]] / float(query.width),
+                np.asarray(ref.size)[ri[mask]] / float(refs.widths[c]),
+            )
+    return out, zoom, zoom_se
+
+
+def _answer_order(
+    fused: np.ndarray,
+    cand: np.ndarray,
+    inliers: np.ndarray,
+    decision: Decision,
+    positions: np.ndarray,
+    radius: float,
+    cfg: RecognitionConfig,
+    n: int,
+) -> tuple[np.ndarray, np.ndarray]:
+    """(order (R,), confidences (R,)): see ``Recognition``."""
+    conf = np.full(n, np.nan)
+    pos = positions[cand]
+    for j, c in enumerate(cand):
+        far = np.linalg.norm(pos - pos[j], axis=1) > radius
+        second = int(inliers[far].max()) if far.any() else 0
+        conf[c] = confidence_of(int(inliers[j]), second, cfg.decision)
+    if decision.winner >= 0:
+        conf[cand[decision.winner]] = decision.confidence
+    verified = [int(cand[j]) for j in np.lexsort((np.arange(len(cand)), -inliers))]
+    if decision.winner >= 0:
+        first = int(cand[decision.winner])
+        verified = [first] + [c for c in verified if c != first]
+    rest = np.argsort(-fused, kind="stable")
+    rest = rest[~np.isin(rest, cand)]
+    return np.concatenate([np.array(verified, np.int64), rest]).astype(np.int64), conf

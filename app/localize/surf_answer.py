@@ -1,0 +1,136 @@
+"""``localize`` with backend ``surf``: place recognition, then the 6-DoF pose where possible.
+
+The query is prepared and described as the map's photos were (``app.describe.extract``), its
+place recognised and verified (``app.localize.place.recognize``); the answer's matches are the
+references in recognition's order (the verified winner first), each with its raw ``score``
+(ratio-test votes), its geometric ``inliers`` and a ``confidence``. ``localized`` follows the
+decision rule of ``app.localize.place.decision`` (and the service's min-features / min-matches
+settings); a refusal keeps the matches and the evidence, so a caller sees what was close.
+The pose step reuses recognition's two-view inliers instead of verifying references again.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import replace
+
+import numpy as np
+
+from app.describe.extract import describe_upload
+from app.localize.place.recognize import Recognition, recognize
+from app.localize.place.settings import RecognitionConfig, recognition_config
+from app.localize.pose.estimate import PoseConfig, PoseOutcome
+from app.localize.pose.step import pose_possible, pose_step, with_inliers
+from app.localize.result import (
+    LocalizeResult,
+    Match,
+    Timings,
+    averages_and_estimate,
+)
+from app.maps.model import ReferenceMap
+
+BACKEND = "surf"
+
+
+def refused_result(
+    reason: str,
+    timings: Timings,
+    n_features: int,
+    backend: str,
+    matches: tuple[Match, ...] = (),
+    evidence: object | None = None,
+) -> LocalizeResult:
+    """A ``localized: false`` answer: no averages, no estimate, no pose."""
+    why = f"not localized: {reason}"
+    return LocalizeResult(
+        False, reason, matches, (), None, timings, n_features, backend, None, why,
+        evidence,  # type: ignore[arg-type]
+    )  # fmt: skip
+
+
+def _matches(ref_map: ReferenceMap, rec: Recognition, k: int) -> tuple[Match, ...]:
+    ev = rec.evidence
+    votes = ev.votes if ev.votes is not None else ev.scores
+    inliers = dict(zip(ev.shortlist.tolist(), ev.inliers.tolist(), strict=True))
+    out = []
+    for r, i in enumerate(rec.order[:k]):
+        image_id = int(ev.reference_ids[i])
+        m = ref_map.image(image_id)
+        c = float(rec.confidences[i])
+        out.append(
+            Match(
+                r + 1, image_id, m.name, m.label, float(votes[i]),
+                np.asarray(m.position, np.float64), m.orientation, inliers.get(int(i)),
+                None if np.isnan(c) else c,
+            )
+        )  # fmt: skip
+    return tuple(out)
+
+
+def localize_place(
+    ref_map: ReferenceMap,
+    gray: np.ndarray,
+    k: int,
+    min_matches: int,
+    min_features: int,
+    intrinsics: np.ndarray | None,
+    pose: PoseConfig,
+    rerank: bool,
+    with_pose: bool,
+    config: RecognitionConfig | None = None,
+) -> LocalizeResult:
+    """The SURF place-recognition answer for a (H, W) uint8 photo (``app.localize.localize``)."""
+    cfg = config or recognition_config(ref_map)
+    t0 = time.perf_counter()
+    seek_pose = with_pose and pose_possible(ref_map, intrinsics)
+    keypoints = max(cfg.query_descriptors, pose.query_keypoints if seek_pose else 0)
+    query = describe_upload(ref_map, gray, keypoints)
+    n_features = len(query.xy)
+    t1 = time.perf_counter()
+    if n_features < min_features:
+        few = (
+            f"too few features ({n_features} < {min_features}); try a sharper photo with "
+            "more texture"
+        )
+        return refused_result(few, Timings((t1 - t0) * 1e3, 0.0), n_features, BACKEND)
+    if len(ref_map.image_ids) == 0:
+        return refused_result(
+            "the map has no reference photos", Timings((t1 - t0) * 1e3, 0.0), n_features, BACKEND
+        )
+    rec = recognize(ref_map, query, cfg)
+    timings = Timings((t1 - t0) * 1e3, rec.search_ms, 0.0, rec.verify_ms, rec.knn_ms)
+    matches = _matches(ref_map, rec, k)
+    decision, ev = rec.decision, rec.evidence
+    votes = ev.votes if ev.votes is not None else ev.scores
+    reason: str | None = decision.reason
+    # Votes count the k-NN search's matches; a pair-matched detector's inliers are its own.
+    if reason is None and cfg.pair_ratio is None and votes[ev.winner] < min_matches:
+        reason = (
+            f"no reference with enough matches (the answer has {int(votes[ev.winner])} < "
+            f"{min_matches}); the photo may show a place the map does not cover"
+        )
+    if reason is not None:
+        return refused_result(reason, timings, n_features, BACKEND, matches, ev)
+    verified = {
+        int(ev.reference_ids[i]): int(n) for i, n in zip(ev.shortlist, ev.inliers, strict=True)
+    }
+    ranked = ev.reference_ids[rec.order]
+    geo = pose_step(
+        ref_map, ranked, query if with_pose else None, gray.shape, len(matches), intrinsics,
+        pose, verified,
+    )  # fmt: skip
+    if with_pose:
+        matches = with_inliers(matches, geo, rerank)
+    elif rerank:
+        matches = with_inliers(matches, _kept(matches), True)
+    averages, estimate = averages_and_estimate(ref_map, BACKEND, matches)
+    timings = replace(timings, pose_ms=geo.ms)
+    return LocalizeResult(
+        True, None, matches, averages, estimate, timings, n_features, BACKEND, geo.pose,
+        geo.reason, ev,
+    )  # fmt: skip
+
+
+def _kept(matches: tuple[Match, ...]) -> PoseOutcome:
+    """A pose outcome carrying the matches' own inliers (to re-rank without a pose)."""
+    return PoseOutcome(None, None, tuple(m.inliers for m in matches), 0, 0.0)

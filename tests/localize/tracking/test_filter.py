@@ -1,0 +1,215 @@
+"""The session filter on synthetic evidence: a robot walking a route past noisy scores.
+
+The route is 80 references a metre apart. A frame's scores are noise over every reference, a
+"hub" that scores high on every frame (as references do for photos of unknown places), and
+a bump at the robot's true place that is often not the best score; verification counts
+exceed chance at the true place on some frames only, as by night.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from app.localize.evidence import Evidence
+from app.localize.tracking.filter import (
+    TrackConfig,
+    TrackState,
+    decode_state,
+    encode_state,
+    estimate,
+    initial_state,
+    update,
+)
+from app.localize.tracking.likelihood import EvidenceConfig, frame_likelihood
+from app.localize.tracking.motion import build_route
+
+R = 80
+HUB = 57
+NULL, MIN = 10.0, 15.0
+POSITIONS = np.c_[np.arange(R, dtype=float), np.zeros((R, 2))]
+ROUTE = build_route(POSITIONS)
+
+
+def evidence(
+    scores: np.ndarray,
+    checked: np.ndarray | None = None,
+    counts: np.ndarray | None = None,
+    null: float = NULL,
+    least: float = MIN,
+) -> Evidence:
+    """Evidence over len(scores) references a metre apart, ``checked`` verified with ``counts``."""
+    n = len(scores)
+    rows = np.zeros(0, np.int64) if checked is None else np.asarray(checked, np.int64)
+    inl = np.zeros(0, np.int64) if counts is None else np.asarray(counts).astype(np.int64)
+    pos = np.c_[np.arange(n, dtype=float), np.zeros((n, 2))]
+    return Evidence(
+        np.arange(n, dtype=np.int64), pos, np.zeros(n, np.int64), np.asarray(scores, float),
+        0.0, rows, inl, null, least,
+    )  # fmt: skip
+
+
+def frame(
+    rng: np.random.Generator,
+    where: float | None,
+    bump: float = 2.0,
+    p_verified: float = 0.3,
+) -> Evidence:
+    """Evidence of a frame at ``where`` (None: a photo of a place off the map)."""
+    s = rng.normal(size=R)
+    s[HUB] += 2.5
+    checked = np.argsort(-s)[:5]
+    counts = rng.integers(0, int(NULL) + 1, size=5).astype(float)  # chance level
+    if where is not None:
+        i = int(round(where))
+        for j, w in ((i - 1, 0.5), (i, 1.0), (i + 1, 0.5)):
+            if 0 <= j < R:
+                s[j] += bump * w
+        if rng.random() < p_verified:
+            checked = np.r_[checked[checked != i][:4], i]
+            counts = np.r_[counts[:4], rng.integers(int(MIN), 40)].astype(float)
+    return evidence(s, checked, counts)
+
+
+def walk(frames: list[Evidence | None], config: TrackConfig | None = None) -> list:
+    config = config or TrackConfig()
+    state, out = None, []
+    for ev in frames:
+        state, est = update(ROUTE, state, ev, config)
+        out.append(est)
+    return out
+
+
+def right(est, where: float) -> bool:  # type: ignore[no-untyped-def]
+    return abs(est.row - where) <= 2
+
+
+@pytest.mark.parametrize("speed", [1.0, 0.5])
+def test_tracking_beats_single_frames(speed: float) -> None:
+    rng = np.random.default_rng(1)
+    truth = [5 + speed * t for t in range(int(60 / speed))]
+    frames = [frame(rng, w) for w in truth]
+    picks = [int(np.argmax(f.scores)) for f in frames]
+    per_frame = np.mean([abs(p - w) <= 2 for p, w in zip(picks, truth, strict=True)])
+    answers = walk(frames)  # type: ignore[arg-type]
+    tracked = np.mean([right(a, w) for a, w in zip(answers[3:], truth[3:], strict=True)])
+    assert per_frame < 0.7  # the frames alone are often wrong (the hub, the noise)
+    assert tracked >= 0.95
+    localized = [a.localized for a in answers]
+    assert sum(localized) >= len(answers) // 2
+    assert all(right(a, w) for a, w in zip(answers, truth, strict=True) if a.localized)
+    assert answers[-1].velocity == pytest.approx(speed, abs=0.3)
+
+
+def test_a_kidnapped_robot_is_found_again_within_five_frames() -> None:
+    rng = np.random.default_rng(2)
+    truth = [float(t) for t in range(5, 35)] + [float(t) for t in range(60, 75)]
+    frames = [frame(rng, w, p_verified=0.6) for w in truth]
+    answers = walk(frames)  # type: ignore[arg-type]
+    jump = 30
+    assert right(answers[jump - 1], truth[jump - 1])
+    after = [right(a, w) for a, w in zip(answers[jump:], truth[jump:], strict=True)]
+    assert any(after[:5]) and all(after[5:])
+    wrong_sure = [a.localized and not r for a, r in zip(answers[jump:], after, strict=True)]
+    assert not any(wrong_sure)
+
+
+def test_off_the_map_is_noticed_within_three_frames() -> None:
+    rng = np.random.default_rng(3)
+    on = [frame(rng, float(t), p_verified=0.8) for t in range(10, 40)]
+    off = [frame(rng, None) for _ in range(15)]
+    answers = walk(on + off)  # type: ignore[arg-type]
+    assert answers[len(on) - 1].localized
+    later = [a.localized for a in answers[len(on) :]]
+    assert not any(later[3:])
+    assert answers[-1].on_map < 0.2
+    # a session that starts off the map never says localized, hub or not
+    fresh = walk([frame(rng, None) for _ in range(20)])  # type: ignore[arg-type]
+    assert not any(a.localized for a in fresh)
+
+
+def test_frames_without_evidence_only_move_the_belief() -> None:
+    rng = np.random.default_rng(4)
+    answers = walk([frame(rng, float(t), p_verified=1.0) for t in range(10, 30)] + [None, None])
+    assert answers[-1].frames == 22
+    assert right(answers[-1], 31)  # carried on at the learnt speed
+
+
+def test_odometry_carries_the_track_through_blind_frames() -> None:
+    rng = np.random.default_rng(5)
+    config = TrackConfig()
+    state = None
+    for t in range(10, 25):
+        state, _ = update(ROUTE, state, frame(rng, float(t), p_verified=1.0), config)
+    # the robot speeds up to 3 m a frame and says so; the frames show nothing
+    for _ in range(5):
+        state, est = update(ROUTE, state, None, config, odometry=np.array([3.0, 0.0, 0.0]))
+    assert right(est, 24 + 15)
+    blind = state
+    for _ in range(5):
+        blind, est_blind = update(ROUTE, blind, None, config)
+    assert not right(est_blind, 39 + 15)  # without odometry it keeps its old speed
+
+
+def test_state_round_trip_and_damaged_bytes() -> None:
+    rng = np.random.default_rng(6)
+    state = None
+    for t in range(8):
+        state, _ = update(ROUTE, state, frame(rng, float(t)), TrackConfig())
+    assert state is not None
+    data = encode_state(state)
+    assert len(data) < state.nbytes  # compressed
+    back = decode_state(data)
+    np.testing.assert_array_equal(back.belief, state.belief)
+    np.testing.assert_array_equal(back.hub, state.hub)
+    assert (back.frames, back.on_map, back.hub_weight) == (8, state.on_map, state.hub_weight)
+    a, b = estimate(ROUTE, back, TrackConfig()), estimate(ROUTE, state, TrackConfig())
+    assert (a.row, a.confidence, a.top) == (b.row, b.confidence, b.top)
+    np.testing.assert_array_equal(a.position, b.position)
+    for bad in (b"", b"nonsense" * 10, data[:-5], b"XXXX" + data[4:]):
+        with pytest.raises(ValueError):
+            decode_state(bad)
+
+
+def test_state_and_evidence_must_fit_the_route() -> None:
+    config = TrackConfig()
+    with pytest.raises(ValueError, match="start the track over"):
+        update(ROUTE, initial_state(R - 1, config), None, config)
+    with pytest.raises(ValueError, match="start the track over"):
+        update(ROUTE, None, evidence(np.zeros(R + 3)), config)
+
+
+def test_evidence_rules() -> None:
+    with pytest.raises(ValueError, match="align"):
+        evidence(np.zeros(4), np.array([1, 2]), np.array([3.0]))
+    with pytest.raises(ValueError, match="above"):
+        evidence(np.zeros(4), null=10, least=10)
+    with pytest.raises(ValueError):
+        EvidenceConfig(weak=0.0)
+    with pytest.raises(ValueError):
+        TrackConfig(threshold=1.5)
+    # at the producer's threshold one frame is worth R against a uniform prior; it
+    # saturates at R^2, beyond which it grows in proportion to the count only;
+    # chance-level counts carry nothing
+    full = 2 * MIN - NULL
+    counts = np.array([NULL, MIN, full, 2 * full])
+    ev = evidence(np.zeros(R), np.array([3, 4, 5, 6]), counts)
+    lik = frame_likelihood(ev, None, EvidenceConfig())
+    assert lik.verified[3] == 0.0 and lik.on_map[3] == EvidenceConfig().weak
+    assert lik.verified[4] == pytest.approx(np.log(R))
+    assert lik.verified[5] == pytest.approx(2 * np.log(R))
+    assert lik.verified[6] == pytest.approx(2 * np.log(R) + np.log(2.0))
+    assert lik.on_map[4] == pytest.approx(R)
+
+
+def test_the_answer_is_the_believed_reference_at_a_route_end() -> None:
+    # all the belief on the last reference but the jump's uniform share: the neighbourhoods
+    # of its predecessors hold as much of the belief and more of that share
+    config = TrackConfig()
+    route = build_route(np.c_[np.arange(20.0), np.zeros((20, 2))])
+    v = len(config.motion.velocities)
+    belief = np.full((v, 20), config.motion.jump / (v * 20), np.float32)
+    belief[0, 19] += 1.0 - belief.sum()
+    state = TrackState(belief, 1.0, np.zeros(20, np.float32), 0.0, 5)
+    est = estimate(route, state, config)
+    assert est.row == 19 and est.localized
