@@ -52,6 +52,7 @@ def to_response(
             "position": pos(result.estimate.position),
             "method": result.estimate.method,
             "n": result.estimate.n,
+            "covariance": _flat(result.estimate.covariance),
         },
         "pose": pose_out(result),
         "pose_reason": result.pose_reason,
@@ -74,6 +75,10 @@ def to_response(
         },
         "track": None if track is None else track_out(ref_map, track),  # type: ignore[arg-type]
     }
+
+
+def _flat(m: np.ndarray | None) -> list[float] | None:
+    return None if m is None else [float(v) for v in np.asarray(m, np.float64).reshape(-1)]
 
 
 def pose_out(result: LocalizeResult) -> dict | None:

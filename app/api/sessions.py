@@ -205,6 +205,11 @@ def track_out(ref_map: ReferenceMap, answer: TrackAnswer) -> dict[str, Any]:
         "image_id": rec.id if rec is not None else None,
         "name": rec.name if rec is not None else None,
         "position": _position(est.position) if rec is not None else None,
+        "covariance": (
+            [float(v) for v in np.asarray(est.covariance, np.float64).reshape(-1)]
+            if rec is not None
+            else None
+        ),
         "confidence": est.confidence,
         "frames": answer.frames,
         "on_map": est.on_map,

@@ -44,11 +44,14 @@ class Average:
 
 @dataclass(frozen=True)
 class Estimate:
-    """The selected position (3,) float64; method names the average, n its size."""
+    """The selected position (3,) float64; method names the average, n its size;
+    covariance (3, 3) float64 of the position (map units squared): where the photo was taken
+    about it, from the extent of one place on the map (``place_covariance``)."""
 
     position: np.ndarray
     method: str
     n: int
+    covariance: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -112,7 +115,26 @@ def averages_and_estimate(
     positions = np.stack([m.position for m in matches])
     averages = top_averages(positions, np.array([m.score for m in matches]))
     n = min(selected_average(ref_map, backend), len(averages))
-    return averages, Estimate(averages[n - 1].position, average_method(n), n)
+    estimate = Estimate(averages[n - 1].position, average_method(n), n, place_covariance(ref_map))
+    return averages, estimate
+
+
+def place_covariance(ref_map: ReferenceMap) -> np.ndarray:
+    """(3, 3) float64: the covariance of where a photo recognised as one of the map's places
+    was taken, about that place's reference position.
+
+    A place answer is right when the photo was taken within the place radius of the answer
+    (``app.localize.place.decision.place_radius``: 2.5 reference spacings, or the extent
+    measured on the map's own photos when larger); that radius is taken as two standard
+    deviations on each axis, isotropic (the map's references say nothing of which way).
+    """
+    from app.localize.place.decision import place_radius
+    from app.localize.place.references import references
+
+    spacing = references(ref_map).spacing
+    radius = place_radius(ref_map.meta, spacing if np.isfinite(spacing) else 0.0, 2.5)
+    sigma = 0.5 * radius if radius > 0 else 1.0
+    return np.eye(3) * sigma**2
 
 
 def rank(scores: np.ndarray, higher_is_better: bool, k: int) -> np.ndarray:

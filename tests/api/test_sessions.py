@@ -8,6 +8,7 @@ from pathlib import Path
 from typing import Any
 
 import httpx
+import numpy as np
 import pytest
 
 from app.settings import Settings
@@ -37,6 +38,13 @@ def test_a_session_tracks_its_frames(live: Live, client: httpx.Client) -> None:
     assert last["localized"] is True
     assert abs(int(last["name"][:4]) - frames[-1]) <= 1
     assert set(last["position"]) == {"x", "y", "z"}
+    # a covariance an EKF can take: 3x3, symmetric, positive definite
+    cov = np.array(last["covariance"]).reshape(3, 3)
+    np.testing.assert_allclose(cov, cov.T)
+    assert np.linalg.eigvalsh(cov).min() > 0
+    if body["localized"]:
+        place = np.array(body["estimate"]["covariance"]).reshape(3, 3)
+        assert np.linalg.eigvalsh(place).min() > 0
     # the per-frame answer is unchanged by the session
     plain = _frame(client, live, frames[-1]).json()
     assert plain["track"] is None
@@ -49,6 +57,9 @@ def test_a_session_tracks_its_frames(live: Live, client: httpx.Client) -> None:
     assert info["map"]["name"] == "api-small"
     assert info["belief"]["track"]["name"] == last["name"]
     assert info["belief"]["top"][0]["name"] == last["name"]
+    # the places listed are disjoint: their probabilities add up to at most on_map
+    listed = sum(p["probability"] for p in info["belief"]["top"])
+    assert listed <= info["belief"]["on_map"] + 1e-6 <= 1 + 1e-6
     assert 0 < info["expires_in_s"] <= live.settings.session_ttl_s
     assert 0 < info["state_bytes"] < 1_000_000
 

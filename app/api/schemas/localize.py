@@ -54,10 +54,23 @@ class AverageOut(BaseModel):
     score: float = Field(description="their mean score")
 
 
+COVARIANCE_3 = (
+    "covariance of the position, 3x3 row-major (x, y, z; map units squared, REP 103 axes "
+    "of the map frame)"
+)
+
+
 class EstimateOut(BaseModel):
     position: Position
     method: str = Field(description="'best' or 'mean_topN': the average selected for this map")
     n: int
+    covariance: list[float] | None = Field(
+        default=None,
+        min_length=9,
+        max_length=9,
+        description=COVARIANCE_3 + ": the extent of one place of the map (its radius as two "
+        "standard deviations per axis)",
+    )
 
 
 class TimingOut(BaseModel):
@@ -95,6 +108,7 @@ class TrackOut(BaseModel):
                 "image_id": 42,
                 "name": "0042.png",
                 "position": {"x": 11.9, "y": 13.8, "z": 1.6},
+                "covariance": [0.8, 0.1, 0.0, 0.1, 0.6, 0.0, 0.0, 0.0, 0.5],
                 "confidence": 0.97,
                 "frames": 12,
                 "on_map": 0.99,
@@ -108,7 +122,19 @@ class TrackOut(BaseModel):
     image_id: int | None = Field(description="the reference the track is at")
     name: str | None
     position: Position | None = Field(description="belief-weighted position near it")
-    confidence: float = Field(ge=0, le=1, description="P(on the map and near image_id)")
+    covariance: list[float] | None = Field(
+        default=None,
+        min_length=9,
+        max_length=9,
+        description=COVARIANCE_3 + ": the belief's spread about position, with half a "
+        "reference spacing per axis as a floor",
+    )
+    confidence: float = Field(
+        ge=0,
+        le=1,
+        description="P(on the map and within the place radius of image_id): of the answers "
+        "given confidence c, a share c is right",
+    )
     frames: int = Field(description="frames of this track (since its start or map change)")
     on_map: float = Field(ge=0, le=1, description="P(the robot is on the map at all)")
     velocity: float = Field(description="mean speed of the belief, references per frame")

@@ -26,9 +26,15 @@ by (``null_inliers``) and the count from which one frame alone is trusted
   the inliers is twice as likely, enough to centre the track on it, far too little to
   outvote the track. Counts at or below ``null`` carry nothing.
 - ``on_map``: per reference, the likelihood ratio of "on the map, here" against "off the
-  map" from the verification alone: e^verified above the null, ``weak`` at or below it (an
-  unverified frame is at least half as likely on the map as off it: at night half the
-  frames of a mapped place are unverified, off the map all are).
+  map" from the verification alone: e^verified above the null, ``weak`` at or below it:
+  the probability that a frame of a mapped place does not verify there, since off the map
+  a frame never does. That share depends on the light: none of the day frames of the
+  development walks, 70 % of the night frames with SURF (36 % with XFeat; day_left ->
+  night_right, frames 0-49). A session learns its own (``app.localize.tracking.filter``),
+  starting from ``weak``, the share in the hardest condition measured (0.7), worth
+  ``weak_frames`` frames: by day it soon falls (an unverified frame is then strong evidence
+  of having left the map), at night it stays (a daytime rule, 0.5, made a robot on the map
+  at night look lost).
 """
 
 from __future__ import annotations
@@ -47,21 +53,25 @@ class EvidenceConfig:
     kappa: log-likelihood per standard deviation of appearance; z_cap: where appearance
     saturates; hub_frames: frames over which a reference's mean z is followed (longer than
     the ~5 frames a robot at one reference per frame spends near one place); weak: on/off
-    likelihood ratio of an unverified frame.
+    likelihood ratio of an unverified frame before the session has learnt its own, and
+    weak_frames: how many frames that prior counts for.
     """
 
     kappa: float = 1.0
     z_cap: float = 2.0
     hub_frames: int = 10
-    weak: float = 0.5
+    weak: float = 0.7
+    weak_frames: float = 10.0
 
     def __post_init__(self) -> None:
         if self.kappa <= 0 or self.z_cap <= 0:
             raise ValueError(f"kappa and z_cap must be > 0, got {self.kappa}, {self.z_cap}")
         if self.hub_frames < 1:
             raise ValueError(f"hub_frames must be >= 1, got {self.hub_frames}")
-        if not 0.0 < self.weak <= 1.0:
-            raise ValueError(f"weak must be in (0, 1], got {self.weak}")
+        if not 0.0 < self.weak < 1.0:
+            raise ValueError(f"weak must be in (0, 1), got {self.weak}")
+        if self.weak_frames <= 0:
+            raise ValueError(f"weak_frames must be > 0, got {self.weak_frames}")
 
 
 @dataclass(frozen=True)
@@ -85,7 +95,7 @@ def standardise(scores: np.ndarray, floor: float = 0.0) -> np.ndarray:
 
 
 def frame_likelihood(
-    evidence: Evidence, hub: np.ndarray | None, config: EvidenceConfig
+    evidence: Evidence, hub: np.ndarray | None, config: EvidenceConfig, weak: float | None = None
 ) -> FrameLikelihood:
     """The three vectors of the module docstring; ``hub`` (R,) is the session's mean z of
     each reference over its recent frames (None: no frames yet)."""
@@ -94,7 +104,7 @@ def frame_likelihood(
     zc = z if hub is None else z - hub
     appearance = config.kappa * np.clip(zc, -config.z_cap, config.z_cap)
     verified = np.zeros(n)
-    on_map = np.full(n, config.weak)
+    on_map = np.full(n, config.weak if weak is None else weak)
     if evidence.shortlist.size and n > 1:
         null, least = evidence.null_inliers, evidence.trusted_inliers
         counts = np.asarray(evidence.inliers, np.float64)

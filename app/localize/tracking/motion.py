@@ -15,7 +15,8 @@ ch. 2: the prediction step of a discrete Bayes filter):
 2. each velocity layer is shifted along the route by its speed (a fractional speed splits the
    mass between the two references around the target), or by the odometry when the robot
    sent one; mass that would cross a route break (a step much longer than the map's spacing,
-   or a change of round) leaves the route and the rest is renormalised;
+   or a change of round) or run past a route's end leaves the route: the robot walked off
+   the map (the track moves that share off the map) and the rest is renormalised;
 3. ``diffusion`` of the mass moves to the references within 1.5 spacings in space;
 4. ``jump`` of the mass is spread uniformly (a kidnapped robot can be anywhere).
 
@@ -42,18 +43,24 @@ class MotionConfig:
 
     velocities: speed hypotheses in references per frame (a robot sending 5-10 frames a
     second past references a metre apart moves 0.1-0.3; one frame per reference is 1);
-    velocity_change: probability per frame of moving to a neighbouring speed (0.02: a robot
-    keeps its speed for ~50 frames on average); diffusion: share of the mass that moves to a
-    neighbour in space each frame; jump: share spread uniformly over the map each frame (a
-    kidnap: at 1e-3, appearance alone at its strongest, e^2 a frame, moves the track to a
-    new place within ln(R / jump) / 2 ~ 6 frames on a 100-reference map, a verified frame
-    within two); break_spacings: consecutive references farther apart than this many spacings
-    are not one route; odometry_sigma: error of a sent odometry step, in spacings.
+    velocity_change: probability per frame of moving to a neighbouring speed (0.005: a robot
+    keeps its pace for ~200 frames on average, a walker or a vehicle on a route does);
+    diffusion: share of the mass that moves to a neighbour in space each frame (the other
+    side of the path, another round of the same place; 0.1); jump: share spread uniformly
+    over the map each frame (a kidnap: at 1e-3, appearance alone at its strongest, e^2 a
+    frame, moves the track to a new place within ln(R / jump) / 2 ~ 6 frames on a
+    100-reference map, a verified frame within two);
+    break_spacings: consecutive references farther apart than this many spacings are not one
+    route; odometry_sigma: error of a sent odometry step, in spacings.
+
+    The speed and diffusion values were chosen on the tuning split of the development walks
+    (frames 0-49, README.md "Robot sessions"); the figures quoted there are of the other
+    half.
     """
 
     velocities: tuple[float, ...] = (-1.0, -0.5, 0.0, 0.25, 0.5, 0.75, 1.0, 1.25, 1.5, 2.0)
-    velocity_change: float = 0.02
-    diffusion: float = 0.2
+    velocity_change: float = 0.005
+    diffusion: float = 0.1
     jump: float = 1e-3
     break_spacings: float = 4.0
     odometry_sigma: float = 0.5
@@ -203,8 +210,14 @@ def odometry_steps(route: Route, odometry: np.ndarray) -> np.ndarray:
 
 def predict(
     route: Route, belief: np.ndarray, config: MotionConfig, odometry: np.ndarray | None = None
-) -> np.ndarray:
-    """(V, R) belief one frame later (steps 1-4 of the module docstring), sums to 1."""
+) -> tuple[np.ndarray, float]:
+    """((V, R) belief one frame later, summing to 1; the share of the mass that stayed on the
+    routes): steps 1-4 of the module docstring.
+
+    The share that left (carried past a route's end or across a break) is the probability
+    that the robot walked off the mapped routes this frame: the caller moves it off the map
+    (``app.localize.tracking.filter``); the belief returned is given that it did not.
+    """
     v = np.asarray(config.velocities, dtype=np.float64)
     b = velocity_transition(v.size, config.velocity_change).T @ belief
     if odometry is None:
@@ -214,17 +227,19 @@ def predict(
         # the odometry is evidence about the speed: P(step | v) ~ N(step; v, sigma)
         b = b * np.exp(-0.5 * ((v[:, None] - steps[None]) / config.odometry_sigma) ** 2)
         moved = np.stack([shift_each(b[i], steps, route.segment) for i in range(v.size)])
-    total = moved.sum()
-    if total <= 0.0:  # every hypothesis left the routes: start from anywhere
+    before = float(b.sum())
+    total = float(moved.sum())
+    kept = min(1.0, total / before) if before > 0.0 else 0.0
+    if total <= 0.0:  # every hypothesis left the routes: given that it did not, anywhere
         moved = np.full(belief.shape, 1.0)
-        total = moved.sum()
+        total = float(moved.sum())
     moved /= total
     d = config.diffusion
     if d > 0.0:
         if "near_t" not in route._memo:
             route._memo["near_t"] = sp.csr_matrix(route.near.T)
         moved = (1.0 - d) * moved + d * (route._memo["near_t"] @ moved.T).T
-    return (1.0 - config.jump) * moved + config.jump / moved.size
+    return (1.0 - config.jump) * moved + config.jump / moved.size, kept
 
 
 class _RouteCache:

@@ -163,12 +163,31 @@ def test_state_round_trip_and_damaged_bytes() -> None:
     np.testing.assert_array_equal(back.belief, state.belief)
     np.testing.assert_array_equal(back.hub, state.hub)
     assert (back.frames, back.on_map, back.hub_weight) == (8, state.on_map, state.hub_weight)
+    assert back.off_speed is not None and state.off_speed is not None
+    np.testing.assert_allclose(back.off_speed, state.off_speed, rtol=1e-6)
+    assert back.unverified == state.unverified and state.unverified is not None
     a, b = estimate(ROUTE, back, TrackConfig()), estimate(ROUTE, state, TrackConfig())
     assert (a.row, a.confidence, a.top) == (b.row, b.confidence, b.top)
     np.testing.assert_array_equal(a.position, b.position)
     for bad in (b"", b"nonsense" * 10, data[:-5], b"XXXX" + data[4:]):
         with pytest.raises(ValueError):
             decode_state(bad)
+
+
+def test_a_state_written_before_the_speed_was_kept_still_reads() -> None:
+    """A session stored by the earlier layout (TRK1: belief and hubs only) continues."""
+    import struct
+    import zlib
+
+    state = initial_state(R, TrackConfig())
+    v = state.belief.shape[0]
+    head = struct.pack("<4sIIIddd", b"TRK1", R, v, 3, 0.7, 0.2, 0.0)
+    old = head + zlib.compress(state.belief.tobytes() + state.hub.tobytes())
+    back = decode_state(old)
+    assert (back.frames, back.on_map, back.off_speed, back.unverified) == (3, 0.7, None, None)
+    rng = np.random.default_rng(12)
+    _, est = update(ROUTE, back, frame(rng, 10.0), TrackConfig())
+    assert est.frames == 4
 
 
 def test_state_and_evidence_must_fit_the_route() -> None:
@@ -213,3 +232,67 @@ def test_the_answer_is_the_believed_reference_at_a_route_end() -> None:
     state = TrackState(belief, 1.0, np.zeros(20, np.float32), 0.0, 5)
     est = estimate(route, state, config)
     assert est.row == 19 and est.localized
+
+
+def test_walking_past_the_end_of_the_route_leaves_the_map() -> None:
+    """The motion model carries the robot past the last reference: that share of the belief
+    walks off the map, whatever the last references still look like."""
+    rng = np.random.default_rng(7)
+    on = [frame(rng, float(t), p_verified=0.3) for t in range(50, 80)]
+    # beyond the end the photos still look most like the last references seen, unverified
+    beyond = []
+    for _ in range(15):
+        ev = frame(rng, None)
+        scores = ev.scores.copy()
+        scores[R - 3 :] += 2.0
+        beyond.append(evidence(scores, ev.shortlist, ev.inliers))
+    answers = walk(on + beyond)
+    assert sum(a.localized for a in answers[: len(on)]) >= len(on) // 2
+    after = [a.localized for a in answers[len(on) :]]
+    assert not any(after[3:])
+    assert answers[-1].on_map < 0.5
+
+
+def test_a_robot_off_the_map_keeps_its_speed() -> None:
+    """A robot walking a metre a frame leaves the map and passes a look-alike of one place
+    for a dozen frames (unverified): standing still there would explain the photos, but the
+    robot was walking; the track does not settle on the look-alike."""
+    rng = np.random.default_rng(8)
+    on = [frame(rng, float(t), p_verified=0.5) for t in range(5, 35)]
+    off = [frame(rng, None) for _ in range(5)]
+    look = []
+    for _ in range(12):
+        ev = frame(rng, None)
+        scores = ev.scores.copy()
+        scores[[19, 20, 21]] += [1.0, 2.0, 1.0]
+        look.append(evidence(scores, ev.shortlist, ev.inliers))
+    answers = walk(on + off + look)
+    assert answers[len(on) - 1].localized
+    assert not any(a.localized for a in answers[len(on) + 3 :])
+
+
+def test_a_session_at_night_says_localized_when_its_track_is_right() -> None:
+    """Night-like frames: the true place rarely verifies and its appearance is weak; the
+    track follows it and, once it has, says so on most frames (the unverified frames are
+    weak evidence of having left), never wrongly."""
+    rng = np.random.default_rng(9)
+    truth = [5.0 + t for t in range(60)]
+    frames = [frame(rng, w, bump=1.5, p_verified=0.1) for w in truth]
+    answers = walk(frames)
+    settled = answers[15:]
+    assert np.mean([a.localized for a in settled]) >= 0.8
+    assert all(right(a, w) for a, w in zip(answers, truth, strict=True) if a.localized)
+
+
+def test_the_track_answer_carries_a_covariance_and_places_that_sum_to_on_map() -> None:
+    rng = np.random.default_rng(10)
+    answers = walk([frame(rng, float(t), p_verified=0.5) for t in range(10, 40)])
+    config = TrackConfig()
+    for est in answers:
+        cov = est.covariance
+        np.testing.assert_allclose(cov, cov.T)
+        floor = (config.floor_spacings * ROUTE.spacing) ** 2
+        assert np.linalg.eigvalsh(cov).min() >= floor * (1 - 1e-9)
+        assert sum(p for _, p in est.top) <= est.on_map + 1e-9
+    sure = answers[-1]
+    assert sure.localized and sure.covariance[0, 0] < (2.5 * ROUTE.spacing) ** 2

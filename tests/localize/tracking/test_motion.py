@@ -51,13 +51,14 @@ def test_prediction_keeps_a_distribution() -> None:
     v = len(config.velocities)
     b = np.zeros((v, 30))
     b[config.velocities.index(1.0), 10] = 1.0
-    p = predict(route, b, config)
+    p, kept = predict(route, b, config)
+    assert kept == pytest.approx(1.0)  # nothing ran past an end from row 10
     assert p.sum() == pytest.approx(1.0)
     place = p.sum(axis=0)
     assert int(np.argmax(place)) == 11
     assert place.min() >= config.jump / (v * 30) * 0.99  # a kidnap can land anywhere
     # odometry of 3 spacings forward moves the mass 3 references on
-    q = predict(route, b, config, odometry=np.array([6.0, 0.0, 0.0]))
+    q, _ = predict(route, b, config, odometry=np.array([6.0, 0.0, 0.0]))
     assert int(np.argmax(q.sum(axis=0))) == 13
     np.testing.assert_allclose(odometry_steps(route, np.array([-4.0, 0, 0])), -2.0)
     t = velocity_transition(4, 0.1)
