@@ -29,6 +29,7 @@ import numpy as np
 
 from app.bench.harness import free_port, start_server, wait_ready
 from app.client import content_type
+from app.evaluation.calibration import reliability, write_reliability
 from app.evaluation.figures import can_draw, pyplot
 from app.evaluation.track import (
     TrackedFrame,
@@ -147,7 +148,25 @@ def evaluate_session(
     write_track_csv(out / "track.csv", queries, played["walk"], truth, tolerance)
     if can_draw():  # else report.json's figures_missing already says the PNGs are left out
         write_track_png(out / "track.png", played["walk"], truth, tolerance, report)
+        write_both_reliabilities(out, played["walk"], truth, tolerance)
     return report
+
+
+def write_both_reliabilities(
+    out: Path, frames: Sequence[TrackedFrame], truth: np.ndarray, tolerance: float
+) -> None:
+    """reliability.png again, the track's confidence beside the single frame's (read back
+    from queries.csv, which ``evaluate places`` wrote)."""
+    curves = {}
+    with open(out / "queries.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    if rows:
+        conf = np.array([float(r["confidence"]) for r in rows])
+        ok = np.array([r["recognised"] == "True" for r in rows])
+        curves["single frame"] = reliability(conf, ok)
+    td = np.array([_distance(fr.track_position, t) for fr, t in zip(frames, truth, strict=True)])
+    curves["track"] = reliability(np.array([fr.confidence for fr in frames]), td <= tolerance)
+    write_reliability(out / "reliability.png", curves)
 
 
 def _distance(p: np.ndarray | None, t: np.ndarray) -> float:
@@ -231,6 +250,9 @@ def session_markdown(report: dict[str, Any]) -> str:
         f"| R@1 | {f('session_recall_at_1')} | {f('track_recall_at_1')} |",
         f"| localized: true | {f('localized')} | {f('track_localized')} |",
         f"| precision | {f('precision')} | {f('track_precision')} |",
+        f"| localized and right, share of all | {f('recall_at_precision')} "
+        f"| {f('track_localized_recall')} |",
+        f"| ECE of the confidence | {f('ece')} | {f('track_ece')} |",
         "",
         f"- kidnapped ({f('kidnap_frames')}): right again {f('kidnap_frames_to_right')} "
         f"frames after the jump, for good after {f('kidnap_frames_to_stay_right')}.",

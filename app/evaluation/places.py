@@ -6,9 +6,13 @@ recognised when the top match lies within ``tolerance`` map units of the query's
 position (GardensPoint's convention, x = frame index and tolerance 2: within +-2 frames),
 in the top 5 when any of the first five matches does. ``localized`` counts the answers the
 service stood behind; ``precision`` is the share of those that were recognised (None when
-none was). ``auc_pr`` is the area under the precision-recall curve of the top match's
-confidence: queries ranked by it, precision and recall (over all queries) after each, the
-average of the precisions at each recognised query (average precision).
+none was); ``recall_at_precision`` the share of all queries answered ``localized: true`` and
+recognised (the figure a robot that trusts only localized answers gets, beside that
+precision). ``ece`` is the expected calibration error of the top match's confidence over
+10 bins (``app.evaluation.calibration``), drawn in ``reliability.png``. ``auc_pr`` is the area
+under the precision-recall curve of the top match's confidence: queries ranked by it,
+precision and recall (over all queries) after each, the average of the precisions at each
+recognised query (average precision).
 """
 
 from __future__ import annotations
@@ -22,6 +26,7 @@ from typing import Any
 import numpy as np
 
 from app.describe.extract import map_extract_config, read_gray
+from app.evaluation.calibration import expected_calibration_error
 from app.evaluation.places_report import write_outputs
 from app.localize import LocalizeResult, localize
 from app.maps.model import MapSource, ReferenceMap, SourceImage
@@ -33,6 +38,8 @@ REPORT_KEYS = (
     "localized",
     "localized_correct",
     "precision",
+    "recall_at_precision",
+    "ece",
     "auc_pr",
     "query_ms_median",
 )
@@ -133,6 +140,8 @@ def summarise(rows: list[PlaceRow]) -> dict[str, Any]:
         "localized": n_loc,
         "localized_correct": n_ok,
         "precision": n_ok / n_loc if n_loc else None,
+        "recall_at_precision": n_ok / n if n else 0.0,
+        "ece": expected_calibration_error(conf, rec),
         "auc_pr": average_precision(conf, rec),
         "query_ms_median": float(np.median([r.query_ms for r in rows])) if n else 0.0,
         "search_ms_median": float(np.median([r.search_ms for r in rows])) if n else 0.0,

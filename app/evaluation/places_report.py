@@ -63,10 +63,12 @@ def write_markdown(
         "recognised when the top match lies within "
         f"{meta['tolerance']:g} map units of its true position.",
         "",
-        "| recall@1 | recall@5 | localized | of which right | precision | AUC-PR | ms / query |",
-        "|---|---|---|---|---|---|---|",
+        "| recall@1 | recall@5 | localized | of which right | precision | recall at that "
+        "precision | ECE | AUC-PR | ms / query |",
+        "|---|---|---|---|---|---|---|---|---|",
         f"| {report['recall_at_1']:.3f} | {report['recall_at_5']:.3f} | {report['localized']} "
         f"| {report['localized_correct']} | {'-' if prec is None else f'{prec:.3f}'} "
+        f"| {report['recall_at_precision']:.3f} | {report['ece']:.3f} "
         f"| {report['auc_pr']:.3f} | {report['query_ms_median']:.0f} |",
         "",
         f"Medians per query: search and fusion {report['search_ms_median']:.1f} ms, of which "
@@ -74,7 +76,8 @@ def write_markdown(
         "",
         f"{report['figures_missing']}." if report.get("figures_missing") else
         "`precision_recall.png`: queries ranked by the top match's confidence; the red point "
-        "is the service's own decision (`localized: true`).",
+        "is the service's own decision (`localized: true`). `reliability.png`: the share of "
+        "answers right against their confidence (10 bins; calibrated on the diagonal).",
         "`queries.csv`: one row per query.",
     ]  # fmt: skip
     wrong = [r for r in rows if r.localized and not r.recognised]
@@ -99,15 +102,20 @@ def write_outputs(
     """Write the four files into ``out`` (created; three without matplotlib, and the report
     then says so under ``figures_missing``, as ``evaluate`` and ``evaluate pose`` do); returns
     their names."""
+    from app.evaluation.calibration import reliability, write_reliability
     from app.evaluation.figures import NO_FIGURES, can_draw
 
     out.mkdir(parents=True, exist_ok=True)
-    files = ["report.json", "queries.csv", "precision_recall.png", "report.md"]
+    files = ["report.json", "queries.csv", "precision_recall.png", "reliability.png", "report.md"]
     write_rows_csv(out / "queries.csv", rows)
     if can_draw():
         write_pr(out / "precision_recall.png", rows, report)
+        conf = np.array([r.confidence for r in rows])
+        ok = np.array([r.recognised for r in rows])
+        write_reliability(out / "reliability.png", {"single frame": reliability(conf, ok)})
     else:
         files.remove("precision_recall.png")
+        files.remove("reliability.png")
         report["figures_missing"] = NO_FIGURES
     (out / "report.json").write_text(json.dumps(report, indent=1) + "\n")
     meta = {"map": ref_map.name, "images": len(ref_map.image_ids), "backend": backend,

@@ -7,8 +7,11 @@ places_session`` sends them over HTTP as ``POST /localize?session=ID``):
 - ``track_recall_at_1``: share of frames whose tracked reference lies within ``tolerance``
   of the frame's true position; ``track_precision``: share of ``localized: true`` tracked
   answers that do (None when there is none); ``track_localized`` how many there are and
-  ``track_localized_correct`` how many of them are right; ``session_recall_at_1``: the
-  per-frame answers of the same requests, judged as ``recall_at_1`` is.
+  ``track_localized_correct`` how many of them are right, ``track_localized_recall`` their
+  share of all frames (localized and right: what a robot that trusts only localized
+  answers gets); ``track_ece``: the expected calibration error of the track's confidence
+  (``app.evaluation.calibration``); ``session_recall_at_1``: the per-frame answers of the same
+  requests, judged as ``recall_at_1`` is.
 - kidnapping (``kidnap_order``): the first half of the queries, then a jump to the last
   fifth (GardensPoint's 100 frames: 000-049, then 080-099); ``kidnap_frames_to_right``:
   frames after the jump until the track is right again (0: right on the first frame after
@@ -28,6 +31,8 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+
+from app.evaluation.calibration import expected_calibration_error
 
 
 @dataclass(frozen=True)
@@ -80,12 +85,15 @@ def track_figures(
     right = _right([f.track_position for f in frames], truth, tolerance)
     frame_right = _right([f.frame_position for f in frames], truth, tolerance)
     loc = np.array([f.track_localized for f in frames], dtype=bool)
+    conf = np.array([f.confidence for f in frames], np.float64)
     ms = [f.track_ms for f in frames]
     return {
         "track_recall_at_1": float(right.mean()) if right.size else float("nan"),
         "track_precision": float(right[loc].mean()) if loc.any() else None,
         "track_localized": int(loc.sum()),
         "track_localized_correct": int((loc & right).sum()),
+        "track_localized_recall": float((loc & right).mean()) if right.size else float("nan"),
+        "track_ece": expected_calibration_error(conf, right),
         "session_recall_at_1": float(frame_right.mean()) if right.size else float("nan"),
         "track_wrong_frames": [int(i) for i in np.flatnonzero(~right)],
         "track_ms_median": float(np.median(ms)) if ms else float("nan"),

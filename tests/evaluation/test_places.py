@@ -12,6 +12,7 @@ from typing import Any
 import numpy as np
 import pytest
 
+from app.evaluation.calibration import expected_calibration_error
 from app.evaluation.places import REPORT_KEYS, average_precision, evaluate_places
 from app.maps.importers import load_source
 from app.maps.store import open_map
@@ -63,6 +64,10 @@ def test_evaluate_places_writes_its_report(
         a and b for a, b in zip(localized, recognised, strict=True)
     )
     assert report["precision"] == report["localized_correct"] / report["localized"]
+    assert report["recall_at_precision"] == report["localized_correct"] / report["n_queries"]
+    conf = np.array([float(r["confidence"]) for r in rows])
+    assert report["ece"] == pytest.approx(expected_calibration_error(conf, np.array(recognised)))
+    assert 0.0 <= report["ece"] <= 1.0
     # the scene's photos are found, the two of other places are not claimed
     assert all(recognised[:8]) and not any(localized[8:])
     assert report["precision"] == 1.0 and report["localized"] >= 6
@@ -70,6 +75,7 @@ def test_evaluate_places_writes_its_report(
     assert all(0 < float(r["knn_ms"]) <= float(r["search_ms"]) for r in rows)
     assert 0 < report["knn_ms_median"] <= report["search_ms_median"]
     assert (tmp_path / "precision_recall.png").read_bytes()[:4] == b"\x89PNG"
+    assert (tmp_path / "reliability.png").read_bytes()[:4] == b"\x89PNG"
     assert "| recall@1 |" in (tmp_path / "report.md").read_text()
     assert (report["features"], report["preset"]) == ("surf", ref_map.extract_config.preset)
 

@@ -56,8 +56,13 @@ def test_evaluate_places_with_a_session(
         "localized",
         "localized_correct",
         "precision",
+        "recall_at_precision",
+        "ece",
         "auc_pr",
         "query_ms_median",
+        "track_localized_recall",
+        "track_precision",
+        "track_ece",
     ):
         assert key in r
     assert r["n_queries"] == 60
@@ -69,6 +74,8 @@ def test_evaluate_places_with_a_session(
     assert r["lost_outside_photos"] == 5
     assert r["lost_frames"] is not None and r["lost_frames"] <= 3
     assert r["outside_fresh_localized"] == 0
+    assert r["track_localized_recall"] == r["track_localized_correct"] / r["n_queries"]
+    assert (tmp_path / "reliability.png").read_bytes()[:4] == b"\x89PNG"
     assert 0 < r["track_state_bytes"] < 1_000_000 and r["track_ms_median"] > 0
 
 

@@ -35,7 +35,10 @@ def test_recall_and_precision_judge_the_tracked_reference() -> None:
     assert r["track_recall_at_1"] == pytest.approx(4 / 6)
     assert r["track_localized"] == 4 and r["track_localized_correct"] == 3
     assert r["track_precision"] == pytest.approx(3 / 4)
+    assert r["track_localized_recall"] == pytest.approx(3 / 6)
     assert r["session_recall_at_1"] == pytest.approx(3 / 6)
+    # every frame says 0.5, four of six are right: |4/6 - 0.5| in the one bin used
+    assert r["track_ece"] == pytest.approx(4 / 6 - 0.5)
     assert r["track_wrong_frames"] == [2, 3]
     with pytest.raises(ValueError, match="answers"):
         track_figures(frames[:2], truth, 2.0)
