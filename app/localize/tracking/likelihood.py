@@ -24,7 +24,14 @@ by (``null_inliers``) and the count from which one frame alone is trusted
   many inliers as the true one). Beyond saturation the likelihood only grows in proportion
   to the count (+ ln(n / n_sat)): of neighbours that all verify well, the one with twice
   the inliers is twice as likely, enough to centre the track on it, far too little to
-  outvote the track. Counts at or below ``null`` carry nothing.
+  outvote the track. Counts at or below ``null`` carry nothing. Within the winner's place
+  (the references within the evidence's ``radius`` of the answer place recognition chose),
+  every reference takes the place's best value: inlier counts do not say where in a place
+  the photo was taken (a reference a few metres behind sees all the query sees and often
+  verifies with more; recognition's zoom step, not the count, picks the reference), so the
+  track takes the place from the verification and the position within it from its motion
+  and appearance. A track that followed the counts lagged a frame or two behind the
+  robot, sure of itself (GardensPoint day_left -> day_right, XFeat, frames 59-60).
 - ``on_map``: per reference, the likelihood ratio of "on the map, here" against "off the
   map" from the verification alone: e^verified above the null, ``weak`` at or below it:
   the probability that a frame of a mapped place does not verify there, since off the map
@@ -115,4 +122,17 @@ def frame_likelihood(
         verified[evidence.shortlist] += np.log(np.maximum(counts, full) / full)
         strong = counts > null
         on_map[evidence.shortlist[strong]] = np.exp(gamma * excess[strong])
+        place = _winner_place(evidence)
+        if place.size and np.any(counts[np.isin(evidence.shortlist, place)] > null):
+            verified[place] = verified[place].max()
     return FrameLikelihood(appearance, verified, on_map, z)
+
+
+def _winner_place(evidence: Evidence) -> np.ndarray:
+    """(P,) int64 shortlisted rows within ``radius`` of the evidence's winner (none without
+    one)."""
+    if evidence.winner < 0 or not evidence.shortlist.size:
+        return np.zeros(0, np.int64)
+    pos = np.asarray(evidence.positions, np.float64)
+    d = np.linalg.norm(pos[evidence.shortlist] - pos[evidence.winner], axis=1)
+    return np.asarray(evidence.shortlist[d <= evidence.radius], np.int64)
