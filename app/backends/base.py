@@ -4,7 +4,10 @@ A backend scores one query photo against every reference of a map (the paper's t
 SURF matching, ICP-BP on salient 3D points, EMD on grey-level histograms). ``prepare`` does the
 per-map work once (an index of the references, point sets, histograms); the returned scorer
 answers queries, either an uploaded photo or a photo already in the map (which the evaluation
-uses, so that it can reuse stored features and observed 3D points).
+uses, so that it can reuse stored features and observed 3D points), and judges whether its
+answer can be told (``judge_image``, ``judge_map_image``: the scores and a ``Verdict``), by
+its own rules (``app.backends.refusal``). Every backend answers all of it alike: the callers
+(``app.localize``, the calibration, the evaluation) never ask which backend they hold.
 """
 
 from __future__ import annotations
@@ -14,15 +17,22 @@ from typing import Protocol
 
 import numpy as np
 
+from app.backends.refusal import Judged, Rule
 from app.errors import BackendNotImplemented
 from app.maps.model import ReferenceMap
 
 
 class Scorer(Protocol):
-    """Scores of one query against the prepared references (aligned with ``reference_ids``)."""
+    """Scores of one query against the prepared references (aligned with ``reference_ids``),
+    and the backend's verdict on them.
+
+    rules: the refusal rules whose bounds a map's calibration sets from its own photos
+    (``app.localize.calibration``); empty when the backend's bounds are fixed.
+    """
 
     reference_ids: np.ndarray  # (R,) int64, the references scored, in map row order
     higher_is_better: bool
+    rules: tuple[Rule, ...]
 
     def score_image(self, gray: np.ndarray) -> np.ndarray:
         """(R,) float64 scores of an uploaded photo, (H, W) uint8 greyscale."""
@@ -32,10 +42,24 @@ class Scorer(Protocol):
         """(R,) float64 scores of a photo of the map itself (from its stored data)."""
         ...
 
+    def judge_image(self, gray: np.ndarray) -> Judged:
+        """The scores of an uploaded (H, W) uint8 photo and the verdict of the rules on them."""
+        ...
+
+    def judge_map_image(self, image_id: int, exclude: int | None = None) -> Judged:
+        """The same for a photo of the map, as an upload of it would be judged; the reference
+        ``exclude`` (leave-one-out) is left out of the ranking and of the evidence."""
+        ...
+
 
 class Backend(Protocol):
+    """name: as registered; fixed_rule: in words, the refusal rule whose bounds are fixed
+    rather than calibrated (recorded in a map's calibration when its scorers have no
+    ``rules``; None: none)."""
+
     name: str
     higher_is_better: bool
+    fixed_rule: str | None
 
     def prepare(self, ref_map: ReferenceMap, reference_ids: np.ndarray | None = None) -> Scorer:
         """Per-map work; ``reference_ids`` restricts the references (default: all images)."""

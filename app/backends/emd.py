@@ -134,6 +134,7 @@ class EmdBackend:
 
     name = "emd"
     higher_is_better = False
+    fixed_rule: str | None = None  # its bounds are calibrated (``RULES``)
 
     def prepare(self, ref_map: ReferenceMap, reference_ids: np.ndarray | None = None) -> EmdScorer:
         """Cumulative histograms of the references (all map photos unless restricted)."""

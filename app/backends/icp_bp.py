@@ -264,6 +264,7 @@ class IcpBpBackend:
 
     name = "icp_bp"
     higher_is_better = False
+    fixed_rule: str | None = None  # its bounds are calibrated (``app.backends.icp_upload``)
 
     def __init__(self, config: IcpBpConfig | None = None) -> None:
         self.config = config or IcpBpConfig()

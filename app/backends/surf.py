@@ -10,6 +10,10 @@ reference photo that owns them. Within each reference, the nearest (d1) and seco
 reference with a single hit among the k neighbours has its second distance bounded from below
 by the k-th distance of that descriptor, which only makes the test stricter. Each query
 descriptor casts at most one vote per reference; a reference's score is its vote count.
+
+It refuses a query with fewer than ``min_features`` SURF features, or whose best reference
+has fewer than ``min_matches`` votes: fixed bounds (the service's ``VPR_MIN_FEATURES`` and
+``VPR_MIN_MATCHES`` defaults), not calibrated on the map.
 """
 
 from __future__ import annotations
@@ -19,12 +23,18 @@ from dataclasses import dataclass, replace
 import faiss
 import numpy as np
 
+from app.backends.refusal import Judged, Rule, Verdict
 from app.describe.extract import describe_upload
 from app.features import Features, SurfConfig, to_gray
 from app.maps.model import ReferenceMap
 
 # Above this many descriptors a subset index is approximate (IVF), below it exact.
 _EXACT_MAX = 60_000
+
+# Below 12 ratio-test matches, matches between unrelated photos of a textured scene are
+# common enough to mislead; below 20 features a photo has too little texture to be told.
+MIN_MATCHES = 12
+MIN_FEATURES = 20
 
 
 @dataclass(frozen=True)
@@ -34,7 +44,8 @@ class SurfMatchConfig:
     ratio: Lowe's ratio on distances (0 < ratio < 1); knn: neighbours per query descriptor
     (>= 2; larger lets more references see a genuine second hit, at a search cost);
     max_query_descriptors: search only the query's strongest N descriptors (features come
-    strongest first; None searches all).
+    strongest first; None searches all); min_matches, min_features: the refusal's bounds
+    (module docstring).
     Ratio measured on the small scene (odd queries vs even references): ratio 0.7 gives every
     query its neighbour first with >= 80 votes, while unrelated pictures (blobs, noise) get
     <= 3 votes against any reference; ratio 0.8 and knn 32 let those reach ~20. knn and the
@@ -48,6 +59,8 @@ class SurfMatchConfig:
     ratio: float = 0.7
     knn: int = 8
     max_query_descriptors: int | None = 400
+    min_matches: int = MIN_MATCHES
+    min_features: int = MIN_FEATURES
 
     def __post_init__(self) -> None:
         if not 0.0 < self.ratio < 1.0:
@@ -57,6 +70,9 @@ class SurfMatchConfig:
         cap = self.max_query_descriptors
         if cap is not None and (isinstance(cap, bool) or not isinstance(cap, int) or cap < 1):
             raise ValueError(f"max_query_descriptors must be None or an integer >= 1, got {cap!r}")
+        for name in ("min_matches", "min_features"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
 
 
 def ratio_votes(dist: np.ndarray, owner: np.ndarray, n_refs: int, ratio: float) -> np.ndarray:
@@ -120,6 +136,7 @@ class SurfScorer:
     """Scores (votes) of queries against a fixed set of references of one map."""
 
     higher_is_better = True
+    rules: tuple[Rule, ...] = ()  # its bounds are fixed, not calibrated on the map
 
     def __init__(
         self,
@@ -193,16 +210,46 @@ class SurfScorer:
             return config
         return replace(config, max_keypoints=cap)
 
-    def score_image(self, gray: np.ndarray) -> np.ndarray:
-        """(R,) float64 votes of an uploaded photo, prepared and extracted as the map's photos
-        were (``app.describe.extract.describe_upload``)."""
+    def _upload_features(self, gray: np.ndarray) -> Features:
+        """An uploaded photo prepared and extracted as the map's photos were
+        (``app.describe.extract.describe_upload``), as many keypoints as the search uses."""
         cap = self.query_surf_config().max_keypoints
-        features = describe_upload(self.ref_map, to_gray(gray), cap).keypoints()
-        return self.score_features(features)
+        return describe_upload(self.ref_map, to_gray(gray), cap).keypoints()
+
+    def score_image(self, gray: np.ndarray) -> np.ndarray:
+        """(R,) float64 votes of an uploaded photo."""
+        return self.score_features(self._upload_features(gray))
 
     def score_map_image(self, image_id: int) -> np.ndarray:
         """(R,) float64 votes of a photo of the map, from its stored features."""
         return self.score_features(self.ref_map.features(int(image_id)))
+
+    def judge_features(self, features: Features, exclude: int | None = None) -> Judged:
+        """The votes of a query's features and the verdict of the fixed bounds on them: too
+        few features, or too few votes for the best reference. The reference ``exclude``
+        (leave-one-out) scores -inf and is left out of the evidence (``{"best": votes}``)."""
+        scores = self.score_features(features)
+        if exclude is not None:
+            scores[self.reference_ids == int(exclude)] = -np.inf
+        n_features = len(features.descriptors)
+        best = float(np.max(scores)) if scores.size else 0.0
+        evidence = {"best": best}
+        cfg = self.config
+        if n_features < cfg.min_features:
+            reason: str | None = f"too few features ({n_features} < {cfg.min_features})"
+        elif best < cfg.min_matches:
+            reason = f"best has {best:.0f} < {cfg.min_matches} matches"
+        else:
+            reason = None
+        return Judged(scores, Verdict(reason is None, reason, evidence), n_features=n_features)
+
+    def judge_image(self, gray: np.ndarray) -> Judged:
+        """Votes and verdict of an uploaded photo."""
+        return self.judge_features(self._upload_features(gray))
+
+    def judge_map_image(self, image_id: int, exclude: int | None = None) -> Judged:
+        """Votes and verdict of a photo of the map, from its stored features."""
+        return self.judge_features(self.ref_map.features(int(image_id)), exclude)
 
 
 class SurfBackend:
@@ -210,6 +257,7 @@ class SurfBackend:
 
     name = "surf"
     higher_is_better = True
+    fixed_rule: str | None = "min_features / min_matches (service settings)"
 
     def __init__(self, config: SurfMatchConfig | None = None) -> None:
         self.config = config or SurfMatchConfig()

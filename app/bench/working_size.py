@@ -19,7 +19,6 @@ import math
 import time
 import tracemalloc
 from pathlib import Path
-from typing import Any
 
 import cv2
 import numpy as np
@@ -38,7 +37,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def main(args: argparse.Namespace) -> int:
     import faiss
 
-    from app.backends.base import get_backend
+    from app.backends.surf import SurfBackend
     from app.features import detect_and_describe
     from app.features._jit import set_threads
     from app.maps.store import open_map
@@ -51,8 +50,8 @@ def main(args: argparse.Namespace) -> int:
     seq = np.array([ref_map.image(int(i)).sequence for i in ids])
     odd, even = ids[seq % 2 == 1], ids[(seq % 2 == 0) & (seq > 0)]
     queries = odd[np.linspace(0, len(odd) - 1, min(args.queries, len(odd))).astype(int)]
-    scorer: Any = get_backend("surf").prepare(ref_map, even)
-    config = scorer.query_surf_config() if hasattr(scorer, "query_surf_config") else None
+    scorer = SurfBackend().prepare(ref_map, even)
+    config = scorer.query_surf_config()
     ref_seq = np.array([ref_map.image(int(i)).sequence for i in scorer.reference_ids])
     ref_pos = np.array([ref_map.image(int(i)).position for i in scorer.reference_ids])
     width = int(math.sqrt(args.megapixels * 1e6 * 4 / 3))
@@ -74,7 +73,7 @@ def main(args: argparse.Namespace) -> int:
             t0 = time.perf_counter()
             photo = decode_photo(data, 10**9, side)
             t1 = time.perf_counter()
-            feats = detect_and_describe(photo.gray, config or ref_map.config)
+            feats = detect_and_describe(photo.gray, config)
             t2 = time.perf_counter()
             scores = scorer.score_features(feats)
             t3 = time.perf_counter()

@@ -261,7 +261,7 @@ def _own_verdicts(
         return refusal.outside_verdicts(ref_map, backends, photos, step)
     by_name = dict(plan)
     return {
-        name: refusal.query_verdicts(ref_map, name, by_name[name], q.ids, refs.ids, step)
+        name: refusal.query_verdicts(ref_map, by_name[name], q.ids, refs.ids, step)
         for name in backends
     }
 

@@ -7,8 +7,9 @@ photos of places the map does not cover.
 - The map's own queries (a false refusal is a photo the map does cover): each query judged by
   the backend's rule with the comparison's references only, from its stored data as an upload
   of it would be (``judge_map_image``; SURF: its stored feature count and best vote count
-  against the service's default min-features / min-matches). The bounds were calibrated on up
-  to 240 of these photos, so this rate is mostly in-sample.
+  against the service's default min-features / min-matches). The bounds were calibrated on
+  these photos (up to ``app.localize.calibration.MAX_QUERIES`` of them), so this rate is
+  mostly in-sample.
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ import numpy as np
 
 from app.backends.base import Backend
 from app.errors import VprError
-from app.localize import DEFAULT_MIN_FEATURES, DEFAULT_MIN_MATCHES, localize
+from app.localize import localize
 from app.maps.model import ReferenceMap
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".pgm", ".ppm")
@@ -94,32 +95,18 @@ def outside_verdicts(
 
 def query_verdicts(
     ref_map: ReferenceMap,
-    name: str,
     backend: Backend,
     query_ids: np.ndarray,
     ref_ids: np.ndarray,
     step: Callable[[], None] | None = None,
 ) -> Verdicts:
     """The backend's rule on each of the map's queries against the given references."""
-    scorer: Any = backend.prepare(ref_map, ref_ids)
+    scorer = backend.prepare(ref_map, ref_ids)
     refused, reasons = [], []
     for qid in np.asarray(query_ids, dtype=np.int64):
-        if hasattr(scorer, "judge_map_image"):
-            verdict = scorer.judge_map_image(int(qid)).verdict
-            refused.append(not verdict.ok)
-            reasons.append(verdict.reason or "")
-        else:
-            n_features = len(ref_map.features(int(qid)).descriptors)
-            best = float(np.max(scorer.score_map_image(int(qid))))
-            if n_features < DEFAULT_MIN_FEATURES:
-                refused.append(True)
-                reasons.append(f"too few features ({n_features} < {DEFAULT_MIN_FEATURES})")
-            elif name == "surf" and best < DEFAULT_MIN_MATCHES:
-                refused.append(True)
-                reasons.append(f"best has {best:.0f} < {DEFAULT_MIN_MATCHES} matches")
-            else:
-                refused.append(False)
-                reasons.append("")
+        verdict = scorer.judge_map_image(int(qid)).verdict
+        refused.append(not verdict.ok)
+        reasons.append(verdict.reason or "")
         if step is not None:
             step()
     return Verdicts(np.array(refused, dtype=bool), tuple(reasons))

@@ -7,9 +7,9 @@ from their stored features and histograms, ICP-BP lifted from their stored descr
 - Table 6: which average of the top 1..4 reference positions lands closest to the photo's own
   camera, and the most counted one (``average_selection``, read by
   ``app.localize.pipeline.selected_average``);
-- the refusal bounds of the backend's rules (``app.backends.refusal``; SURF's rule is the
-  service's min-features / min-matches settings, so only the genuine queries' best vote
-  counts are recorded for it).
+- the refusal bounds of the backend's rules (``app.backends.refusal``); a backend whose
+  bounds are fixed (SURF's min-features / min-matches, the service's settings) has its
+  genuine queries' evidence recorded (SURF: the best vote counts) and its rule named.
 
 Stored in the map's meta as ``calibration`` = {"version", "quantile", "backends": {name:
 {"average_selection", "refusal"} or {"error"}}, "places": the extent of one place for SURF
@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from app.backends.base import backend_names, get_backend
+from app.backends.base import Scorer, backend_names, get_backend
 from app.backends.refusal import DEFAULT_QUANTILE, calibrate_limits
 from app.errors import BackendUnavailable
 from app.localize.place.extent import place_extent
@@ -75,32 +75,26 @@ def calibrate_backend(
     "n"}, "refusal": {"quantile", "n_queries", "limits", "genuine", "refused"}}. Raises
     BackendUnavailable when the backend cannot run on this map.
     """
+    backend = get_backend(name)
     protocol, queries, refs = calibration_split(ref_map)
     limit = max_queries if max_queries is not None else MAX_QUERIES.get(name, 120)
     counts = [0] * MAX_AVERAGE
     samples: dict[str, list[float]] = {}
-    scorer: Any = None
+    scorer: Scorer | None = None
     if queries.size and refs.size >= 2:
         if queries.size > limit:
             queries = queries[np.linspace(0, queries.size - 1, limit).astype(np.int64)]
-        scorer = get_backend(name).prepare(ref_map, refs)
+        scorer = backend.prepare(ref_map, refs)
         ref_rows = ref_map.row_of(scorer.reference_ids)
         ref_pos = np.asarray(ref_map.positions, dtype=np.float64)[ref_rows]
-        judged_path = hasattr(scorer, "judge_map_image")
         for q in queries:
             exclude = int(q) if protocol == "leave-one-out" else None
-            if judged_path:
-                judged = scorer.judge_map_image(int(q), exclude=exclude)
-                scores = judged.scores
-                for key, value in judged.verdict.evidence.items():
-                    samples.setdefault(key, []).append(float(value))
-                if not judged.scored:
-                    continue
-            else:
-                scores = scorer.score_map_image(int(q))
-                if exclude is not None:
-                    scores[scorer.reference_ids == exclude] = -np.inf
-                samples.setdefault("best", []).append(float(np.max(scores)))
+            judged = scorer.judge_map_image(int(q), exclude=exclude)
+            scores = judged.scores
+            for key, value in judged.verdict.evidence.items():
+                samples.setdefault(key, []).append(float(value))
+            if not judged.scored:
+                continue
             top = rank(scores, scorer.higher_is_better, MAX_AVERAGE)
             truth = np.asarray(ref_map.image(int(q)).position, dtype=np.float64)
             cum = np.cumsum(ref_pos[top], axis=0) / np.arange(1, top.size + 1)[:, None]
@@ -118,13 +112,13 @@ def calibrate_backend(
         "n_queries": int(len(next(iter(samples.values()), []))),
         "genuine": {k: _summary(v) for k, v in samples.items()},
     }
-    rules = getattr(scorer, "rules", None)
+    rules = scorer.rules if scorer is not None else ()
     if rules:
         limits = calibrate_limits(samples, rules, quantile)
         refusal["limits"] = limits
         refusal["refused"] = _refused_in_sample(samples, rules, limits)
-    elif name == "surf":
-        refusal["rule"] = "min_features / min_matches (service settings)"
+    elif backend.fixed_rule:
+        refusal["rule"] = backend.fixed_rule
     return {"average_selection": selection, "refusal": refusal}
 
 

@@ -120,3 +120,18 @@ def rank(scores: np.ndarray, higher_is_better: bool, k: int) -> np.ndarray:
     key = -scores if higher_is_better else scores
     order = np.argsort(key, kind="stable")
     return order[: min(k, scores.size)]
+
+
+def refused_result(
+    reason: str,
+    timings: Timings,
+    n_features: int,
+    backend: str,
+    matches: tuple[Match, ...] = (),
+    evidence: Evidence | None = None,
+) -> LocalizeResult:
+    """A ``localized: false`` answer: no averages, no estimate, no pose."""
+    why = f"not localized: {reason}"
+    return LocalizeResult(
+        False, reason, matches, (), None, timings, n_features, backend, None, why, evidence
+    )

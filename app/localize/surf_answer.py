@@ -17,35 +17,19 @@ from dataclasses import replace
 import numpy as np
 
 from app.describe.extract import describe_upload
+from app.localize.options import LocalizeOptions
 from app.localize.place.recognize import Recognition, recognize
-from app.localize.place.settings import RecognitionConfig, recognition_config
-from app.localize.pose.estimate import PoseConfig, PoseOutcome
+from app.localize.place.settings import recognition_config
+from app.localize.pose.estimate import PoseOutcome
 from app.localize.pose.step import pose_possible, pose_step, with_inliers
 from app.localize.result import (
     LocalizeResult,
     Match,
     Timings,
     averages_and_estimate,
+    refused_result,
 )
 from app.maps.model import ReferenceMap
-
-BACKEND = "surf"
-
-
-def refused_result(
-    reason: str,
-    timings: Timings,
-    n_features: int,
-    backend: str,
-    matches: tuple[Match, ...] = (),
-    evidence: object | None = None,
-) -> LocalizeResult:
-    """A ``localized: false`` answer: no averages, no estimate, no pose."""
-    why = f"not localized: {reason}"
-    return LocalizeResult(
-        False, reason, matches, (), None, timings, n_features, backend, None, why,
-        evidence,  # type: ignore[arg-type]
-    )  # fmt: skip
 
 
 def _matches(ref_map: ReferenceMap, rec: Recognition, k: int) -> tuple[Match, ...]:
@@ -68,19 +52,12 @@ def _matches(ref_map: ReferenceMap, rec: Recognition, k: int) -> tuple[Match, ..
 
 
 def localize_place(
-    ref_map: ReferenceMap,
-    gray: np.ndarray,
-    k: int,
-    min_matches: int,
-    min_features: int,
-    intrinsics: np.ndarray | None,
-    pose: PoseConfig,
-    rerank: bool,
-    with_pose: bool,
-    config: RecognitionConfig | None = None,
+    ref_map: ReferenceMap, gray: np.ndarray, backend: str, options: LocalizeOptions
 ) -> LocalizeResult:
     """The SURF place-recognition answer for a (H, W) uint8 photo (``app.localize.localize``)."""
-    cfg = config or recognition_config(ref_map)
+    k, min_matches, min_features = options.k, options.min_matches, options.min_features
+    intrinsics, pose, with_pose = options.intrinsics, options.pose, options.with_pose
+    cfg = options.recognition or recognition_config(ref_map)
     t0 = time.perf_counter()
     seek_pose = with_pose and pose_possible(ref_map, intrinsics)
     keypoints = max(cfg.query_descriptors, pose.query_keypoints if seek_pose else 0)
@@ -92,10 +69,10 @@ def localize_place(
             f"too few features ({n_features} < {min_features}); try a sharper photo with "
             "more texture"
         )
-        return refused_result(few, Timings((t1 - t0) * 1e3, 0.0), n_features, BACKEND)
+        return refused_result(few, Timings((t1 - t0) * 1e3, 0.0), n_features, backend)
     if len(ref_map.image_ids) == 0:
         return refused_result(
-            "the map has no reference photos", Timings((t1 - t0) * 1e3, 0.0), n_features, BACKEND
+            "the map has no reference photos", Timings((t1 - t0) * 1e3, 0.0), n_features, backend
         )
     rec = recognize(ref_map, query, cfg)
     timings = Timings((t1 - t0) * 1e3, rec.search_ms, 0.0, rec.verify_ms, rec.knn_ms)
@@ -110,7 +87,7 @@ def localize_place(
             f"{min_matches}); the photo may show a place the map does not cover"
         )
     if reason is not None:
-        return refused_result(reason, timings, n_features, BACKEND, matches, ev)
+        return refused_result(reason, timings, n_features, backend, matches, ev)
     verified = {
         int(ev.reference_ids[i]): int(n) for i, n in zip(ev.shortlist, ev.inliers, strict=True)
     }
@@ -120,13 +97,13 @@ def localize_place(
         pose, verified,
     )  # fmt: skip
     if with_pose:
-        matches = with_inliers(matches, geo, rerank)
-    elif rerank:
+        matches = with_inliers(matches, geo, options.rerank)
+    elif options.rerank:
         matches = with_inliers(matches, _kept(matches), True)
-    averages, estimate = averages_and_estimate(ref_map, BACKEND, matches)
+    averages, estimate = averages_and_estimate(ref_map, backend, matches)
     timings = replace(timings, pose_ms=geo.ms)
     return LocalizeResult(
-        True, None, matches, averages, estimate, timings, n_features, BACKEND, geo.pose,
+        True, None, matches, averages, estimate, timings, n_features, backend, geo.pose,
         geo.reason, ev,
     )  # fmt: skip
 
