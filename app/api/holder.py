@@ -8,7 +8,7 @@ lock only to swap its new generation in, so adds and removes made during it answ
 one rebuild at a time (``begin_rebuild`` raises Conflict with the running job's id).
 
 Loading, in the background: leftovers of a crash (orphan generation folders) are removed,
-the map is opened and checked (``app.maps.store.open_map``), and ``app.api.warm_up.warm_up``
+the map is opened and checked (``app.maps.store.open_map``), and ``app.api.readiness.warm_up``
 makes every SURF kernel ready and runs one real localize of one of its photos; only then does
 the state turn ``ready``.
 
@@ -108,7 +108,7 @@ class MapHolder:
             if self.read_only is None and (self.path / "manifest.json").is_file():
                 remove_orphans(self.path)
             ref_map = open_map(self.path, read_only=self.read_only is not None)
-            from app.api.warm_up import warm_up
+            from app.api.readiness import warm_up
 
             self.warm_up_result = warm_up(ref_map, self.max_side)
         except Exception as exc:

@@ -28,8 +28,8 @@ import cv2
 import numpy as np
 
 from app.features._jit import jit
-from app.features.api import describe, detect_and_describe
 from app.features.config import SurfConfig
+from app.features.surf import describe, detect_and_describe
 from app.features.types import Features
 
 ROTATIONS = tuple(range(0, 360, 15))

@@ -22,7 +22,7 @@ from typing import Any
 COMMANDS: dict[tuple[str | None, str], tuple[str, str]] = {
     (None, "serve"): ("app.api.serve", "serve the localization API with uvicorn"),
     (None, "warm"): (
-        "app.api.warm",
+        "app.api.fill_caches",
         "fill the kernel and bytecode caches: start the service once, localize one photo",
     ),
     (None, "openapi"): ("app.api.openapi_cmd", "write the OpenAPI spec (openapi/openapi.json)"),

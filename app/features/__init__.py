@@ -6,9 +6,9 @@ the on-disk cache).
 """
 
 from app.features._jit import kernel_stats
-from app.features.api import describe, detect_and_describe, warm_up
 from app.features.config import SurfConfig
 from app.features.image import to_gray
+from app.features.surf import describe, detect_and_describe, warm_up
 from app.features.types import Features
 
 __all__ = [

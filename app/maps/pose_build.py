@@ -12,6 +12,7 @@ from typing import Any
 import numpy as np
 
 from app.maps.cameras import Camera, camera_of
+from app.maps.feature_tracks import PointCloud
 from app.maps.guided import Keypoints
 from app.maps.pose_points import (
     AddedPart,
@@ -22,7 +23,6 @@ from app.maps.pose_points import (
     write_added,
     write_arrays,
 )
-from app.maps.tracks import PointCloud
 from app.maps.triangulate import TriangulationConfig, triangulate_added, triangulate_map
 from app.progress import ProgressFn
 

@@ -2,7 +2,7 @@
 
 Every reference with a full camera (intrinsics and orientation) is matched with its nearest
 references under their known epipolar geometry (``app.maps.guided``), the matches are chained
-into tracks and triangulated (``app.maps.tracks``). Each point keeps the keypoints (photo,
+into tracks and triangulated (``app.maps.feature_tracks``). Each point keeps the keypoints (photo,
 keypoint index) that observe it, so its descriptor is theirs: the query's keypoints match it
 directly, and PnP gets pixel-exact 2D-3D correspondences (``app.localize.pose.estimate``).
 
@@ -23,8 +23,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from app.maps.cameras import Camera, fundamental, project
+from app.maps.feature_tracks import PointCloud, Tracks, build_tracks, triangulate_tracks
 from app.maps.guided import Keypoints, guided_matches, neighbours_of, select_pairs
-from app.maps.tracks import PointCloud, Tracks, build_tracks, triangulate_tracks
 
 
 @dataclass(frozen=True)

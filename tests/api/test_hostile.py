@@ -264,7 +264,7 @@ def test_map_with_a_wrong_dimension_is_never_ready(api_map_dir: Any, tmp_path: A
 
 
 def test_ready_reports_the_warm_up_localize(live: Any) -> None:
-    from app.api.warm_up import warm_up
+    from app.api.readiness import warm_up
     from app.maps.store import open_map
 
     result = warm_up(open_map(live.map_dir), TIGHT_SIDE)

@@ -40,7 +40,7 @@ def test_ready_means_kernels_ready_and_a_photo_localized(client: httpx.Client) -
 def test_warm_starts_the_service_once_and_localizes_a_photo(
     api_map_dir: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    from app.api.warm import main
+    from app.api.fill_caches import main
 
     code = main(argparse.Namespace(map=api_map_dir, timeout=300))
     out = json.loads(capsys.readouterr().out)

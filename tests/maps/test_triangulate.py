@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from app.maps.cameras import Camera, camera_of, fundamental, project, scale_intrinsics
+from app.maps.feature_tracks import PointCloud, build_tracks
 from app.maps.guided import guided_matches, neighbours_of, select_pairs
-from app.maps.tracks import PointCloud, build_tracks
 from app.maps.triangulate import TriangulationConfig, triangulate_added, triangulate_map
 from app.rotations import rotation_angle_deg
 

@@ -3,7 +3,7 @@
 At install or image build time it does what a first start and its first request do: it
 builds the default map when no map is given (as ``serve`` would), starts the service in this
 process on a loopback port exactly as ``serve`` does, waits for ``/ready`` (which runs
-``app.api.warm_up.warm_up``) and sends a map photo through ``POST /localize``. The kernels are
+``app.api.readiness.warm_up``) and sends a map photo through ``POST /localize``. The kernels are
 then in numba's on-disk cache and every module a start and a request import has its bytecode
 (unless PYTHONDONTWRITEBYTECODE is set), so no user's request pays for them. It prints a JSON
 summary and exits 1 when the map cannot be served.

@@ -1,4 +1,5 @@
-"""Tracks of matched keypoints and their triangulation with known cameras.
+"""Feature tracks (one scene point's keypoints across photos; not a robot's track) and their
+triangulation with known cameras.
 
 Pairwise matches are chained into tracks (connected components of the graph whose nodes are
 keypoints and whose edges are matches); each track is triangulated by the least-squares

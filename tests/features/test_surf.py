@@ -1,4 +1,5 @@
-"""Public API: split calls equal the combined call, options, empty and bad inputs."""
+"""SURF entry points (`app.features.surf`): split calls equal the combined call, options,
+empty and bad inputs."""
 
 from __future__ import annotations
 

@@ -2,7 +2,7 @@
 
 ``warm_up(map)`` makes every SURF kernel ready (loaded from numba's on-disk cache, or
 compiled when the cache is cold) and localizes one of the map's own photos as a request
-would be, which also touches the FAISS index. ``python -m app warm`` (``app.api.warm``) runs
+would be, which also touches the FAISS index. ``python -m app warm`` (``app.api.fill_caches``) runs
 it once at install or image build time, so that the caches are filled before any user.
 """
 
