@@ -1,9 +1,11 @@
 """What every benchmark shares: the map it runs on, a real server of this checkout on a
-loopback port, frames to send, and the median of repeated timings (a shared machine's noise
-moves it least)."""
+loopback port, frames to send, the median of repeated timings (a shared machine's noise
+moves it least), and ``--json PATH``: every benchmark's figures, as printed, in one file."""
 
 from __future__ import annotations
 
+import argparse
+import json
 import os
 import socket
 import statistics
@@ -18,6 +20,36 @@ import httpx
 import numpy as np
 
 FRAME_SIZE = (640, 480)
+
+
+def add_json_argument(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--json", type=Path, default=None, metavar="PATH", help="also write the figures to PATH"
+    )
+
+
+def write_figures(path: Path | None, figures: dict[str, Any]) -> None:
+    """The figures as JSON at ``path`` (nothing when None); NaN is written as null."""
+    if path is not None:
+        path.write_text(json.dumps(_finite(figures), indent=1, default=float) + "\n")
+
+
+def _finite(value: Any) -> Any:
+    if isinstance(value, dict):
+        return {k: _finite(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_finite(v) for v in value]
+    if isinstance(value, float | np.floating) and not np.isfinite(value):
+        return None
+    return value
+
+
+def percentiles_ms(values: list[float]) -> dict[str, float | None]:
+    """{"p50", "p95", "p99"} of milliseconds (None each when there are none)."""
+    if not values:
+        return {"p50": None, "p95": None, "p99": None}
+    p = np.percentile(values, [50, 95, 99])
+    return {"p50": float(p[0]), "p95": float(p[1]), "p99": float(p[2])}
 
 
 def median_s(fn: Any, repeat: int) -> float:

@@ -22,7 +22,16 @@ from pathlib import Path
 import httpx
 import numpy as np
 
-from app.bench.harness import bench_map, free_port, load_frames, start_server, wait_ready
+from app.bench.harness import (
+    add_json_argument,
+    bench_map,
+    free_port,
+    load_frames,
+    percentiles_ms,
+    start_server,
+    wait_ready,
+    write_figures,
+)
 
 _TIMINGS = ("decode", "features", "search", "total")
 
@@ -137,6 +146,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--rounds", type=int, default=3, help="alternations of in-process timing and requests"
     )
+    add_json_argument(parser)
 
 
 def main(args: argparse.Namespace) -> int:
@@ -173,22 +183,54 @@ def main(args: argparse.Namespace) -> int:
         if proc is not None:
             proc.terminate()
             proc.wait(timeout=30)
-    pct = {q: float(np.percentile(lat, q)) if lat else float("nan") for q in (50, 95, 99)}
-    n = len(lat) + errors
-    size = "own-size" if args.keep_size else "640x480"
-    print(f"map {map_dir}  frames {len(frames)} x {size} JPEG  concurrency {args.concurrency}")
-    print(f"requests {n}  errors {errors}  wall {wall:.1f} s  throughput {len(lat) / wall:.2f} /s")
-    print(f"latency ms  p50 {pct[50]:.1f}  p95 {pct[95]:.1f}  p99 {pct[99]:.1f}")
+    pct = percentiles_ms(lat)
     knn_ms = float(np.median(runner.knn_ms))
-    print(
-        f"in-process  SURF {surf_ms:.1f} ms  search {search_ms:.1f} ms, of which k-NN "
-        f"{knn_ms:.1f} ms (medians)"
-    )
-    if served:
-        dec, feat, srch, tot = np.median(np.asarray(served), axis=0)
-        print(
-            f"server      decode {dec:.1f}  SURF {feat:.1f}  search {srch:.1f}  "
-            f"total {tot:.1f} ms (medians of timing_ms)"
-        )
-    print(f"ratio p50 / in-process SURF = {pct[50] / surf_ms:.2f}")
+    fig = {
+        "map": str(map_dir),
+        "frames": len(frames),
+        "frame_size": "own-size" if args.keep_size else "640x480",
+        "concurrency": args.concurrency,
+        "requests": len(lat) + errors,
+        "errors": errors,
+        "wall_s": wall,
+        "throughput_per_s": len(lat) / wall if wall > 0 else None,
+        "latency_ms": pct,
+        "in_process_ms": {"surf": surf_ms, "search": search_ms, "knn": knn_ms},
+        "server_ms": (
+            dict(zip(_TIMINGS, np.median(np.asarray(served), axis=0).tolist(), strict=True))
+            if served
+            else None
+        ),
+        "ratio_p50_to_surf": pct["p50"] / surf_ms if pct["p50"] is not None else None,
+    }
+    _print(fig)
+    write_figures(args.json, fig)
     return 0 if errors == 0 else 1
+
+
+def _print(fig: dict) -> None:
+    pct, local = fig["latency_ms"], fig["in_process_ms"]
+    nan = float("nan")
+    print(
+        f"map {fig['map']}  frames {fig['frames']} x {fig['frame_size']} JPEG  "
+        f"concurrency {fig['concurrency']}"
+    )
+    print(
+        f"requests {fig['requests']}  errors {fig['errors']}  wall {fig['wall_s']:.1f} s  "
+        f"throughput {fig['throughput_per_s'] or 0.0:.2f} /s"
+    )
+    print(
+        f"latency ms  p50 {pct['p50'] or nan:.1f}  p95 {pct['p95'] or nan:.1f}  "
+        f"p99 {pct['p99'] or nan:.1f}"
+    )
+    print(
+        f"in-process  SURF {local['surf']:.1f} ms  search {local['search']:.1f} ms, of which "
+        f"k-NN {local['knn']:.1f} ms (medians)"
+    )
+    if fig["server_ms"]:
+        t = fig["server_ms"]
+        print(
+            f"server      decode {t['decode']:.1f}  SURF {t['features']:.1f}  search "
+            f"{t['search']:.1f}  total {t['total']:.1f} ms (medians of timing_ms)"
+        )
+    print(f"ratio p50 / in-process SURF = {fig['ratio_p50_to_surf'] or nan:.2f}")

@@ -2,12 +2,14 @@
 
 Prints one line per figure and a JSON summary. Timings on a shared machine are noisy: each
 repeated figure is the median of ``--repeat`` runs, and ANN speed is a ratio to exact search
-measured in the same run on the same queries.
+measured in the same run on the same queries. ``--photos N`` builds the map from N of the
+scene's photos (evenly spread along its route) for a quick run.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import resource
 import shutil
@@ -18,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from app.bench.harness import median_s
+from app.bench.harness import add_json_argument, median_s, write_figures
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -40,6 +42,37 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         metavar="N",
         help="also add N photos one by one as a second round (as POST /admin/references "
         "does) and time the adds and the k-NN search before and after",
+    )
+    p.add_argument(
+        "--photos",
+        type=int,
+        default=None,
+        metavar="N",
+        help="build from N of the scene's photos, evenly spread (default: all)",
+    )
+    add_json_argument(p)
+
+
+def some_photos(source: Any, n: int | None) -> Any:
+    """The ``MapSource`` with ``n`` of its photos, evenly spread (all when None or more),
+    and the sightings of its 3D points by those photos only."""
+    if n is None or n >= len(source.images):
+        return source
+    if n < 2:
+        raise SystemExit(f"--photos must be at least 2, got {n}")
+    keep = np.unique(np.linspace(0, len(source.images) - 1, n).astype(np.int64))
+    images = tuple(source.images[i] for i in keep)
+    if source.obs_image is None:
+        return dataclasses.replace(source, images=images)
+    new_index = np.full(len(source.images), -1, np.int64)
+    new_index[keep] = np.arange(keep.size)
+    seen = new_index[source.obs_image] >= 0
+    return dataclasses.replace(
+        source,
+        images=images,
+        obs_point=source.obs_point[seen],
+        obs_image=new_index[source.obs_image[seen]],
+        obs_xy=source.obs_xy[seen],
     )
 
 
@@ -165,7 +198,7 @@ def main(args: argparse.Namespace) -> int:
         fig["render_s"] = time.perf_counter() - t0
         print(f"render {args.preset}: {fig['render_s']:.1f} s")
     if not (args.reuse and (args.out / "manifest.json").is_file()):
-        source = load_source(args.scene)
+        source = some_photos(load_source(args.scene), args.photos)
         t0 = time.perf_counter()
         build_map(source, args.out, ExtractConfig(), args.workers, bar=True, overwrite=True)
         fig["build_s"] = time.perf_counter() - t0
@@ -226,4 +259,5 @@ def main(args: argparse.Namespace) -> int:
             f"ms, x{row['speedup']:.1f} vs exact"
         )
     print(json.dumps(fig, indent=1, default=float))
+    write_figures(args.json, fig)
     return 0

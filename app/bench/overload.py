@@ -32,7 +32,15 @@ import cv2
 import httpx
 import numpy as np
 
-from app.bench.harness import bench_map, free_port, start_server, wait_ready
+from app.bench.harness import (
+    add_json_argument,
+    bench_map,
+    free_port,
+    percentiles_ms,
+    start_server,
+    wait_ready,
+    write_figures,
+)
 
 ROBOT_SIZE = (640, 480)
 
@@ -58,6 +66,15 @@ class Tally:
             return "no 200 answers"
         p = np.percentile(self.ok_ms, [50, 95, 99])
         return f"p50 {p[0]:.0f}  p95 {p[1]:.0f}  p99 {p[2]:.0f} ms ({len(self.ok_ms)} answers)"
+
+    def figures(self) -> dict:
+        """{"statuses": {status: count}, "answers", "ok_ms": percentiles, "localized"}."""
+        return {
+            "statuses": dict(sorted(self.statuses.items())),
+            "answers": sum(self.statuses.values()),
+            "ok_ms": percentiles_ms(self.ok_ms),
+            "localized": self.localized,
+        }
 
 
 def photos(map_dir: Path, megapixels: float, n: int, seed: int = 0) -> tuple[list[bytes], list]:
@@ -201,6 +218,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--rounds", type=int, default=3, help="alternations of the robot alone and loaded"
     )
+    parser.add_argument(
+        "--warmup", type=float, default=2.0, help="robot alone before timing, seconds"
+    )
+    add_json_argument(parser)
 
 
 def main(args: argparse.Namespace) -> int:
@@ -213,7 +234,7 @@ def main(args: argparse.Namespace) -> int:
         wait_ready(url, proc)
         sampler = RssSampler(proc.pid)
         alone, beside, loaded = Tally(), Tally(), Tally()
-        phase(url, frames, big, args, 2.0, Tally(), None)  # warm-up: connection, first frames
+        phase(url, frames, big, args, args.warmup, Tally(), None)  # connection, first frames
         rounds = max(1, args.rounds)
         with sampler:
             for _ in range(rounds):  # alternate, so that both phases see the same machine
@@ -241,11 +262,29 @@ def main(args: argparse.Namespace) -> int:
         counts = ", ".join(f"{k}: {v}" for k, v in sorted(tally.statuses.items()))
         print(f"{label:13s} {counts}")
         print(f"{'':13s} {tally.percentiles()}; localized {tally.localized}")
+    ratio = None
     if alone.ok_ms and beside.ok_ms:
         a, b = float(np.median(alone.ok_ms)), float(np.median(beside.ok_ms))
-        print(f"robot p50 loaded / alone = {b:.0f} / {a:.0f} ms = {b / a:.2f}x")
+        ratio = b / a
+        print(f"robot p50 loaded / alone = {b:.0f} / {a:.0f} ms = {ratio:.2f}x")
     allowed = {"200", "503"}
-    bad = [k for t in (alone, beside, loaded) for k in t.statuses if k not in allowed]
+    bad = sorted({k for t in (alone, beside, loaded) for k in t.statuses if k not in allowed})
     if bad:
-        print(f"answers other than 200 or 503 with Retry-After: {sorted(set(bad))}")
+        print(f"answers other than 200 or 503 with Retry-After: {bad}")
+    write_figures(
+        args.json,
+        {
+            "clients": args.clients,
+            "megapixels": args.megapixels,
+            "photo_mib": [min(mb), max(mb)],
+            "backoff": not args.no_backoff,
+            "peak_rss_mb": hwm_kb / 1024,
+            "max_sampled_rss_mb": sampler.max_kb / 1024,
+            "robot_alone": alone.figures(),
+            "robot_loaded": beside.figures(),
+            "big_photos": loaded.figures(),
+            "robot_p50_loaded_over_alone": ratio,
+            "unexpected": bad,
+        },
+    )
     return 1 if bad else 0

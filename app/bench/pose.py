@@ -24,7 +24,7 @@ import cv2
 import httpx
 import numpy as np
 
-from app.bench.harness import free_port, start_server, wait_ready
+from app.bench.harness import add_json_argument, free_port, start_server, wait_ready, write_figures
 
 
 def cpu_seconds(pid: int) -> float:
@@ -58,6 +58,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--url", default=None, help="use a running server instead")
     parser.add_argument("--rounds", type=int, default=5, help="passes over the photos")
     parser.add_argument("--quality", type=int, default=90, help="JPEG quality of the uploads")
+    add_json_argument(parser)
 
 
 def main(args: argparse.Namespace) -> int:
@@ -135,4 +136,5 @@ def main(args: argparse.Namespace) -> int:
         out["server_cpu_ms_per_request"] = {k: round(1e3 * v / n, 1) for k, v in cpu.items()}
         out["server_cpu_added_ms"] = round(1e3 * (cpu["on"] - cpu["off"]) / n, 1)
     print(json.dumps(out, indent=1))
+    write_figures(args.json, out)
     return 0

@@ -26,6 +26,8 @@ from typing import Any
 import httpx
 import numpy as np
 
+from app.bench.harness import add_json_argument, write_figures
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--map", default=None, help="map directory (default: the default map)")
@@ -33,6 +35,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--frames", type=int, default=30, help="frames sent (default 30)")
     parser.add_argument("--rounds", type=int, default=3, help="passes over them (default 3)")
     parser.add_argument("--sessions", type=int, default=64, help="sessions held (default 64)")
+    add_json_argument(parser)
 
 
 def _http(map_dir: Path, url: str | None, paths: list[Path], rounds: int) -> dict[str, Any]:
@@ -139,13 +142,15 @@ def main(args: argparse.Namespace) -> int:
                     ms[name].append((time.perf_counter() - t0) * 1e3)
     assert state is not None
     print(f"{'in process, per frame':<28}{'median ms':>10}{'p95 ms':>10}")
+    steps = {}
     for name, label in (
         ("filter", "filter step"),
         ("memory", "session, in memory"),
         ("sqlite", "session, SQLite (workers)"),
     ):
         v = np.asarray(ms[name])
-        print(f"{label:<28}{np.median(v):>10.3f}{np.percentile(v, 95):>10.3f}")
+        steps[name] = {"median_ms": float(np.median(v)), "p95_ms": float(np.percentile(v, 95))}
+        print(f"{label:<28}{steps[name]['median_ms']:>10.3f}{steps[name]['p95_ms']:>10.3f}")
     row = len(encode_state(state))
     tracemalloc.start()
     held = Sessions(MemoryStore(300.0, args.sessions), config)
@@ -162,4 +167,13 @@ def main(args: argparse.Namespace) -> int:
         f"SQLite row {row} B; heap of {args.sessions} in-memory sessions {heap} B = "
         f"{heap // max(1, args.sessions)} B each"
     )
+    memory = {
+        "state_bytes": int(state.nbytes),
+        "sqlite_row_bytes": row,
+        "sessions": args.sessions,
+        "heap_bytes": int(heap),
+        "heap_bytes_per_session": int(heap // max(1, args.sessions)),
+    }
+    figures = {"references": int(ids.size), "frames": len(paths), "rounds": args.rounds}
+    write_figures(args.json, {**figures, "http": http, "in_process": steps, "memory": memory})
     return 0

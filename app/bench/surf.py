@@ -5,7 +5,9 @@ Prints per image: size, keypoints, median and min wall milliseconds of
 (all threads; on a busy machine it shows the work done when wall time is inflated by other
 processes), OpenCV's median from ``opencv_figures.json`` at the same threshold and thread
 count, and the ratio of our wall median to it (below 1.0 is faster). OpenCV's figures were
-measured on the same kind of 2-core machine; treat the ratio as a guide.
+measured on the same kind of 2-core machine; treat the ratio as a guide. The reference data
+is the copy vendored with the tests (``tests/data/surf-reference``), so a fresh clone runs
+it as it is; ``--reference`` points at another copy.
 """
 
 from __future__ import annotations
@@ -21,10 +23,11 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from app.bench.harness import add_json_argument, write_figures
 from app.features import SurfConfig, detect_and_describe
 from app.features._jit import get_threads, max_threads, set_threads
 
-REFERENCE = Path(__file__).resolve().parents[3] / "shared" / "surf-reference"
+REFERENCE = Path(__file__).resolve().parents[2] / "tests" / "data" / "surf-reference"
 DEFAULT_IMAGES = ("graf1_640x480", "leuvenA_640x480", "aero1_640x480", "basketball1_640x480")
 
 
@@ -48,6 +51,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         action="store_true",
         help="also run the full rotation/scale invariance protocol (slow, hessian 100)",
     )
+    add_json_argument(parser)
 
 
 def _opencv_ms(reference: Path, image: str, threshold: float, threads: int) -> float | None:
@@ -108,11 +112,25 @@ def main(args: argparse.Namespace) -> int:
 def _run(args: argparse.Namespace) -> int:
     config = SurfConfig(hessian_threshold=args.threshold)
     paths = args.image or [args.reference / "images" / f"{n}.png" for n in DEFAULT_IMAGES]
+    if not args.image and not all(p.is_file() for p in paths):
+        print(
+            f"{args.reference}: no reference images there; pass --reference DIR (the folder "
+            "of tests/data/surf-reference) or --image PATH",
+            file=sys.stderr,
+        )
+        return 2
 
     t0 = time.perf_counter()
     detect_and_describe(np.full((64, 64), 128, np.uint8), config)
     first = (time.perf_counter() - t0) * 1000.0
     print(f"first call (compile or load kernels from cache): {first:.0f} ms")
+    figures: dict = {
+        "threshold": args.threshold,
+        "threads": args.threads,
+        "runs": args.repeat,
+        "first_call_ms": first,
+        "images": [],
+    }
     print(
         f"threshold {args.threshold:g}, threads {args.threads}, runs {args.repeat}, "
         f"OMP_WAIT_POLICY={os.environ['OMP_WAIT_POLICY']}"
@@ -137,6 +155,20 @@ def _run(args: argparse.Namespace) -> int:
             f"{path.name:<28}{size:>10}{n:>7}{med:9.1f}{min(times):9.1f}"
             f"{statistics.median(cpu):9.1f}{ref_s}{ratio}"
         )
+        figures["images"].append(
+            {
+                "image": path.name,
+                "width": gray.shape[1],
+                "height": gray.shape[0],
+                "keypoints": n,
+                "median_ms": med,
+                "min_ms": min(times),
+                "cpu_ms": statistics.median(cpu),
+                "opencv_ms": ref,
+                "ratio": med / ref if ref else None,
+            }
+        )
+    write_figures(args.json, figures)
     if args.invariance:
         from app.bench.invariance import print_protocol
 

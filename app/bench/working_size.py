@@ -19,12 +19,13 @@ import math
 import time
 import tracemalloc
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
 
 from app.api.uploads import decode_photo
-from app.bench.harness import bench_map
+from app.bench.harness import add_json_argument, bench_map, write_figures
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -32,19 +33,30 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--sides", default="640,1024,1600,2048,3072", help="working sizes")
     parser.add_argument("--megapixels", type=float, default=25.0, help="size of the queries")
     parser.add_argument("--queries", type=int, default=40, help="odd photos used as queries")
+    add_json_argument(parser)
 
 
 def main(args: argparse.Namespace) -> int:
     import faiss
 
+    from app.features._jit import get_threads, set_threads
+
+    before = (get_threads(), faiss.omp_get_max_threads())
+    set_threads(1)
+    faiss.omp_set_num_threads(1)
+    try:
+        return _run(args)
+    finally:
+        set_threads(before[0])
+        faiss.omp_set_num_threads(before[1])
+
+
+def _run(args: argparse.Namespace) -> int:
     from app.backends.surf import SurfBackend
     from app.features import detect_and_describe
-    from app.features._jit import set_threads
     from app.maps.store import open_map
 
     map_dir = bench_map(args.map)
-    set_threads(1)
-    faiss.omp_set_num_threads(1)
     ref_map = open_map(map_dir)
     ids = np.asarray(ref_map.image_ids)
     seq = np.array([ref_map.image(int(i)).sequence for i in ids])
@@ -65,7 +77,7 @@ def main(args: argparse.Namespace) -> int:
         large = cv2.resize(img, (width, height), interpolation=cv2.INTER_CUBIC)
         big.append(cv2.imencode(".jpg", large, [cv2.IMWRITE_JPEG_QUALITY, 90])[1].tobytes())
 
-    def run(photos: list[bytes], side: int | None) -> str:
+    def run(photos: list[bytes], side: int | None) -> dict[str, Any]:
         hits, errors, ms, peaks = 0, [], [], []
         size = ""
         for q, data in zip(queries, photos, strict=True):
@@ -85,16 +97,35 @@ def main(args: argparse.Namespace) -> int:
             errors.append(float(np.linalg.norm(ref_pos[best] - me.position)))
             ms.append(((t1 - t0) * 1e3, (t2 - t1) * 1e3, (t3 - t2) * 1e3))
             size = f"{photo.gray.shape[1]}x{photo.gray.shape[0]}"
-        dec, surf, search = np.median(np.asarray(ms), axis=0)
-        return (
-            f"{size:>10s}  {dec:7.0f} {surf:7.0f} {search:7.0f}  {max(peaks):8.0f}  "
-            f"{hits / len(photos):8.3f}  {np.median(errors):8.2f}"
+        dec, surf, search = np.median(np.asarray(ms), axis=0).tolist()
+        row = {
+            "working": "sent" if side is None else side,
+            "size": size,
+            "decode_ms": dec,
+            "surf_ms": surf,
+            "search_ms": search,
+            "peak_mib": max(peaks),
+            "neighbour": hits / len(photos),
+            "median_m": float(np.median(errors)),
+        }
+        print(
+            f"{str(row['working']):8s}{size:>10s}  {dec:7.0f} {surf:7.0f} {search:7.0f}  "
+            f"{max(peaks):8.0f}  {row['neighbour']:8.3f}  {row['median_m']:8.2f}"
         )
+        return row
 
     print(f"map {map_dir}: {len(queries)} odd queries against {len(even)} even references; "
           f"queries enlarged to {width}x{height} JPEG; one thread")  # fmt: skip
     print("working     size  decode    SURF  search  peak MiB  neighbour  median m")
-    print(f"{'sent':8s}{run(sent, None)}")
-    for side in [int(s) for s in args.sides.split(",")]:
-        print(f"{side:<8d}{run(big, side or None)}")
+    rows = [run(sent, None)]
+    rows += [run(big, side or None) for side in [int(s) for s in args.sides.split(",")]]
+    write_figures(
+        args.json,
+        {
+            "queries": len(queries),
+            "references": len(even),
+            "query_size": f"{width}x{height}",
+            "rows": rows,
+        },
+    )
     return 0
