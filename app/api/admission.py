@@ -13,8 +13,8 @@ Costs are compared in classes of a factor sqrt(2) (a 632x474 photo and a 640x480
 the same work). Between requests of one class, a client turned away before ranks first
 (aging, per client address): otherwise clients that send their next request the moment an
 answer arrives take every freed place, and one that keeps a frame rate, a robot, is turned
-away every time (measured: 16 clients of 632x474 photos beside a 10 Hz robot left it 3
-answers in 30 s; with aging 52, and 351 for the 16). The streak ends when the client gets
+away every time (with sixteen such clients beside a 10 Hz robot, the robot got almost no
+answers before aging; docs/design-figures.md, "Admission"). The streak ends when the client gets
 a turn. Then arrival order.
 
 One turn of every ``max_inflight`` is kept for a request at most ``light_cost`` (the robot's

@@ -44,10 +44,9 @@ def threads_for(configured: int | None, running: int, cores: int) -> int:
     ``cores``), else all cores when the request runs alone and 1 while others run.
 
     Both stages are parallel over all cores, so two requests at once would run twice as many
-    threads as cores, spinning against each other. Measured on the 478-photo map, 2 cores:
-    alone, FAISS search takes 5.5 ms with 2 threads vs 10.7 ms with 1; with 2 concurrent
-    requests, one thread each per stage is the faster choice (as for map extraction, where
-    one SURF thread per worker process is 1.4x faster than two).
+    threads as cores, spinning against each other: alone, every core shortens a search; with
+    two concurrent requests, one thread each per stage is the faster choice (as for map
+    extraction, one SURF thread per worker process). Figures: docs/design-figures.md, "Threads".
     """
     if configured is not None:
         return max(1, min(configured, cores))
@@ -61,10 +60,9 @@ def numpy_blas_single_thread() -> int:
     Their OpenBLAS starts a thread per core for every product, also from each of the
     server's worker threads at once: two requests then run four spinning threads on two
     cores. A request's products are small (the 1000 x 1000 descriptor similarities of XFeat's
-    pair matching, VLAD, HOG), where one thread loses little alone: measured on the 100-photo
-    XFeat map of GardensPoint, 2 cores, two clients: p50 310 -> 200 ms, 6.2 -> 9.5 requests
-    a second. OpenCV's and FAISS's own BLAS keep their threads (FAISS's follow each request's
-    count, ``threads_for``).
+    pair matching, VLAD, HOG), where one thread loses little alone and concurrent requests
+    gain much (docs/design-figures.md, "Threads"). OpenCV's and FAISS's own BLAS keep their
+    threads (FAISS's follow each request's count, ``threads_for``).
     """
     from threadpoolctl import ThreadpoolController
 

@@ -49,11 +49,9 @@ class SurfMatchConfig:
     Ratio measured on the small scene (odd queries vs even references): ratio 0.7 gives every
     query its neighbour first with >= 80 votes, while unrelated pictures (blobs, noise) get
     <= 3 votes against any reference; ratio 0.8 and knn 32 let those reach ~20. knn and the
-    cap measured on the 478-photo paper map (239 odd queries vs 239 even references): the
-    best reference is a neighbour (i +- 1) for 99.2-99.6 % of queries for every knn in
-    {4, 8, 16} and cap in {300..1000} (HNSW efSearch 8-32 and IVF alike), with >= 85 votes
-    for the weakest query at knn 8, cap 500; searching 500 descriptors with 8 neighbours
-    instead of ~1000 with 16 cuts the HNSW search by ~2.2x (18 -> 8.5 ms, one thread).
+    cap: on the paper map the best reference is a neighbour as often for every knn from 4
+    to 16 and every cap from 300 to 1000, so the small ones are taken, for the shortest
+    search (docs/design-figures.md, "SURF voting").
     """
 
     ratio: float = 0.7

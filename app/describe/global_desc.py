@@ -57,7 +57,7 @@ def vlad(descriptors: np.ndarray, vocabulary: np.ndarray) -> np.ndarray:
         score = x @ vocabulary.T - 0.5 * np.sum(vocabulary**2, axis=1)
         word = np.argmax(score, axis=1)
         # per word: the sum of its descriptors minus count x the word (one matrix product;
-        # np.add.at over 1000 rows costs ~30 ms)
+        # np.add.at, row by row, is many times slower)
         onehot = np.zeros((k, len(x)), np.float64)
         onehot[word, np.arange(len(x))] = 1.0
         counts = onehot.sum(axis=1)

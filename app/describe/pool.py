@@ -20,10 +20,9 @@ from app.progress import ProgressFn
 
 def _init_worker() -> None:
     """One SURF thread per worker process: the pool already has one process per core, and
-    numba's parallel kernels in every worker would run cores x workers threads on the cores
-    (measured on the paper scene, 2 cores, 2 workers: 1 thread per worker extracts about
-    twice as fast as 2 threads per worker, which spin against each other); OpenCV's (the
-    XFeat network, resizes) likewise."""
+    numba's parallel kernels in every worker would run cores x workers threads on the cores,
+    spinning against each other (docs/design-figures.md, "Threads"); OpenCV's (the XFeat
+    network, resizes) likewise."""
     from app.features._jit import set_threads
 
     set_threads(1)

@@ -12,7 +12,8 @@ Cost: OpenCV samples every pixel of the window, up to 600 x 600 for the largest 
 Windows wider than 2 * LEVEL_CELLS pixels are sampled here on a 2**L block-mean image
 instead, with at least LEVEL_CELLS samples per side (two per patch cell); on the reference
 images the distance to OpenCV's descriptors stays under 0.06 at the 90th percentile
-(median 0.001) while the descriptor stage runs about 2.5x faster.
+(median 0.001) while the descriptor stage does a fraction of the work
+(docs/design-figures.md, "SURF").
 """
 
 from __future__ import annotations

@@ -23,7 +23,7 @@ recognition"). The features have no
 scale or orientation of their own: ``size`` is the 8-pixel cell the descriptor describes (in the
 caller's pixels), ``angle`` 0, ``octave`` 0 and ``laplacian`` +1.
 
-One network per process, loaded at first use (~50 ms), run by one thread at a time (an OpenCV
+One network per process, loaded at first use, run by one thread at a time (an OpenCV
 ``Net`` keeps per-call state; its forward pass already uses OpenCV's threads). The
 dynamic-shape model needs OpenCV 5 (4.x cannot parse it): ``XFeatUnavailable`` says so.
 """

@@ -35,7 +35,8 @@ from app.maps.writer import MapWriter
 
 log = logging.getLogger(__name__)
 
-# Queries per backend: evenly spread over the map's photos (ICP-BP lifts each, ~0.3 s).
+# Queries per backend, evenly spread over the map's photos: fewer for ICP-BP, which lifts
+# each query to the map's 3D points and aligns it with every reference.
 MAX_QUERIES = {"surf": 120, "emd": 240, "icp_bp": 60}
 
 

@@ -26,8 +26,7 @@ MIN_MATCHES = 8  # the fundamental matrix needs 8 correspondences (7 minimal, 8 
 
 def search_one_thread(index: faiss.Index, queries: np.ndarray, k: int) -> tuple[Any, Any]:
     """index.search on this thread alone: for a per-query index of a few thousand rows,
-    OpenMP threads cost more than they bring (measured at 1536x1024, 1000 query keypoints
-    against ~2000 points: 12 ms on one thread, 19 ms on two)."""
+    OpenMP threads cost more than they bring (docs/design-figures.md, "Pose")."""
     previous = faiss.omp_get_max_threads()
     faiss.omp_set_num_threads(1)
     try:

@@ -2,8 +2,8 @@
 
 A few added photos are searched exactly (a flat index over their global ids). A whole round
 added through the admin API is another matter: 100 GardensPoint photos are ~100k descriptors,
-whose exact search cost ~100 ms for a query's 1000 descriptors, ten times the base's HNSW
-search, until a compaction folds them into the base. Past ``EXACT_MAX`` descriptors, on a map
+whose exact search costs many times the base's HNSW search (docs/design-figures.md,
+"Indexes"), until a compaction folds them into the base. Past ``EXACT_MAX`` descriptors, on a map
 whose base is approximate, the delta is an HNSW graph of its own; each write extends a copy of
 the parent snapshot's graph with the newly added photos (a copy: a snapshot is never
 mutated, readers may still search the old one), so an add costs the new photos' insertion,

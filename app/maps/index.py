@@ -3,11 +3,10 @@
 Exact search is ``IndexIDMap(IndexFlatL2)`` with the global descriptor ids as FAISS ids. Past
 ``ANN_THRESHOLD`` descriptors an HNSW graph (Malkov & Yashunin 2018) is used by default; an
 ``IndexIVFFlat`` (k-means coarse quantizer, Jegou et al. 2011) can be chosen instead. Their
-recall against exact search is measured by ``recall_at_k`` (``python -m app bench map``).
-On the 478-photo paper map (367k descriptors, 2 shared cores) HNSW M=16, efSearch=16 gave
-recall@2 0.99 in ~28 ms per 800-descriptor photo, IVF1024 nprobe=8 0.987 in ~90 ms.
-efSearch=8 (recall@2 0.976) is the default: localization votes over many descriptors and
-reached the same paper-protocol accuracy (238/239) with it, at about 60% of the search time.
+recall against exact search is measured by ``recall_at_k`` (``python -m app bench map``):
+HNSW reaches IVF's recall in a fraction of its time, and efSearch=8 is the default because
+voting over many descriptors reaches the paper protocol's accuracy with it, for less search
+than 16 (docs/design-figures.md, "Indexes").
 Distances are squared L2 throughout, the quantity SURF matching thresholds (Bay et al. 2008).
 """
 
@@ -27,15 +26,13 @@ from app.errors import MapError
 from app.maps.index_vectors import stored_vectors as stored_vectors  # re-exported
 
 # Descriptors below which exact search is used. A query searches ~1000 descriptors (k = 16):
-# exact search costs ~16 ms per 1000 map descriptors on one shared core (32 ms at 2k, 500 ms
-# at 20k), HNSW ~12 ms at 2k and ~40 ms at 20k (efSearch 16), so past ~2k the graph is the
-# faster (place recognition's search budget is 20 ms).
+# exact search grows with the map, HNSW barely, and around 2k map descriptors the graph
+# becomes the faster (docs/design-figures.md, "Indexes").
 ANN_THRESHOLD = 2_000
 DEFAULT_NPROBE = 8
 HNSW_M = 16
-# Graph quality at build time: 100 instead of 40 lifts recall@2 at efSearch 16 from 0.963 to
-# 0.977 on a 100k-descriptor GardensPoint map (efSearch 24: 0.981 -> 0.990) for the same
-# search time; the build takes ~1.7x as long (21 -> 37 s for 100k descriptors, 2 cores).
+# Graph quality at build time: 100 instead of 40 lifts recall@2 for the same search time, for
+# a longer build (docs/design-figures.md, "Indexes").
 HNSW_EF_CONSTRUCTION = 100
 HNSW_EF_SEARCH = 8
 PROGRESS_POLL_S = 0.5  # how often a long HNSW build reports its progress

@@ -9,7 +9,7 @@ every new base generation, while the SQLite points tables keep the points a sour
 contributed beside its features, in ``features/ID.points.npz``.
 
 A point's descriptor is the renormalised mean of the SURF descriptors of the keypoints that
-observe it: as accurate as matching every observation, with about 2.4x fewer rows to search.
+observe it: as accurate as matching every observation, with fewer rows to search.
 """
 
 from __future__ import annotations

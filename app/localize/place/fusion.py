@@ -5,8 +5,8 @@ k-NN search over the map, the cosine of the query's VLAD with the reference's, a
 of their HOG thumbnails. Their scales differ (counts, cosines near 0.1 or near 0.9), so each
 is standardised over the references (z-score) and the standardised scores are summed, with
 no weights to tune: a reference that stands out on any cue rises, and one cue alone cannot
-decide. Measured on the GardensPoint dev half, the fused score keeps the right place among
-its 10 best for 96-98 % of queries across day and night, where votes alone keep 68-84 %.
+decide. The fused score keeps the right place in the shortlist far more often than votes
+alone, by day and by night (docs/design-figures.md, "Place recognition").
 """
 
 from __future__ import annotations

@@ -22,12 +22,9 @@ class RecognitionConfig:
     vote_ratio, match_ratio: Lowe's ratio (distances) of a vote and of a putative match (0.8:
     day-night pairs of descriptors lie farther apart than day-day ones; 0.7 loses most);
     shortlist: references verified per condition; ef_search: the candidate list of an HNSW
-    map index for this search (None: the map's own 8, made for the paper's voting). 16 on a
-    graph built with efConstruction 100 keeps 97.7 % of the two nearest neighbours of a
-    100k-descriptor GardensPoint map in ~18 ms for 1000 descriptors (32: 99 %, ~28 ms);
-    measured R@1 16 vs 32 on the dev half: day_left -> day_right 0.92 / 0.93,
-    day_left -> night_right 0.53 / 0.57, day_right -> night_right 0.82 / 0.81;
-    ransac_threshold: the epipolar distance of
+    map index for this search (None: the map's own 8, made for the paper's voting); 16 fits
+    the search budget where 32 costs half as much again for no better recall at 1
+    (docs/design-figures.md, "Place recognition"); ransac_threshold: the epipolar distance of
     an inlier as a fraction of the working width (2 px at 640); use_vlad, use_hog: the
     whole-image cues (when the map has them); use_zoom: answer the reference of the
     winner's place nearest zero zoom (``app.localize.place.zoom``); decision: ``DecisionConfig``.
@@ -75,9 +72,8 @@ class RecognitionConfig:
 # against the fountain and the Herz-Jesus map); localized from 1.5 x that; a genuine
 # day-to-day match has ~70. A session's track takes one frame as certain only there: XFeat's
 # wrong answers between day and night verify with up to ~23 inliers (58 on a repeated
-# facade), and a track that trusted 24 followed them (dev half, day_left -> night_right,
-# --session: track R@1 0.86, precision 0.91; trusted at 48-70: 1.00 and 1.00, the other two
-# protocols within a frame; SURF's track is the same at its 15 and at 40).
+# facade), and a track that trusted 24 followed them at night, where trusting 48-70 did not
+# (README.md, "At night: the xfeat preset"; SURF's track is the same at its 15 and at 40).
 XFEAT_RECOGNITION = RecognitionConfig(
     pair_ratio=0.9,
     zoom_cue="spread",

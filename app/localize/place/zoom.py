@@ -96,9 +96,8 @@ def along_route(
     ``nearest_zero``, a place without a trend whose winner's own zoom is beyond ``z``
     standard errors (it was taken well behind or ahead of the query) answers its reference
     of least zoom instead. That needs a zoom fine enough to rank neighbours by: the spread
-    zoom (``log_spread_zoom``), not SURF's sizes, which come in filter-size steps (measured on
-    the GardensPoint dev half, R@1 day_left -> day_right: XFeat 0.96 -> 0.98, SURF 0.99 ->
-    0.97).
+    zoom (``log_spread_zoom``), not SURF's sizes, which come in filter-size steps: the rule
+    helps XFeat's answers and costs SURF's (docs/design-figures.md, "Place recognition").
     """
     if winner < 0:
         return winner
