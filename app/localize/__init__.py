@@ -3,8 +3,9 @@
 ``pipeline`` answers a query through the localizer of its backend: with SURF,
 ``surf_answer`` and ``place`` (fusion, verification, decision) recognise the place and
 ``pose`` gives the 6-DoF pose; with the others, ``scored_answer`` ranks the scores and the
-backend judges them (top-k, averages, the selected estimate); ``calibration`` computes the paper's Table 6 selection on a map's own photos, ``prepare``
-builds and rebuilds maps with that calibration (and the embedded default map).
+backend judges them (top-k, averages, the selected estimate). ``calibration`` computes the
+paper's Table 6 selection on a map's own photos, ``prepare`` builds and rebuilds maps with
+that calibration (and the embedded default map).
 """
 
 from app.localize.calibration import calibrate_average_selection, calibrate_map
