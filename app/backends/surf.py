@@ -31,8 +31,8 @@ from app.maps.model import ReferenceMap
 # Above this many descriptors a subset index is approximate (IVF), below it exact.
 _EXACT_MAX = 60_000
 
-# Below 12 ratio-test matches, matches between unrelated photos of a textured scene are
-# common enough to mislead; below 20 features a photo has too little texture to be told.
+# The service's defaults (VPR_MIN_MATCHES, VPR_MIN_FEATURES). Below 12 ratio-test matches,
+# matches between unrelated photos of a textured scene are common enough to mislead.
 MIN_MATCHES = 12
 MIN_FEATURES = 20
 
