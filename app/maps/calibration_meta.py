@@ -4,8 +4,9 @@ The calibration is computed by ``app.localize.calibration`` after every build an
 and stored in the manifest's meta as JSON; this is the one place that reads it back. The
 stored form: {"version": int, "backends": {name: {"average_selection": {"n": int, ...},
 "refusal": {"limits": {statistic: float}, ...}} or {"error": str}}, "places": {
-"ridge_median": float, ...}}. Maps built before per-backend calibration kept SURF's average
-under ``meta["average_selection"]``.
+"ridge_median": float, ..., "confidence": {"raw": [...], "calibrated": [...], "n": int}}}.
+Maps built before per-backend calibration kept SURF's average under
+``meta["average_selection"]``.
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 CALIBRATION_KEY = "calibration"
-CALIBRATION_VERSION = 2  # 2: + the extent of a place (app.localize.place.extent)
+CALIBRATION_VERSION = 3  # 2: + the extent of a place; 3: + the confidence table
 MAX_AVERAGE = 4  # the paper averages the 1st to the 4th best
 
 
@@ -74,6 +75,13 @@ class MapCalibration:
             for k, v in limits.items()
             if isinstance(v, int | float) and not isinstance(v, bool)
         }
+
+    @property
+    def confidence_table(self) -> dict[str, Any] | None:
+        """The stored confidence table of place answers (``app.localize.place.confidence``),
+        as JSON; None when the map has none."""
+        table = self.places.get("confidence")
+        return table if isinstance(table, dict) else None
 
     @property
     def place_extent(self) -> float | None:

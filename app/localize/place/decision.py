@@ -14,9 +14,11 @@ verifications (``null_inliers``). The rule:
   radius from it has ``ambiguity`` (half) or more of its inliers. Two places far apart that
   both verify well mean the photo shows something both see, and the answer could be either.
 
-The confidence rises from 0 at the null level to ~0.98 at ``sure_inliers`` (40, a typical
+The raw score rises from 0 at the null level to ~0.98 at ``sure_inliers`` (40, a typical
 genuine day-to-day match) as 1 - exp(-(n - null) / ((sure - null) / 4)), times the
-uniqueness 1 - second / n; an answer that is not localized is capped below 0.5.
+uniqueness 1 - second / n. The confidence an answer carries is the share of answers of
+that raw score that were right on the map's own photos (``app.localize.place.confidence``);
+a map without that table answers the raw score, capped below 0.5 when not localized.
 
 These are SURF's values; a map of XFeat features has its own, measured the same way
 (``app.localize.place.settings.XFEAT_RECOGNITION``: chance 16, localized from 24, sure at 70).
@@ -30,6 +32,7 @@ from typing import Any
 
 import numpy as np
 
+from app.localize.place.confidence import ConfidenceTable
 from app.maps.calibration_meta import MapCalibration
 
 
@@ -92,9 +95,12 @@ def decide(
     positions: np.ndarray,
     radius: float,
     config: DecisionConfig,
+    table: ConfidenceTable | None = None,
 ) -> Decision:
     """The decision over candidates with ``inliers`` (S,), appearance ranks ``fused_order``
-    (S,) (0 = best; breaks ties) and ``positions`` (S, 3); ``radius`` in map units."""
+    (S,) (0 = best; breaks ties) and ``positions`` (S, 3); ``radius`` in map units. With the
+    map's ``table`` (``app.localize.place.confidence``) the confidence is the share of such
+    answers right; without, the raw score, kept below 0.5 when not localized."""
     inliers = np.asarray(inliers, np.int64)
     if inliers.size == 0:
         return Decision(-1, 0, 0, False, 0.0, "no reference to verify")
@@ -116,7 +122,9 @@ def decide(
             f"ambiguous: a reference {float(d[far][np.argmax(inliers[far])]):.3g} map units "
             f"away verifies with {second} inliers against the best's {best}"
         )
-    if reason is not None:
+    if table is not None:
+        confidence = table(confidence)
+    elif reason is not None:
         confidence = min(confidence, 0.49)
     return Decision(winner, best, second, reason is None, confidence, reason)
 

@@ -34,6 +34,7 @@ from app.describe.extract import ImageFeatures
 from app.describe.global_desc import vlad
 from app.describe.photo_prep import to_working_pixels
 from app.localize.evidence import Evidence
+from app.localize.place.confidence import ConfidenceTable
 from app.localize.place.decision import (
     Decision,
     confidence_of,
@@ -51,6 +52,7 @@ from app.localize.verify import (
     mutual_matches,
     one_to_one,
 )
+from app.maps.calibration_meta import MapCalibration
 from app.maps.model import ReferenceMap
 
 # Inliers nearer their centre than this share of the working width are left out of the
@@ -100,7 +102,8 @@ def recognize(
     )  # fmt: skip
     t2 = time.perf_counter()
     cand_pos = refs.positions[cand]
-    decision = decide(inliers, np.arange(len(cand)), cand_pos, radius, cfg.decision)
+    table = ConfidenceTable.from_json(MapCalibration.of(ref_map.meta).confidence_table)
+    decision = decide(inliers, np.arange(len(cand)), cand_pos, radius, cfg.decision, table)
     if cfg.use_zoom:
         there = along_route(
             decision.winner, inliers, zoom, zoom_se, cand_pos, 2.0 * radius,
@@ -115,7 +118,9 @@ def recognize(
         float(rule.null_inliers), float(rule.trusted_inliers or rule.min_inliers), winner,
         decision.second, radius, votes, vlad_sim, hog_sim, zoom, zoom_se,
     )  # fmt: skip
-    order, conf = _answer_order(fused, cand, inliers, decision, refs.positions, radius, cfg, n)
+    order, conf = _answer_order(
+        fused, cand, inliers, decision, refs.positions, radius, cfg, n, table
+    )  # fmt: skip
     return Recognition(
         evidence, decision, order, conf, (t1 - t0) * 1e3, (t2 - t1) * 1e3, knn_ms
     )  # fmt: skip
@@ -202,6 +207,7 @@ def _answer_order(
     radius: float,
     cfg: RecognitionConfig,
     n: int,
+    table: ConfidenceTable | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """(order (R,), confidences (R,)): see ``Recognition``."""
     conf = np.full(n, np.nan)
@@ -209,7 +215,8 @@ def _answer_order(
     for j, c in enumerate(cand):
         far = np.linalg.norm(pos - pos[j], axis=1) > radius
         second = int(inliers[far].max()) if far.any() else 0
-        conf[c] = confidence_of(int(inliers[j]), second, cfg.decision)
+        raw = confidence_of(int(inliers[j]), second, cfg.decision)
+        conf[c] = raw if table is None else table(raw)
     if decision.winner >= 0:
         conf[cand[decision.winner]] = decision.confidence
     verified = [int(cand[j]) for j in np.lexsort((np.arange(len(cand)), -inliers))]
