@@ -189,3 +189,45 @@ def camera_at(views: Views) -> Any:
         return Camera(views.K, look_at(C, target), C)
 
     return make
+
+
+@pytest.fixture(scope="session")
+def scene_recording(small_scene_dir: Path) -> Any:
+    """scene_recording(n=12, **fields) -> (recording, truth): an ``app.bags.record.Recording``
+    of the small scene's first n photos at 10 Hz, as a robot with a camera mounted forward,
+    0.2 m ahead of and 0.3 m above its body, would have recorded them: the body's odometry
+    (the scene's cameras less the mounting), the camera's intrinsics and its mounting on
+    /tf_static; ``fields`` replace any of the Recording's. ``truth`` holds the cameras
+    (positions (n, 3), orientations (n, 4), intrinsics (4,))."""
+    import csv
+
+    from app.bags.record import Recording
+    from app.bags.tf import FORWARD_CAMERA, Rigid
+    from app.rotations import matrix_from_quaternion, quaternion_from_matrix
+
+    with open(small_scene_dir / "poses.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    mount = Rigid.of([0.2, 0.0, 0.3], FORWARD_CAMERA)
+
+    def make(n: int = 12, **fields: Any) -> Any:
+        sel = rows[:n]
+        cam_p = np.array([[float(r[c]) for c in "xyz"] for r in sel])
+        cam_q = np.array([[float(r[c]) for c in ("qw", "qx", "qy", "qz")] for r in sel])
+        body_p, body_q = [], []
+        for p, q in zip(cam_p, cam_q, strict=True):
+            Rb = matrix_from_quaternion(q) @ mount.R.T
+            body_p.append(p - Rb @ mount.t)
+            body_q.append(quaternion_from_matrix(Rb))
+        k = np.array([float(sel[0][c]) for c in ("fx", "fy", "cx", "cy")])
+        base = dict(
+            photos=[small_scene_dir / "images" / r["name"] for r in sel],
+            stamps=1_700_000_000_000_000_000 + np.arange(n, dtype=np.int64) * 100_000_000,
+            positions=np.array(body_p),
+            orientations=np.array(body_q),
+            intrinsics=k,
+            mounting=mount,
+        )
+        truth = SimpleNamespace(positions=cam_p, orientations=cam_q, intrinsics=k)
+        return Recording(**{**base, **fields}), truth
+
+    return make

@@ -23,6 +23,8 @@ LAYERS: dict[str, int] = {
     "app.jobs": 0,
     "app.progress": 0,
     "app.rotations": 0,
+    "app.geo": 0,
+    "app.bags": 0,
     "app.features": 1,
     "app.scene": 1,
     "app.client": 1,

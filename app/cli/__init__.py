@@ -32,7 +32,10 @@ COMMANDS: dict[tuple[str | None, str], tuple[str, str]] = {
         "app.cli.evaluate_places",
         "place recognition of photos with known positions (recall, precision, PR curve)",
     ),
-    ("map", "build"): ("app.cli.maps:build", "build a map from a folder, .mat, COLMAP or Bundler"),
+    ("map", "build"): (
+        "app.cli.maps:build",
+        "build a map from a folder, .mat, COLMAP, Bundler, a ROS bag or GPS-tagged photos",
+    ),
     ("map", "add"): ("app.cli.maps:add", "add one reference image to a map"),
     ("map", "remove"): ("app.cli.maps:remove", "remove one reference image from a map"),
     ("map", "rebuild"): ("app.cli.maps:rebuild", "re-extract every image of a map"),

@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from app.cli.extract_flags import add_extract_flags, extract_config
+from app.cli.source_flags import add_source_flags, source_options
 from app.cli.user_errors import run_command
 
 
@@ -32,12 +33,13 @@ def _print(obj: Any) -> None:
 def add_build_arguments(p: argparse.ArgumentParser) -> None:
     from app.maps.importers import FORMATS
 
-    p.add_argument("source", type=Path, help="source folder")
+    p.add_argument("source", type=Path, help="source folder (or a bag)")
     p.add_argument("--out", type=Path, required=True, help="map directory to create")
     p.add_argument("--format", choices=list(FORMATS), default=None, help="default: detected")
     p.add_argument("--name", default=None, help="map name (default: the source folder's)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing map at --out")
     add_extract_flags(p, defaults=True)
+    add_source_flags(p)
 
 
 @_friendly
@@ -46,22 +48,26 @@ def cmd_build(args: argparse.Namespace) -> int:
 
     from app.describe.config import DEFAULT_PRESET, preset_config
     from app.localize.prepare import prepare_map
-    from app.maps.importers import load_source
+    from app.maps.importers import detect_format, load_source
     from app.progress import Reporter
 
     t0 = time.perf_counter()
-    source = load_source(args.source, args.format)
-    snap = prepare_map(
-        source,
-        args.out,
-        report=Reporter(bar=not args.quiet),
-        config=extract_config(args, preset_config(DEFAULT_PRESET)),
-        workers=args.workers,
-        bar=not args.quiet,
-        index_kind=args.index,
-        overwrite=args.overwrite,
-        name=args.name,
-    )
+    fmt = args.format or detect_format(args.source)
+    with source_options(args, fmt) as options:
+        source = load_source(args.source, fmt, **options)
+        if "import" in source.meta:  # what a bag gave and what it left out, before the long part
+            _print({"import": source.meta["import"]})
+        snap = prepare_map(
+            source,
+            args.out,
+            report=Reporter(bar=not args.quiet),
+            config=extract_config(args, preset_config(DEFAULT_PRESET)),
+            workers=args.workers,
+            bar=not args.quiet,
+            index_kind=args.index,
+            overwrite=args.overwrite,
+            name=args.name,
+        )
     _print({**snap.info(), "seconds": round(time.perf_counter() - t0, 2)})
     return 0
 
