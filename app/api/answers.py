@@ -6,7 +6,9 @@ import numpy as np
 
 from app.api.sessions import TrackAnswer, track_out
 from app.api.uploads import Photo
+from app.geo import GeoOrigin
 from app.localize import LocalizeResult
+from app.rotations import matrix_from_quaternion, quaternion_from_matrix
 
 
 def to_response(
@@ -73,6 +75,27 @@ def to_response(
             "working_height": int(photo.gray.shape[0]),
         },
         "track": None if track is None else track_out(ref_map, track),  # type: ignore[arg-type]
+        "geo": geo_out(result, ref_map),
+    }
+
+
+def geo_out(result: LocalizeResult, ref_map: object) -> dict | None:
+    """WGS84 ``lat, lon, h`` of the answer's position (the pose's, else the estimate's) and
+    its camera-to-ENU orientation at that spot, on a map with a geodetic origin; else None."""
+    origin = GeoOrigin.of(getattr(ref_map, "meta", None))
+    if origin is None or result.estimate is None:
+        return None
+    p = result.pose.position if result.pose is not None else result.estimate.position
+    lat, lon, h = origin.to_geodetic(p)
+    q = None if result.pose is None else result.pose.orientation
+    if q is not None:
+        q = quaternion_from_matrix(origin.enu_orientation(p, matrix_from_quaternion(q)))
+    return {
+        "lat": lat,
+        "lon": lon,
+        "h": h,
+        "orientation": None if q is None else [float(v) for v in q],
+        "of": "estimate" if result.pose is None else "pose",
     }
 
 

@@ -26,6 +26,7 @@ from app.backends.base import Scorer, get_backend
 from app.backends.refusal import Judged
 from app.features import to_gray
 from app.localize.evidence import Evidence, score_evidence
+from app.localize.place.prior import Prior
 from app.localize.place.settings import RecognitionConfig
 from app.localize.pose.estimate import PoseConfig
 from app.localize.pose.step import pose_step, with_inliers
@@ -79,6 +80,7 @@ def localize(
     rerank: bool = False,
     with_pose: bool = True,
     recognition: RecognitionConfig | None = None,
+    prior: Prior | None = None,
 ) -> LocalizeResult:
     """Localize a (H, W) uint8 greyscale photo against ``ref_map``.
 
@@ -90,8 +92,10 @@ def localize(
 
     intrinsics: (4,) fx, fy, cx, cy of the photo in its pixels (None: the map's camera when
     its references share one); pose: the pose step's parameters; rerank: order the matches
-    by their geometric inliers; with_pose False skips the 6-DoF pose. Raises ValueError for
-    an unknown backend or k < 1, BackendUnavailable when the backend cannot run on this map;
+    by their geometric inliers; with_pose False skips the 6-DoF pose; prior: only the
+    references within its radius are candidates (``app.localize.place.prior``, backend
+    ``surf``). Raises ValueError for an unknown backend, k < 1 or a prior with another
+    backend, BackendUnavailable when the backend cannot run on this map;
     a photo that cannot be localized is a result, not an error.
     """
     if k < 1:
@@ -102,8 +106,10 @@ def localize(
         get_backend(backend)  # the name's module must be available, as for the others
         return localize_place(
             ref_map, gray, k, min_matches, min_features, intrinsics, pose, rerank, with_pose,
-            recognition,
+            recognition, prior,
         )  # fmt: skip
+    if prior is not None:
+        raise ValueError(f"a prior (near, lat, lon) needs backend surf, not {backend!r}")
     scorer = _SCORERS.get(ref_map, backend)
     t0 = time.perf_counter()
     judge = getattr(scorer, "judge_image", None)

@@ -17,6 +17,7 @@ from dataclasses import replace
 import numpy as np
 
 from app.describe.extract import describe_upload
+from app.localize.place.prior import Prior
 from app.localize.place.recognize import Recognition, recognize
 from app.localize.place.settings import RecognitionConfig, recognition_config
 from app.localize.pose.estimate import PoseConfig, PoseOutcome
@@ -78,8 +79,10 @@ def localize_place(
     rerank: bool,
     with_pose: bool,
     config: RecognitionConfig | None = None,
+    prior: Prior | None = None,
 ) -> LocalizeResult:
-    """The SURF place-recognition answer for a (H, W) uint8 photo (``app.localize.localize``)."""
+    """The SURF place-recognition answer for a (H, W) uint8 photo (``app.localize.localize``),
+    among the references ``prior`` allows."""
     cfg = config or recognition_config(ref_map)
     t0 = time.perf_counter()
     seek_pose = with_pose and pose_possible(ref_map, intrinsics)
@@ -97,7 +100,12 @@ def localize_place(
         return refused_result(
             "the map has no reference photos", Timings((t1 - t0) * 1e3, 0.0), n_features, BACKEND
         )
-    rec = recognize(ref_map, query, cfg)
+    if prior is not None and not prior.contains(ref_map.positions).any():
+        return refused_result(
+            f"no reference of the map lies {prior.describe()}", Timings((t1 - t0) * 1e3, 0.0),
+            n_features, BACKEND,
+        )  # fmt: skip
+    rec = recognize(ref_map, query, cfg, prior)
     timings = Timings((t1 - t0) * 1e3, rec.search_ms, 0.0, rec.verify_ms, rec.knn_ms)
     matches = _matches(ref_map, rec, k)
     decision, ev = rec.decision, rec.evidence

@@ -28,6 +28,7 @@ from app.backends.base import backend_names
 from app.errors import ImageTooLarge, InvalidImage, Overloaded
 from app.features._jit import max_threads, set_threads
 from app.localize import LocalizeResult, localize
+from app.localize.place.prior import prior_of
 from app.localize.pose.camera import check_intrinsics, to_working_size
 
 router = APIRouter(tags=["localize"])
@@ -107,6 +108,22 @@ async def localize_photo(
     ] = None,
     dy: Annotated[float | None, Query(description="odometry, y", allow_inf_nan=False)] = None,
     dz: Annotated[float | None, Query(description="odometry, z", allow_inf_nan=False)] = None,
+    near: Annotated[
+        str | None,
+        Query(description="a prior: x,y,z (map units); only references within radius count"),
+    ] = None,
+    radius: Annotated[
+        float | None, Query(gt=0, description="the prior's radius (map units)", **_PIXELS)
+    ] = None,
+    lat: Annotated[
+        float | None,
+        Query(
+            ge=-90, le=90, description="a prior on a geo-referenced map: WGS84 latitude", **_PIXELS
+        ),
+    ] = None,
+    lon: Annotated[
+        float | None, Query(ge=-180, le=180, description="with lat: WGS84 longitude", **_PIXELS)
+    ] = None,
 ) -> dict:
     """The image is a multipart field ``image`` or a raw body with an ``image/*`` type.
 
@@ -117,6 +134,9 @@ async def localize_photo(
     With ``session``, the frame also moves that session's track (a Bayes filter over the
     map's references: ``track`` in the answer); ``dx``, ``dy``, ``dz`` (all three) are the
     robot's own odometry since its last frame, in map units, when it has one.
+
+    With ``near=x,y,z`` (or ``lat``, ``lon`` on a map with a geodetic origin: a horizontal
+    distance) and ``radius``, only the references within the radius are candidates.
     """
     start = time.perf_counter()
     intrinsics = check_intrinsics((fx, fy, cx, cy))
@@ -125,6 +145,7 @@ async def localize_photo(
             f"unknown backend {backend!r}; valid backends: {', '.join(backend_names())}"
         )
     odometry = odometry_of(dx, dy, dz, session, settings.max_coordinate)
+    prior = prior_of(ref_map, near, radius, lat, lon)
     sessions: Sessions = request.app.state.sessions
     admission: Admission = request.app.state.admission
     client = request.client  # (host, port): one keep-alive connection, e.g. one robot
@@ -168,6 +189,7 @@ async def localize_photo(
                 intrinsics=camera,
                 rerank=rerank,
                 with_pose=pose,
+                prior=prior,
             )
         if session is None:
             return result, photo, decode_ms, None, None

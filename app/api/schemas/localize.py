@@ -116,6 +116,22 @@ class TrackOut(BaseModel):
     reason: str | None = Field(default=None, description="why the track started over")
 
 
+class GeoOut(BaseModel):
+    """The answer on the globe (a map with a geodetic origin), in the shape of OGC GeoPose
+    Basic: position WGS84 lat, lon (degrees) and h (metres above the ellipsoid, as the map's
+    origin was given), orientation camera-to-ENU at that spot."""
+
+    lat: float
+    lon: float
+    h: float
+    orientation: list[float] | None = Field(
+        default=None,
+        description="camera-to-local-ENU quaternion qw, qx, qy, qz (camera axes OpenCV's), "
+        "with a pose; null for a place's position",
+    )
+    of: str = Field(description="'pose' or 'estimate': which position this is")
+
+
 class LocalizeResponse(BaseModel):
     """Where the photo was taken, or why that cannot be said."""
 
@@ -185,4 +201,7 @@ class LocalizeResponse(BaseModel):
     image: ImageOut | None = Field(default=None, description="sent and working size")
     track: TrackOut | None = Field(
         default=None, description="the session's track (with ?session=ID), else null"
+    )
+    geo: GeoOut | None = Field(
+        default=None, description="the answer in WGS84, on a map with a geodetic origin"
     )

@@ -21,12 +21,19 @@ recognition"):
 
 Everything the decision saw is kept in ``app.localize.evidence.Evidence``, over all
 references: a caller that follows a robot over many frames can weigh it itself.
+
+With a ``Prior`` (``app.localize.place.prior``) only the references within its radius are
+candidates: the k-NN search runs over their descriptors alone (exactly, or over the whole
+index with the others' matches dropped when they are too many), the cues are z-scored among
+them, and the answer never names another reference; in the evidence the others carry no
+votes and the candidates' lowest appearance.
 """
 
 from __future__ import annotations
 
 import time
 from dataclasses import dataclass, replace
+from typing import overload
 
 import numpy as np
 
@@ -41,6 +48,7 @@ from app.localize.place.decision import (
     place_radius,
 )
 from app.localize.place.fusion import fuse, shortlist
+from app.localize.place.prior import Prior, descriptor_rows
 from app.localize.place.references import References, references
 from app.localize.place.settings import RecognitionConfig, recognition_config
 from app.localize.place.zoom import along_route, log_spread_zoom, log_zoom
@@ -56,6 +64,9 @@ from app.maps.model import ReferenceMap
 # Inliers nearer their centre than this share of the working width are left out of the
 # spread zoom (2 % of 640: 13 px, where 1 px of noise is under 8 % of the ratio).
 SPREAD_MIN_RADIUS = 0.02
+# A prior's candidates are searched exactly up to this many descriptors (a few ms); beyond,
+# the map's own index is searched and the other references' matches are dropped.
+PRIOR_EXACT_LIMIT = 300_000
 
 
 @dataclass(frozen=True)
@@ -76,24 +87,36 @@ class Recognition:
 
 
 def recognize(
-    ref_map: ReferenceMap, query: ImageFeatures, config: RecognitionConfig | None = None
+    ref_map: ReferenceMap,
+    query: ImageFeatures,
+    config: RecognitionConfig | None = None,
+    prior: Prior | None = None,
 ) -> Recognition:
     """Recognise the place of a query's features (``app.describe.extract.describe_upload``,
-    strongest first, pixels of the photo) among the map's references."""
+    strongest first, pixels of the photo) among the map's references (those ``prior`` allows;
+    at least one must be)."""
     cfg = config or recognition_config(ref_map)
     refs = references(ref_map)
     radius = place_radius(ref_map.meta, refs.spacing, cfg.decision.radius_spacings)
     n = len(refs.image_ids)
+    pool = None if prior is None else np.flatnonzero(prior.contains(refs.positions))
+    if pool is not None and not len(pool):
+        raise ValueError(f"no reference of the map lies {prior.describe() if prior else ''}")
     t0 = time.perf_counter()
     desc = np.ascontiguousarray(query.descriptors[: cfg.query_descriptors], np.float32)
-    rows, cand_of, dids, d1, votes, knn_ms = _search(ref_map, refs, desc, cfg)
+    rows, cand_of, dids, d1, votes, knn_ms = _search(ref_map, refs, desc, cfg, pool)
+    sub = slice(None) if pool is None else pool
     vlad_sim = hog_sim = None
     if cfg.use_vlad and refs.vlad is not None and refs.words is not None and len(desc):
-        vlad_sim = refs.vlad @ vlad(desc, refs.words).astype(np.float64)
+        vlad_sim = refs.vlad[sub] @ vlad(desc, refs.words).astype(np.float64)
     if cfg.use_hog and refs.hog is not None and query.hog is not None:
-        hog_sim = refs.hog @ np.asarray(query.hog, np.float64)
-    fused = fuse([votes, vlad_sim, hog_sim])
-    cand = shortlist(fused, refs.conditions, cfg.shortlist)
+        hog_sim = refs.hog[sub] @ np.asarray(query.hog, np.float64)
+    fused = fuse([votes[sub], vlad_sim, hog_sim])
+    cand = shortlist(fused, refs.conditions[sub], cfg.shortlist)
+    if pool is not None:  # back to all references: the others carry the lowest appearance
+        cand = pool[cand]
+        fused = _spread(fused, pool, n)
+        vlad_sim, hog_sim = _spread(vlad_sim, pool, n), _spread(hog_sim, pool, n)
     t1 = time.perf_counter()
     inliers, zoom, zoom_se = _verify(
         ref_map, refs, query, desc, cand, rows, cand_of, dids, d1, cfg
@@ -115,27 +138,75 @@ def recognize(
         float(rule.null_inliers), float(rule.trusted_inliers or rule.min_inliers), winner,
         decision.second, radius, votes, vlad_sim, hog_sim, zoom, zoom_se,
     )  # fmt: skip
-    order, conf = _answer_order(fused, cand, inliers, decision, refs.positions, radius, cfg, n)
+    order, conf = _answer_order(
+        fused, cand, inliers, decision, refs.positions, radius, cfg, n, pool
+    )  # fmt: skip
     return Recognition(
         evidence, decision, order, conf, (t1 - t0) * 1e3, (t2 - t1) * 1e3, knn_ms
     )  # fmt: skip
 
 
+@overload
+def _spread(cue: np.ndarray, pool: np.ndarray, n: int) -> np.ndarray: ...
+@overload
+def _spread(cue: None, pool: np.ndarray, n: int) -> None: ...
+def _spread(cue: np.ndarray | None, pool: np.ndarray, n: int) -> np.ndarray | None:
+    """(R,) a cue of the ``pool`` rows over all references, the others at its lowest."""
+    if cue is None:
+        return None
+    out = np.full(n, float(cue.min()) if len(cue) else 0.0)
+    out[pool] = cue
+    return out
+
+
+def _pool_search(
+    ref_map: ReferenceMap,
+    refs: References,
+    desc: np.ndarray,
+    cfg: RecognitionConfig,
+    pool: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray] | None:
+    """(dist, ids) (Q, knn) of an exact search over the ``pool`` rows' descriptors alone
+    (None when they are more than ``PRIOR_EXACT_LIMIT``)."""
+    import faiss
+
+    ids = descriptor_rows(ref_map, refs.row_of_image, len(refs.image_ids)).of(pool)
+    if len(ids) > PRIOR_EXACT_LIMIT:
+        return None
+    dist = np.full((len(desc), cfg.knn), np.inf, np.float32)
+    out = np.full((len(desc), cfg.knn), -1, np.int64)
+    k = min(cfg.knn, len(ids))
+    if k:
+        xb = np.ascontiguousarray(np.asarray(ref_map.descriptors)[ids], np.float32)
+        d, i = faiss.knn(desc, xb, k)
+        dist[:, :k], out[:, :k] = d, np.where(i >= 0, ids[np.maximum(i, 0)], -1)
+    return dist, out
+
+
 def _search(
-    ref_map: ReferenceMap, refs: References, desc: np.ndarray, cfg: RecognitionConfig
+    ref_map: ReferenceMap,
+    refs: References,
+    desc: np.ndarray,
+    cfg: RecognitionConfig,
+    pool: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, float]:
     """(query rows, reference indices, descriptor ids, squared distances) of the putative
-    matches, sorted by reference, the votes (R,) float64, from one k-NN search, and the
-    milliseconds of that search."""
+    matches, sorted by reference, the votes (R,) float64, from one k-NN search (over the
+    ``pool`` rows only, when given), and the milliseconds of that search."""
     n = len(refs.image_ids)
     if len(desc) == 0 or n == 0:
         e = np.zeros(0, np.int64)
         return e, e, e, np.zeros(0), np.zeros(n), 0.0
     t0 = time.perf_counter()
-    dist, ids = ref_map.search(desc, cfg.knn, cfg.ef_search)
+    got = None if pool is None else _pool_search(ref_map, refs, desc, cfg, pool)
+    dist, ids = got if got is not None else ref_map.search(desc, cfg.knn, cfg.ef_search)
     knn_ms = (time.perf_counter() - t0) * 1e3
     image = np.where(ids >= 0, np.asarray(ref_map.desc_image)[np.maximum(ids, 0)], -1)
     owner = np.where(image >= 0, refs.row_of_image[np.maximum(image, 0)], -1)
+    if pool is not None and got is None:  # the whole index was searched: keep the pool's
+        inside = np.zeros(n + 1, bool)
+        inside[pool] = True
+        owner = np.where(inside[owner], owner, -1)
     rows, cand_of, dids, d1 = knn_putatives(dist, ids, owner, cfg.match_ratio)
     voted = cand_of if cfg.vote_ratio == cfg.match_ratio else None
     if voted is None:
@@ -202,8 +273,10 @@ def _answer_order(
     radius: float,
     cfg: RecognitionConfig,
     n: int,
+    pool: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """(order (R,), confidences (R,)): see ``Recognition``."""
+    """(order, confidences (R,)): see ``Recognition``; with a ``pool``, the order holds its
+    rows alone."""
     conf = np.full(n, np.nan)
     pos = positions[cand]
     for j, c in enumerate(cand):
@@ -218,4 +291,6 @@ def _answer_order(
         verified = [first] + [c for c in verified if c != first]
     rest = np.argsort(-fused, kind="stable")
     rest = rest[~np.isin(rest, cand)]
+    if pool is not None:
+        rest = rest[np.isin(rest, pool)]
     return np.concatenate([np.array(verified, np.int64), rest]).astype(np.int64), conf

@@ -1,0 +1,124 @@
+"""A localization prior (app.localize.place.prior): only references within the radius are
+candidates, the answer never names another, and the same answer as without it where the
+radius holds the right place."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from app.geo import GeoOrigin
+from app.localize import localize
+from app.localize.place import recognize as recognize_module
+from app.localize.place.prior import Prior, prior_of, prior_radius, session_prior
+from app.maps.store import open_map
+
+
+def _photo(map_dir: Path, name: str) -> np.ndarray:
+    gray = cv2.imread(str(map_dir / "images" / name), cv2.IMREAD_GRAYSCALE)
+    assert gray is not None
+    return gray
+
+
+def _distances(result: object, centre: np.ndarray) -> np.ndarray:
+    return np.array([np.linalg.norm(m.position - centre) for m in result.matches])  # type: ignore[attr-defined]
+
+
+def test_the_right_place_inside_the_radius(small_map_dir: Path) -> None:
+    ref_map = open_map(small_map_dir)
+    rec = ref_map.image(int(ref_map.image_ids[11]))
+    gray = _photo(small_map_dir, rec.name)
+    free = localize(ref_map, gray, k=4)
+    prior = Prior(rec.position + [1.0, 0.0, 0.0], 6.0)
+    near = localize(ref_map, gray, k=20, prior=prior)
+    assert near.localized and near.matches[0].image_id == free.matches[0].image_id == rec.id
+    assert (_distances(near, prior.centre) <= 6.0).all()
+    inside = prior.contains(ref_map.positions)
+    assert len(near.matches) == min(20, int(inside.sum()))  # k asks more than the ball holds
+    ev = near.evidence
+    assert ev is not None and ev.n == len(ref_map.image_ids)  # evidence over every reference
+    assert inside[ev.shortlist].all()
+    assert (ev.votes[~inside] == 0).all()  # type: ignore[index]
+    assert ev.scores[~inside].max() <= ev.scores[inside].min() + 1e-12
+
+
+def test_never_a_reference_outside_the_radius(small_map_dir: Path) -> None:
+    ref_map = open_map(small_map_dir)
+    rec = ref_map.image(int(ref_map.image_ids[11]))
+    gray = _photo(small_map_dir, rec.name)
+    far = ref_map.image(int(ref_map.image_ids[40]))  # another part of the route
+    prior = Prior(far.position, 4.0)
+    result = localize(ref_map, gray, k=10, prior=prior)
+    assert result.matches and (_distances(result, far.position) <= 4.0).all()
+    assert rec.id not in [m.image_id for m in result.matches]
+
+
+def test_many_candidates_search_the_whole_index(
+    small_map_dir: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    ref_map = open_map(small_map_dir)
+    rec = ref_map.image(int(ref_map.image_ids[11]))
+    gray = _photo(small_map_dir, rec.name)
+    prior = Prior(rec.position, 10.0)
+    exact = localize(ref_map, gray, k=10, prior=prior)
+    monkeypatch.setattr(recognize_module, "PRIOR_EXACT_LIMIT", 0)  # the other path
+    indexed = localize(ref_map, gray, k=10, prior=prior)
+    assert indexed.matches[0].image_id == exact.matches[0].image_id == rec.id
+    assert (_distances(indexed, rec.position) <= 10.0).all()
+
+
+def test_an_empty_ball_is_a_refusal(small_map_dir: Path) -> None:
+    ref_map = open_map(small_map_dir)
+    rec = ref_map.image(int(ref_map.image_ids[11]))
+    result = localize(ref_map, _photo(small_map_dir, rec.name), prior=Prior([1e5, 0, 0], 1.0))
+    assert not result.localized and result.matches == ()
+    assert "no reference of the map lies within 1 of (100000, 0, 0)" in (result.reason or "")
+    with pytest.raises(ValueError, match="needs backend surf"):
+        localize(ref_map, _photo(small_map_dir, rec.name), backend="emd", prior=Prior([0, 0, 0], 1))
+
+
+def test_horizontal_distance() -> None:
+    p = Prior(np.zeros(3), 1.0, horizontal=True)
+    assert p.contains(np.array([[0.5, 0.5, 100.0], [1.0, 0.5, 0.0]])).tolist() == [True, False]
+    assert Prior(np.zeros(3), 1.0).contains(np.array([[0.5, 0.5, 100.0]])).tolist() == [False]
+
+
+class _Geo:
+    meta = {"geo_origin": GeoOrigin(-27.4775, 153.028, 20.0).to_meta()}
+
+
+class _Plain:
+    meta: dict = {}
+
+
+def test_prior_of_the_query_parameters() -> None:
+    assert prior_of(_Plain(), None, None) is None  # type: ignore[arg-type]
+    p = prior_of(_Plain(), "1, 2,3", 5.0)  # type: ignore[arg-type]
+    assert p is not None and p.centre.tolist() == [1, 2, 3] and not p.horizontal
+    g = prior_of(_Geo(), None, 30.0, lat=-27.4775 + 1e-4, lon=153.028)  # type: ignore[arg-type]
+    assert g is not None and g.horizontal and g.centre[1] == pytest.approx(11.08, abs=0.05)
+    bad = [
+        ("1,2", 1.0, None, None, "three finite numbers"),
+        ("a,b,c", 1.0, None, None, "three finite numbers"),
+        ("1,2,nan", 1.0, None, None, "three finite numbers"),
+        ("1,2,3", None, None, None, "needs radius"),
+        (None, 1.0, None, None, "radius needs near"),
+        ("1,2,3", 1.0, 1.0, 2.0, "not both"),
+        (None, 1.0, 1.0, None, "go together"),
+        ("1,2,3", -1.0, None, None, "radius must be"),
+    ]
+    for near, radius, lat, lon, message in bad:
+        with pytest.raises(ValueError, match=message):
+            prior_of(_Geo(), near, radius, lat, lon)  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="no geodetic origin"):
+        prior_of(_Plain(), None, 5.0, lat=1.0, lon=2.0)  # type: ignore[arg-type]
+
+
+def test_a_sure_session_gives_a_prior() -> None:
+    assert session_prior(np.zeros(3), 0.5, 10.0) is None
+    p = session_prior(np.ones(3), 0.95, prior_radius(1.2))
+    assert p is not None and p.radius == pytest.approx(12.0)
+    assert prior_radius(0.01) == 1.0
