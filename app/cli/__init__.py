@@ -64,6 +64,10 @@ COMMANDS: dict[tuple[str | None, str], tuple[str, str]] = {
     ),
     ("client", "localize"): ("app.client:localize", "send one image to a server"),
     ("client", "replay"): ("app.client:replay", "play a folder of frames like a robot"),
+    ("client", "replay-bag"): (
+        "app.client.replay_bag",
+        "play a ROS bag's frames like the robot; the answers as a ROS 2 bag of poses",
+    ),
 }
 
 GROUP_HELP = {

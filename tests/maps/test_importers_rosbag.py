@@ -15,7 +15,7 @@ from app.bags.tf import FORWARD_CAMERA, Rigid
 from app.errors import InvalidSource
 from app.geo import GeoOrigin
 from app.maps.importers import detect_format, load_source
-from app.maps.importers.bag_track import Track, slerp
+from app.bags.track import Track, slerp
 
 
 def _bag(tmp_path: Path, rec: Any, storage: str = "mcap") -> Path:

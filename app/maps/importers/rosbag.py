@@ -5,7 +5,7 @@ is taken every ``every_m`` metres of travel, not every frame. Where the camera w
 from a pose topic (``PoseStamped``, ``PoseWithCovarianceStamped``, ``TransformStamped``), the
 odometry (``nav_msgs/Odometry``) or GNSS fixes (``NavSatFix``, converted to ENU metres about
 a stated origin, else the first fix; the map then carries that geodetic origin). Each
-frame's pose is the body's at the frame's stamp (``bag_track.Track``, within ``max_dt``
+frame's pose is the body's at the frame's stamp (``app.bags.track.Track``, within ``max_dt``
 seconds); frames without one are skipped and counted by reason. The camera's orientation is
 the body's composed with its mounting T_body_camera, given or read from ``/tf_static``
 (from the body frame, the odometry's ``child_frame_id`` or ``base_frame``, to the image's
@@ -40,9 +40,9 @@ from app.bags.messages import (
 )
 from app.bags.read import Bag
 from app.bags.tf import Rigid, StaticTree
+from app.bags.track import Track, fixes_track
 from app.errors import InvalidSource
 from app.geo import GeoOrigin
-from app.maps.importers.bag_track import Track, fixes_track
 from app.maps.model import MapSource, SourceImage
 from app.rotations import matrix_from_quaternion, quaternion_from_matrix
 
