@@ -12,10 +12,10 @@ import pytest
 
 from app.bags.record import record_bag
 from app.bags.tf import FORWARD_CAMERA, Rigid
+from app.bags.track import Track, slerp
 from app.errors import InvalidSource
 from app.geo import GeoOrigin
 from app.maps.importers import detect_format, load_source
-from app.bags.track import Track, slerp
 
 
 def _bag(tmp_path: Path, rec: Any, storage: str = "mcap") -> Path:
