@@ -62,6 +62,14 @@ COMMANDS: dict[tuple[str | None, str], tuple[str, str]] = {
         "app.bench.sessions",
         "what a robot session adds to a frame: filter, in-memory and SQLite steps, memory",
     ),
+    ("bench", "prior"): (
+        "app.bench.prior",
+        "what near=x,y,z&radius=R saves on a big map of look-alike copies, and its radius",
+    ),
+    ("bench", "bags"): (
+        "app.bench.bags",
+        "maps from bags vs poses.csv: recognition, and a replay read back against its answers",
+    ),
     ("client", "localize"): ("app.client:localize", "send one image to a server"),
     ("client", "replay"): ("app.client:replay", "play a folder of frames like a robot"),
     ("client", "replay-bag"): (
