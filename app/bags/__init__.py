@@ -13,16 +13,22 @@ server and the rest of the project run without it.
 
 from __future__ import annotations
 
+from app.errors import VprError
+
 MISSING = (
     "reading and writing ROS bags needs the `bags` extra: pip install -c constraints.txt "
     "-e '.[bags]' (rosbags, rosbags-image)"
 )
 
 
+class BagsMissing(VprError, ImportError):
+    """``rosbags`` is not installed (the ``bags`` extra)."""
+
+
 def require_rosbags() -> None:
-    """ImportError with the install command when ``rosbags`` is not installed."""
+    """BagsMissing, with the install command, when ``rosbags`` is not installed."""
     try:
         import rosbags  # noqa: F401
         import rosbags.image  # noqa: F401
     except ImportError as exc:
-        raise ImportError(MISSING) from exc
+        raise BagsMissing(MISSING) from exc

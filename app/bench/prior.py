@@ -7,7 +7,8 @@ were found in many parts of a town (every copy is a perfect look-alike of the ot
 hardest case for a prior to be useful, and one where recognition without it cannot tell the
 copies apart). Each reference is extracted and indexed as in any map (``map build``'s
 defaults: the robust preset, an HNSW index past 100k descriptors; storage only, no
-calibration). Then every photo of ``--queries`` (the same route, another walk) is localized
+calibration; each distinct photo is extracted once and its copies share its features).
+Then every photo of ``--queries`` (the same route, another walk) is localized
 in process twice, alternating which goes first: without a prior, and with
 ``near`` = its true position in one copy and ``radius``. Printed: the medians of both and
 their ratio, the k-NN search's share, R@1 (within ``--tolerance`` of the truth in that copy)
@@ -70,11 +71,17 @@ def main(args: argparse.Namespace) -> int:
         raise SystemExit("--copies must be >= 1 and --radius > 0")
     t0 = time.perf_counter()
     if not (args.reuse and (args.out / "manifest.json").is_file()):
-        from app.describe.config import DEFAULT_PRESET, preset_config
+        from app.describe.config import DEFAULT_PRESET, preset_config, resolve_working_width
+        from app.describe.pool import extract_all
+        from app.maps.build import full_cameras, photo_widths
 
-        build_map(big_source(args.photos, args.copies, args.shift), args.out,
-                  preset_config(DEFAULT_PRESET), workers=args.workers, bar=True,
-                  overwrite=True)  # fmt: skip
+        route = load_source(args.photos)
+        cfg = resolve_working_width(
+            preset_config(DEFAULT_PRESET), photo_widths(route), full_cameras(route)
+        )
+        once = extract_all([im.path for im in route.images], cfg, args.workers, bar=True)
+        build_map(big_source(args.photos, args.copies, args.shift), args.out, cfg,
+                  bar=True, overwrite=True, features=once * args.copies)  # fmt: skip
         print(f"built {args.out} in {time.perf_counter() - t0:.0f} s")
     ref_map = open_map(args.out)
     info = ref_map.info()

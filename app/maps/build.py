@@ -8,11 +8,13 @@ from __future__ import annotations
 
 import os
 import shutil
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 
 from app.describe.config import ExtractConfig, resolve_working_width
+from app.describe.extract import ImageFeatures
 from app.describe.pool import extract_all
 from app.errors import InvalidSource, MapError
 from app.maps import db
@@ -100,12 +102,15 @@ def build_map(
     name: str | None = None,
     index_progress: ProgressFn | None = None,
     pose_progress: ProgressFn | None = None,
+    features: Sequence[ImageFeatures] | None = None,
 ) -> Map:
     """Extract every photo of ``source`` and write a map at ``out``; returns its snapshot.
 
     ``progress`` / ``index_progress`` / ``pose_progress`` (done, total) report photos
     extracted, descriptors indexed and photo pairs matched for the pose points; ``bar`` draws
-    a bar for each stage (unless its callback is given).
+    a bar for each stage (unless its callback is given). ``features``: the photos' features
+    already extracted with ``config`` (resolved), one per photo in order (a benchmark's copies
+    of one photo need it only once); None extracts them.
     Storage only: the localizer's calibrations are made by ``app.localize.prepare.prepare_map``.
     """
     out = Path(out)
@@ -117,7 +122,13 @@ def build_map(
         raise MapError(f"{out} exists and is not empty; choose another --out")
     fx.choose_spec(0, index_kind)  # validates the name before the long part
     config = resolve_working_width(config, photo_widths(source), full_cameras(source))
-    feats = extract_all([im.path for im in source.images], config, workers, progress, bar)
+    if features is not None and len(features) != len(source.images):
+        raise ValueError(f"{len(features)} features for {len(source.images)} photos")
+    feats = (
+        list(features)
+        if features is not None
+        else extract_all([im.path for im in source.images], config, workers, progress, bar)
+    )
     tmp = out.parent / f".{out.name}.building-{os.getpid()}"
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir(parents=True)
