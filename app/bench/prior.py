@@ -6,7 +6,7 @@ The big map replicates a route: the photos of ``--photos`` (a folder with ``pose
 were found in many parts of a town (every copy is a perfect look-alike of the others: the
 hardest case for a prior to be useful, and one where recognition without it cannot tell the
 copies apart). Each reference is extracted and indexed as in any map (``map build``'s
-defaults: the robust preset, an HNSW index past 100k descriptors; storage only, no
+defaults: the robust preset, an HNSW index past 2k descriptors, or ``--index``; storage only, no
 calibration; each distinct photo is extracted once and its copies share its features).
 Then every photo of ``--queries`` (the same route, another walk) is localized
 in process twice, alternating which goes first: without a prior, and with
@@ -39,6 +39,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--limit", type=int, default=None, help="at most N queries")
     p.add_argument("--reuse", action="store_true", help="reuse a map already built at --out")
     p.add_argument("--workers", type=int, default=None, help="extraction processes")
+    p.add_argument(
+        "--index", default="auto", help="the big map's index kind: auto (HNSW), ivf, flat"
+    )
 
 
 def big_source(photos: Path, copies: int, shift: float) -> Any:
@@ -81,7 +84,8 @@ def main(args: argparse.Namespace) -> int:
         )
         once = extract_all([im.path for im in route.images], cfg, args.workers, bar=True)
         build_map(big_source(args.photos, args.copies, args.shift), args.out, cfg,
-                  bar=True, overwrite=True, features=once * args.copies)  # fmt: skip
+                  bar=True, overwrite=True, features=once * args.copies,
+                  index_kind=args.index)  # fmt: skip
         print(f"built {args.out} in {time.perf_counter() - t0:.0f} s")
     ref_map = open_map(args.out)
     info = ref_map.info()

@@ -25,7 +25,7 @@ def test_bench_prior_on_copies_of_a_route(
         (route / "images" / name).symlink_to(small_scene_dir / "images" / name)
     args = argparse.Namespace(
         photos=route, queries=route, out=tmp_path / "big", copies=3, shift=1000.0, radius=5.0,
-        copy=None, tolerance=2.0, limit=4, reuse=False, workers=1,
+        copy=None, tolerance=2.0, limit=4, reuse=False, workers=1, index="auto",
     )  # fmt: skip
     assert bench_prior.main(args) == 0
     out = capsys.readouterr().out

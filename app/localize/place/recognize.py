@@ -73,9 +73,9 @@ PRIOR_EXACT_LIMIT = 300_000
 class Recognition:
     """The evidence, the decision (its ``winner`` indexes the shortlist), the references in
     answer order (R,) int64 indices (the winner, the other verified ones by inliers, then
-    the rest by appearance), a confidence per reference (R,) float64 (NaN: not verified) and
-    the milliseconds of the search (with the fusion), of the verification and, of the search,
-    of the k-NN search alone."""
+    the rest by appearance; with a prior, its candidates alone), a confidence per reference
+    (R,) float64 (NaN: not verified) and the milliseconds of the search (with the fusion), of
+    the verification and, of the search, of the k-NN search alone."""
 
     evidence: Evidence
     decision: Decision

@@ -149,6 +149,11 @@ def load(
             first = next(bag.read(info_topic), None)
             intr = intrinsics_of(first[1]) if first else None
         summary["camera_info"] = info_topic
+        if intr is not None and any(abs(d) > 1e-12 for d in intr.distortion):
+            summary["distortion"] = (
+                f"{intr.distortion_model} {list(intr.distortion)}: ignored, the photos are "
+                "used as recorded (undistort them before recording for a better pose)"
+            )
         images, skipped = _frames(
             bag, image_topic, track, every_m, frames, intr, body, mounting, summary
         )
