@@ -32,7 +32,10 @@ COMMANDS: dict[tuple[str | None, str], tuple[str, str]] = {
         "app.cli.evaluate_places",
         "place recognition of photos with known positions (recall, precision, PR curve)",
     ),
-    ("map", "build"): ("app.cli.maps:build", "build a map from a folder, .mat, COLMAP or Bundler"),
+    ("map", "build"): (
+        "app.cli.maps:build",
+        "build a map from a folder, .mat, COLMAP, Bundler, a ROS bag or GPS-tagged photos",
+    ),
     ("map", "add"): ("app.cli.maps:add", "add one reference image to a map"),
     ("map", "remove"): ("app.cli.maps:remove", "remove one reference image from a map"),
     ("map", "rebuild"): ("app.cli.maps:rebuild", "re-extract every image of a map"),
@@ -59,8 +62,20 @@ COMMANDS: dict[tuple[str | None, str], tuple[str, str]] = {
         "app.bench.sessions",
         "what a robot session adds to a frame: filter, in-memory and SQLite steps, memory",
     ),
+    ("bench", "prior"): (
+        "app.bench.prior",
+        "what near=x,y,z&radius=R saves on a big map of look-alike copies, and its radius",
+    ),
+    ("bench", "bags"): (
+        "app.bench.bags",
+        "maps from bags vs poses.csv: recognition, and a replay read back against its answers",
+    ),
     ("client", "localize"): ("app.client:localize", "send one image to a server"),
     ("client", "replay"): ("app.client:replay", "play a folder of frames like a robot"),
+    ("client", "replay-bag"): (
+        "app.client.replay_bag",
+        "play a ROS bag's frames like the robot; the answers as a ROS 2 bag of poses",
+    ),
 }
 
 GROUP_HELP = {

@@ -27,6 +27,7 @@ from app.backends.base import get_backend
 from app.backends.surf import MIN_FEATURES, MIN_MATCHES
 from app.features import to_gray
 from app.localize.options import LocalizeOptions
+from app.localize.place.prior import Prior
 from app.localize.place.settings import RecognitionConfig
 from app.localize.pose.estimate import PoseConfig
 from app.localize.result import LocalizeResult
@@ -62,6 +63,7 @@ def localize(
     rerank: bool = False,
     with_pose: bool = True,
     recognition: RecognitionConfig | None = None,
+    prior: Prior | None = None,
 ) -> LocalizeResult:
     """Localize a (H, W) uint8 greyscale photo against ``ref_map``.
 
@@ -73,9 +75,11 @@ def localize(
 
     intrinsics: (4,) fx, fy, cx, cy of the photo in its pixels (None: the map's camera when
     its references share one); pose: the pose step's parameters; rerank: order the matches
-    by their geometric inliers; with_pose False skips the 6-DoF pose. Raises ValueError for
-    an unknown backend or k < 1, BackendUnavailable when the backend cannot run on this map;
-    a photo that cannot be localized is a result, not an error.
+    by their geometric inliers; with_pose False skips the 6-DoF pose; prior: only the
+    references within its radius are candidates (``app.localize.place.prior``, backend
+    ``surf``). Raises ValueError for an unknown backend, k < 1 or a prior with another
+    backend, BackendUnavailable when the backend cannot run on this map; a photo that cannot
+    be localized is a result, not an error.
     """
     if k < 1:
         raise ValueError(f"k must be >= 1, got {k}")
@@ -83,6 +87,6 @@ def localize(
     answer = localizer_of(backend)
     options = LocalizeOptions(
         k, min_matches, min_features, intrinsics, pose or PoseConfig(), rerank, with_pose,
-        recognition,
+        recognition, prior,
     )  # fmt: skip
     return answer(ref_map, gray, backend, options)

@@ -56,7 +56,10 @@ SCORERS = ScorerCache()
 def localize_scored(
     ref_map: ReferenceMap, gray: np.ndarray, backend: str, options: LocalizeOptions
 ) -> LocalizeResult:
-    """The scored answer for a (H, W) uint8 photo (``app.localize.localize``)."""
+    """The scored answer for a (H, W) uint8 photo (``app.localize.localize``); ValueError
+    for a prior (only place recognition narrows its candidates)."""
+    if options.prior is not None:
+        raise ValueError(f"a prior (near, lat, lon) needs backend surf, not {backend!r}")
     scorer = SCORERS.get(ref_map, backend)
     t0 = time.perf_counter()
     judged = scorer.judge_image(gray)

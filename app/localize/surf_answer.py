@@ -54,8 +54,10 @@ def _matches(ref_map: ReferenceMap, rec: Recognition, k: int) -> tuple[Match, ..
 def localize_place(
     ref_map: ReferenceMap, gray: np.ndarray, backend: str, options: LocalizeOptions
 ) -> LocalizeResult:
-    """The SURF place-recognition answer for a (H, W) uint8 photo (``app.localize.localize``)."""
+    """The SURF place-recognition answer for a (H, W) uint8 photo (``app.localize.localize``),
+    among the references ``options.prior`` allows."""
     k, min_matches, min_features = options.k, options.min_matches, options.min_features
+    prior = options.prior
     intrinsics, pose, with_pose = options.intrinsics, options.pose, options.with_pose
     cfg = options.recognition or recognition_config(ref_map)
     t0 = time.perf_counter()
@@ -74,7 +76,12 @@ def localize_place(
         return refused_result(
             "the map has no reference photos", Timings((t1 - t0) * 1e3, 0.0), n_features, backend
         )
-    rec = recognize(ref_map, query, cfg)
+    if prior is not None and not prior.contains(ref_map.positions).any():
+        return refused_result(
+            f"no reference of the map lies {prior.describe()}", Timings((t1 - t0) * 1e3, 0.0),
+            n_features, backend,
+        )  # fmt: skip
+    rec = recognize(ref_map, query, cfg, prior)
     timings = Timings((t1 - t0) * 1e3, rec.search_ms, 0.0, rec.verify_ms, rec.knn_ms)
     matches = _matches(ref_map, rec, k)
     decision, ev = rec.decision, rec.evidence
