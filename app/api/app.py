@@ -15,7 +15,7 @@ from app.api.errors import install_error_handlers
 from app.api.holder import MapHolder
 from app.api.metrics import Metrics, RequestLogMiddleware
 from app.api.protocol import STATE_CALLBACK, STATE_TIMEOUT
-from app.api.routes import admin, compare, localize, ops, sessions
+from app.api.routes import admin, localize, ops, sessions
 from app.api.sessions import Sessions, make_store
 from app.api.threads import numpy_blas_single_thread
 from app.api.uploads import BodyLimitMiddleware
@@ -75,7 +75,6 @@ def create_app(settings: Settings | None = None, ref_map: ReferenceMap | None = 
     install_error_handlers(api)
     api.include_router(localize.router)
     api.include_router(admin.router)
-    api.include_router(compare.router)
     api.include_router(ops.router)
     api.include_router(sessions.router)
     api.add_middleware(BodyLimitMiddleware, limit=settings.max_upload_bytes)

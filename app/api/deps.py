@@ -1,4 +1,9 @@
-"""FastAPI dependencies as ``Annotated`` aliases: settings, the map snapshot, admin access."""
+"""FastAPI dependencies as ``Annotated`` aliases: settings, the map snapshot, the app's shared
+state (jobs, metrics, sessions, admission, workers), and the admin check.
+
+The state is made once per app by ``app.api.app.create_app``; these are the only readers of
+``request.app.state``. The compute gate built from them is ``app.api.compute.ComputeDep``.
+"""
 
 from __future__ import annotations
 
@@ -8,8 +13,11 @@ from typing import Annotated
 from fastapi import Depends, HTTPException, Request
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 
+from app.api.admission import Admission
 from app.api.holder import MapHolder
 from app.api.metrics import Metrics
+from app.api.sessions import Sessions
+from app.api.workers import Workers
 from app.jobs import JobRunner
 from app.maps.model import ReferenceMap
 from app.settings import Settings
@@ -38,18 +46,37 @@ def get_metrics(request: Request) -> Metrics:
     return request.app.state.metrics
 
 
+def get_sessions(request: Request) -> Sessions:
+    return request.app.state.sessions
+
+
+def get_admission(request: Request) -> Admission:
+    return request.app.state.admission
+
+
+def get_workers(request: Request) -> Workers:
+    return request.app.state.workers
+
+
 SettingsDep = Annotated[Settings, Depends(get_app_settings)]
 HolderDep = Annotated[MapHolder, Depends(get_holder)]
 MapDep = Annotated[ReferenceMap, Depends(get_map)]
 JobsDep = Annotated[JobRunner, Depends(get_jobs)]
 MetricsDep = Annotated[Metrics, Depends(get_metrics)]
+SessionsDep = Annotated[Sessions, Depends(get_sessions)]
+AdmissionDep = Annotated[Admission, Depends(get_admission)]
+WorkersDep = Annotated[Workers, Depends(get_workers)]
 
 
 def require_admin(
     settings: SettingsDep,
     credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)],
 ) -> None:
-    """403 when admin is disabled (no token configured), 401 for a missing or wrong token."""
+    """403 when admin is disabled (no token configured), 401 for a missing or wrong token.
+
+    The admin router's own dependency (``app.api.routes.admin``): every route under it is
+    checked before anything else of the request is looked at.
+    """
     if not settings.admin_enabled:
         raise HTTPException(
             403, "the admin API is disabled; set VPR_ADMIN_TOKEN on the server to enable it"
@@ -63,6 +90,3 @@ def require_admin(
     expected = settings.admin_token.get_secret_value().encode()
     if not hmac.compare_digest(credentials.credentials.encode(), expected):
         raise HTTPException(401, "wrong admin token", challenge)
-
-
-AdminDep = Annotated[None, Depends(require_admin)]

@@ -16,6 +16,8 @@ from typing import Any
 
 import numpy as np
 
+from app.api.schemas import BeliefOut, MapRef, PlaceOut, Position, SessionOut, TrackOut
+from app.api.schemas.sessions import SESSION_ID
 from app.api.session_store import MemoryStore, SessionRecord, SessionStore, SqliteStore, touched
 from app.errors import NotFound
 from app.localize.evidence import Evidence
@@ -24,7 +26,6 @@ from app.localize.tracking.motion import route_of
 from app.maps.model import ReferenceMap
 from app.settings import Settings
 
-SESSION_ID = r"^[A-Za-z0-9_-]{1,64}$"
 _SESSION_RE = re.compile(SESSION_ID)
 
 
@@ -139,7 +140,7 @@ class Sessions:
 
     def describe(
         self, session_id: str, ref_map: ReferenceMap | None, now: float | None = None
-    ) -> dict[str, Any]:
+    ) -> SessionOut:
         """GET /sessions/{id}: frames, times, the belief now; NotFound when unknown/expired."""
         now = time.time() if now is None else now
         rec = self.store.get(check_session_id(session_id), now)
@@ -155,26 +156,26 @@ class Sessions:
             route = route_of(ref_map, self.config.motion)
             if rec.state.n_refs == route.n:
                 belief = self._belief(ref_map, estimate(route, rec.state, self.config, top=5))
-        return {
-            "id": rec.id,
-            "frames": rec.frames,
-            "total_frames": rec.total_frames,
-            "created": rec.created,
-            "last_seen": rec.last_seen,
-            "expires_in_s": max(0.0, rec.last_seen + self.store.ttl_s - now),
-            "map": {"name": rec.map_name, "generation": rec.generation},
-            "current": belief is not None,
-            "belief": belief,
-            "state_bytes": rec.state.nbytes if rec.state is not None else 0,
-        }
+        return SessionOut(
+            id=rec.id,
+            frames=rec.frames,
+            total_frames=rec.total_frames,
+            created=rec.created,
+            last_seen=rec.last_seen,
+            expires_in_s=max(0.0, rec.last_seen + self.store.ttl_s - now),
+            map=MapRef(name=rec.map_name, generation=rec.generation),
+            current=belief is not None,
+            belief=belief,
+            state_bytes=rec.state.nbytes if rec.state is not None else 0,
+        )
 
-    def _belief(self, ref_map: ReferenceMap, est: TrackEstimate) -> dict[str, Any]:
-        return {
-            "track": track_out(ref_map, TrackAnswer(est, est.frames, False, None, 0)),
-            "on_map": est.on_map,
-            "velocity": est.velocity,
-            "top": [place_out(ref_map, row, mass) for row, mass in est.top],
-        }
+    def _belief(self, ref_map: ReferenceMap, est: TrackEstimate) -> BeliefOut:
+        return BeliefOut(
+            track=track_out(ref_map, TrackAnswer(est, est.frames, False, None, 0)),
+            on_map=est.on_map,
+            velocity=est.velocity,
+            top=[place_out(ref_map, row, mass) for row, mass in est.top],
+        )
 
     def forget(self, session_id: str) -> None:
         """DELETE /sessions/{id}; NotFound when there is no such session."""
@@ -182,36 +183,33 @@ class Sessions:
             raise NotFound(f"no session {session_id!r} (never started, deleted or expired)")
 
 
-def _position(p: np.ndarray) -> dict[str, float]:
-    return {"x": float(p[0]), "y": float(p[1]), "z": float(p[2])}
+def _position(p: np.ndarray) -> Position:
+    return Position(x=float(p[0]), y=float(p[1]), z=float(p[2]))
 
 
-def place_out(ref_map: ReferenceMap, row: int, mass: float) -> dict[str, Any]:
+def place_out(ref_map: ReferenceMap, row: int, mass: float) -> PlaceOut:
     rec = ref_map.image(int(np.asarray(ref_map.image_ids)[row]))
-    return {
-        "image_id": rec.id,
-        "name": rec.name,
-        "position": _position(rec.position),
-        "probability": float(mass),
-    }
+    return PlaceOut(
+        image_id=rec.id, name=rec.name, position=_position(rec.position), probability=float(mass)
+    )
 
 
-def track_out(ref_map: ReferenceMap, answer: TrackAnswer) -> dict[str, Any]:
+def track_out(ref_map: ReferenceMap, answer: TrackAnswer) -> TrackOut:
     """The ``track`` object of a localize answer."""
     est = answer.estimate
     rec = ref_map.image(int(np.asarray(ref_map.image_ids)[est.row])) if est.row >= 0 else None
-    return {
-        "localized": est.localized,
-        "image_id": rec.id if rec is not None else None,
-        "name": rec.name if rec is not None else None,
-        "position": _position(est.position) if rec is not None else None,
-        "confidence": est.confidence,
-        "frames": answer.frames,
-        "on_map": est.on_map,
-        "velocity": est.velocity,
-        "restarted": answer.restarted,
-        "reason": answer.reason,
-    }
+    return TrackOut(
+        localized=est.localized,
+        image_id=rec.id if rec is not None else None,
+        name=rec.name if rec is not None else None,
+        position=_position(est.position) if rec is not None else None,
+        confidence=est.confidence,
+        frames=answer.frames,
+        on_map=est.on_map,
+        velocity=est.velocity,
+        restarted=answer.restarted,
+        reason=answer.reason,
+    )
 
 
 def odometry_of(

@@ -8,6 +8,10 @@ import threading
 from collections.abc import Iterator
 from contextlib import contextmanager
 
+import faiss
+
+from app.features._jit import max_threads, set_threads
+
 
 class InFlight:
     """How many localize requests of this process are extracting and searching right now,
@@ -52,6 +56,22 @@ def threads_for(configured: int | None, running: int, cores: int) -> int:
     if configured is not None:
         return max(1, min(configured, cores))
     return cores if running <= 1 else 1
+
+
+@contextmanager
+def request_threads(
+    surf_threads: int | None, search_threads: int | None, light: bool
+) -> Iterator[None]:
+    """Counts one request in (``IN_FLIGHT``) and sets the calling thread's SURF (numba) and
+    FAISS (OpenMP) thread counts for it (``threads_for``; the configured VPR_SURF_THREADS and
+    VPR_SEARCH_THREADS, None: by the requests sharing the cores).
+
+    Both counts are per Python thread: this runs in the worker thread that does the work.
+    """
+    with IN_FLIGHT.running(light=light) as running:
+        set_threads(threads_for(surf_threads, running, max_threads()))
+        faiss.omp_set_num_threads(threads_for(search_threads, running, CORES))
+        yield
 
 
 def numpy_blas_single_thread() -> int:

@@ -59,6 +59,26 @@ def test_admin_disabled_without_configured_token_is_403(live: Any, method: str, 
     assert r.status_code == 403 and "VPR_ADMIN_TOKEN" in r.json()["detail"]
 
 
+def test_every_admin_route_is_behind_the_token(live: Any) -> None:
+    """The check is the admin router's: any route under /admin, listed from the app's own
+    spec (a route added later too), answers 401 without a token."""
+    app = create_app(Settings(map=live.map_dir, admin_token=live.settings.admin_token),
+                     ref_map=open_map(live.map_dir))  # fmt: skip
+    fill = {"{image_id}": "1", "{job_id}": "0123456789abcdef", "{path}": "report.json"}
+    routes = set()
+    for path, ops in app.openapi()["paths"].items():
+        for key, value in fill.items():
+            path = path.replace(key, value)
+        if path.startswith("/admin"):
+            routes |= {(method.upper(), path) for method in ops}
+    assert set(ENDPOINTS) <= routes
+    with TestClient(app) as tc:
+        for method, path in sorted(routes):
+            r = tc.request(method, path)
+            assert r.status_code == 401, (method, path, r.text)
+            assert r.json()["detail"].startswith("missing admin token")
+
+
 def test_list_references_paginated(admin: httpx.Client) -> None:
     first = admin.get("/admin/references", params={"limit": 5}).json()
     assert first["offset"] == 0 and first["limit"] == 5 and len(first["items"]) == 5

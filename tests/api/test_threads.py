@@ -5,7 +5,7 @@ from __future__ import annotations
 import threading
 from typing import Any
 
-from app.api.routes.localize import InFlight, threads_for
+from app.api.threads import IN_FLIGHT, InFlight, request_threads, threads_for
 
 
 def test_alone_uses_all_cores_and_concurrent_requests_one_each() -> None:
@@ -39,6 +39,28 @@ def test_in_flight_counts_running_requests() -> None:
     release.set()
     t.join(5)
     assert seen == [1] and gauge.count == 0
+
+
+def test_request_threads_set_the_calling_threads_counts() -> None:
+    """SURF's (numba) and the search's (OpenMP) counts are per thread: set in the thread that
+    does the work, while the request is counted in."""
+    import faiss
+    import numba
+
+    seen: dict[str, int] = {}
+
+    def work() -> None:
+        with request_threads(surf_threads=1, search_threads=1, light=True):
+            seen["numba"] = numba.get_num_threads()
+            seen["faiss"] = faiss.omp_get_max_threads()
+            seen["in_flight"] = IN_FLIGHT.count
+
+    before = IN_FLIGHT.count
+    t = threading.Thread(target=work)
+    t.start()
+    t.join(10)
+    assert seen == {"numba": 1, "faiss": 1, "in_flight": before + 1}
+    assert IN_FLIGHT.count == before
 
 
 def test_a_started_server_runs_numpy_blas_on_one_thread(live: Any) -> None:

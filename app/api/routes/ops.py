@@ -3,13 +3,12 @@
 from __future__ import annotations
 
 import os
-from typing import Any
 
-from fastapi import APIRouter, Request, Response
+from fastapi import APIRouter, Response
 from fastapi.responses import JSONResponse
 from prometheus_client import CONTENT_TYPE_LATEST
 
-from app.api.deps import HolderDep, MetricsDep
+from app.api.deps import AdmissionDep, HolderDep, MetricsDep
 from app.api.schemas import Health, Ready
 from app.describe.extract import map_extract_config
 
@@ -17,9 +16,9 @@ router = APIRouter(tags=["ops"])
 
 
 @router.get("/health", response_model=Health, operation_id="health")
-def health() -> dict[str, str]:
+def health() -> Health:
     """The process is alive (it answers even while the map loads)."""
-    return {"status": "ok"}
+    return Health(status="ok")
 
 
 @router.get(
@@ -28,7 +27,7 @@ def health() -> dict[str, str]:
     operation_id="ready",
     responses={503: {"model": Ready, "description": "map loading or failed"}},
 )
-def ready(holder: HolderDep) -> Any:
+def ready(holder: HolderDep) -> Ready | JSONResponse:
     """200 once a map is loaded, its kernels compiled and one of its photos localized; 503
     while it loads (or if loading failed). ``pid`` names the worker process that answered."""
     try:
@@ -36,17 +35,17 @@ def ready(holder: HolderDep) -> Any:
     except Exception:
         body = {"status": holder.state, "detail": holder.error or "map is loading"}
         return JSONResponse(body, status_code=503, headers={"Retry-After": "5"})
-    return {
-        "status": "ready",
-        "map": ref_map.name,
-        "generation": int(ref_map.generation),
-        "images": int(len(ref_map.image_ids)),
-        "descriptors": int(ref_map.descriptors.shape[0]),
-        "features": map_extract_config(ref_map).detector,
-        "read_only": holder.read_only is not None,
-        "pid": os.getpid(),
-        "warm_up": holder.warm_up_result,
-    }
+    return Ready(
+        status="ready",
+        map=ref_map.name,
+        generation=int(ref_map.generation),
+        images=int(len(ref_map.image_ids)),
+        descriptors=int(ref_map.descriptors.shape[0]),
+        features=map_extract_config(ref_map).detector,
+        read_only=holder.read_only is not None,
+        pid=os.getpid(),
+        warm_up=holder.warm_up_result,
+    )
 
 
 @router.get(
@@ -55,10 +54,9 @@ def ready(holder: HolderDep) -> Any:
     operation_id="metrics",
     responses={200: {"content": {"text/plain": {}}, "description": "Prometheus text format"}},
 )
-def metrics(request: Request, holder: HolderDep, m: MetricsDep) -> Response:
+def metrics(holder: HolderDep, m: MetricsDep, admission: AdmissionDep) -> Response:
     """Request counts and latency histograms per route, map size, localize outcomes,
     localize requests at work and waiting, refusals, read timeouts, clients gone."""
-    admission = request.app.state.admission
     m.inflight.set(admission.running)
     m.queued.set(admission.queued)
     try:

@@ -7,11 +7,11 @@ from __future__ import annotations
 
 from typing import Annotated, Any
 
-from fastapi import APIRouter, Depends, Path, Request
+from fastapi import APIRouter, Path
 
-from app.api.deps import HolderDep
+from app.api.deps import HolderDep, SessionsDep
 from app.api.schemas import ErrorResponse, SessionDeleted, SessionOut
-from app.api.sessions import SESSION_ID, Sessions
+from app.api.schemas.sessions import SESSION_ID
 
 router = APIRouter(tags=["sessions"])
 
@@ -20,12 +20,6 @@ _ERRORS: dict[int | str, dict[str, Any]] = {
     422: {"model": ErrorResponse, "description": "not a session id"},
 }
 
-
-def get_sessions(request: Request) -> Sessions:
-    return request.app.state.sessions
-
-
-SessionsDep = Annotated[Sessions, Depends(get_sessions)]
 SessionId = Annotated[
     str, Path(description="1-64 characters of A-Z a-z 0-9 _ -", pattern=SESSION_ID)
 ]
@@ -38,7 +32,7 @@ SessionId = Annotated[
     summary="A robot session's frames and current belief",
     responses=_ERRORS,
 )
-def get_session(session_id: SessionId, sessions: SessionsDep, holder: HolderDep) -> Any:
+def get_session(session_id: SessionId, sessions: SessionsDep, holder: HolderDep) -> SessionOut:
     try:
         ref_map = holder.get()
     except Exception:  # the map is loading: the session is still there, its belief not
@@ -53,6 +47,6 @@ def get_session(session_id: SessionId, sessions: SessionsDep, holder: HolderDep)
     summary="Forget a robot session",
     responses=_ERRORS,
 )
-def delete_session(session_id: SessionId, sessions: SessionsDep) -> Any:
+def delete_session(session_id: SessionId, sessions: SessionsDep) -> SessionDeleted:
     sessions.forget(session_id)
-    return {"id": session_id, "deleted": True}
+    return SessionDeleted(id=session_id, deleted=True)

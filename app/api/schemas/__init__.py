@@ -9,6 +9,7 @@ from typing import Any
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from app.api.schemas.admin import CompareRequest as CompareRequest
 from app.api.schemas.admin import Deleted as Deleted
 from app.api.schemas.admin import JobAccepted as JobAccepted
 from app.api.schemas.admin import JobOut as JobOut
@@ -25,6 +26,7 @@ from app.api.schemas.localize import PoseOut as PoseOut
 from app.api.schemas.localize import Position as Position
 from app.api.schemas.localize import TimingOut as TimingOut
 from app.api.schemas.localize import TrackOut as TrackOut
+from app.api.schemas.localize_query import LocalizeQuery as LocalizeQuery
 from app.api.schemas.sessions import BeliefOut as BeliefOut
 from app.api.schemas.sessions import PlaceOut as PlaceOut
 from app.api.schemas.sessions import SessionDeleted as SessionDeleted

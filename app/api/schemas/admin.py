@@ -1,4 +1,4 @@
-"""Map administration: references and background jobs (``/admin``)."""
+"""Map administration (``/admin``): references, background jobs, the backend comparison."""
 
 from __future__ import annotations
 
@@ -96,3 +96,15 @@ class JobOut(BaseModel):
     files: list[str] = Field(default_factory=list, description="URLs of the job's files")
     created: float
     finished: float | None
+
+
+class CompareRequest(BaseModel):
+    backends: list[str] = Field(default_factory=lambda: ["surf", "icp_bp", "emd"], min_length=1)
+    icp_variants: list[str] = Field(
+        default_factory=lambda: ["algorithm1"],
+        description="extra ICP-BP runs by salient-point method (the paper's Algorithm 1)",
+    )
+    refusals: bool = Field(
+        default=True,
+        description="count each backend's refusals (the queries, a grey and a noise frame)",
+    )

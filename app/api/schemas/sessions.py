@@ -6,6 +6,8 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from app.api.schemas.localize import MapRef, Position, TrackOut
 
+SESSION_ID = r"^[A-Za-z0-9_-]{1,64}$"  # a session id: 1-64 of A-Z a-z 0-9 _ -
+
 
 class PlaceOut(BaseModel):
     image_id: int

@@ -1,4 +1,7 @@
-"""Admin API: the paper's backend comparison as a job (Bearer token)."""
+"""The paper's backend comparison as a job (``POST /admin/compare``).
+
+The admin check is the router's above (``app.api.routes.admin``).
+"""
 
 from __future__ import annotations
 
@@ -6,28 +9,14 @@ from pathlib import Path
 from typing import Any
 
 from fastapi import APIRouter
-from pydantic import BaseModel, Field
 
-from app.api.deps import AdminDep, JobsDep, MapDep
-from app.api.routes.admin import AUTH
-from app.api.schemas import ErrorResponse, JobAccepted
+from app.api.deps import JobsDep, MapDep
+from app.api.schemas import CompareRequest, ErrorResponse, JobAccepted
 from app.api.workers import lower_priority
 from app.backends.base import backend_names
 from app.evaluation import check_backends, run_comparison
 
-router = APIRouter(prefix="/admin", tags=["admin"])
-
-
-class CompareRequest(BaseModel):
-    backends: list[str] = Field(default_factory=lambda: ["surf", "icp_bp", "emd"], min_length=1)
-    icp_variants: list[str] = Field(
-        default_factory=lambda: ["algorithm1"],
-        description="extra ICP-BP runs by salient-point method (the paper's Algorithm 1)",
-    )
-    refusals: bool = Field(
-        default=True,
-        description="count each backend's refusals (the queries, a grey and a noise frame)",
-    )
+router = APIRouter()
 
 
 @router.post(
@@ -35,11 +24,11 @@ class CompareRequest(BaseModel):
     status_code=202,
     response_model=JobAccepted,
     operation_id="compare_backends",
-    responses={**AUTH, 422: {"model": ErrorResponse}},  # type: ignore[dict-item]
+    responses={422: {"model": ErrorResponse}},
 )
 def compare_backends(
-    _: AdminDep, jobs: JobsDep, ref_map: MapDep, body: CompareRequest | None = None
-) -> dict[str, str]:
+    jobs: JobsDep, ref_map: MapDep, body: CompareRequest | None = None
+) -> JobAccepted:
     """Run the paper's SURF / ICP-BP / EMD comparison on this map as a job (the files of
     ``python -m app evaluate`` with the same options). Where matplotlib is not installed
     (the container image) the PNG figures are left out, and report.json's
@@ -66,4 +55,4 @@ def compare_backends(
         )
 
     job = jobs.submit("compare", run)
-    return {"job_id": job.id, "url": f"/admin/jobs/{job.id}"}
+    return JobAccepted(job_id=job.id, url=f"/admin/jobs/{job.id}")
