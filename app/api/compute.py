@@ -99,7 +99,7 @@ class Compute:
             raise
 
 
-def get_compute(
+async def get_compute(
     request: Request,
     settings: SettingsDep,
     admission: AdmissionDep,

@@ -3,6 +3,8 @@ state (jobs, metrics, sessions, admission, workers), and the admin check.
 
 The state is made once per app by ``app.api.app.create_app``; these are the only readers of
 ``request.app.state``. The compute gate built from them is ``app.api.compute.ComputeDep``.
+They are ``async`` because they only read: FastAPI runs a plain ``def`` dependency on the
+thread pool, one thread hop each, and a localize request takes eight of them.
 """
 
 from __future__ import annotations
@@ -25,36 +27,36 @@ from app.settings import Settings
 _bearer = HTTPBearer(auto_error=False, description="VPR_ADMIN_TOKEN as a Bearer token")
 
 
-def get_app_settings(request: Request) -> Settings:
+async def get_app_settings(request: Request) -> Settings:
     return request.app.state.settings
 
 
-def get_holder(request: Request) -> MapHolder:
+async def get_holder(request: Request) -> MapHolder:
     return request.app.state.holder
 
 
-def get_map(holder: Annotated[MapHolder, Depends(get_holder)]) -> ReferenceMap:
+async def get_map(holder: Annotated[MapHolder, Depends(get_holder)]) -> ReferenceMap:
     """The current map snapshot (503 while it loads), fixed for the whole request."""
     return holder.get()
 
 
-def get_jobs(request: Request) -> JobRunner:
+async def get_jobs(request: Request) -> JobRunner:
     return request.app.state.jobs
 
 
-def get_metrics(request: Request) -> Metrics:
+async def get_metrics(request: Request) -> Metrics:
     return request.app.state.metrics
 
 
-def get_sessions(request: Request) -> Sessions:
+async def get_sessions(request: Request) -> Sessions:
     return request.app.state.sessions
 
 
-def get_admission(request: Request) -> Admission:
+async def get_admission(request: Request) -> Admission:
     return request.app.state.admission
 
 
-def get_workers(request: Request) -> Workers:
+async def get_workers(request: Request) -> Workers:
     return request.app.state.workers
 
 
@@ -68,7 +70,7 @@ AdmissionDep = Annotated[Admission, Depends(get_admission)]
 WorkersDep = Annotated[Workers, Depends(get_workers)]
 
 
-def require_admin(
+async def require_admin(
     settings: SettingsDep,
     credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)],
 ) -> None:
