@@ -39,6 +39,10 @@ COMMANDS: dict[tuple[str | None, str], tuple[str, str]] = {
     ("map", "add"): ("app.cli.maps:add", "add one reference image to a map"),
     ("map", "remove"): ("app.cli.maps:remove", "remove one reference image from a map"),
     ("map", "rebuild"): ("app.cli.maps:rebuild", "re-extract every image of a map"),
+    ("map", "calibrate"): (
+        "app.cli.maps:calibrate",
+        "measure a map's calibration again on its own photos (no re-extraction)",
+    ),
     ("map", "info"): ("app.cli.maps:info", "print a map's manifest and counts"),
     ("map", "import-cameras"): (
         "app.cli.maps:import_cameras",

@@ -169,6 +169,33 @@ def cmd_rebuild(args: argparse.Namespace) -> int:
     return 0
 
 
+def add_calibrate_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("map", type=Path, help="map directory")
+
+
+@_friendly
+def cmd_calibrate(args: argparse.Namespace) -> int:
+    """Measure the map's calibration again on its own photos (no re-extraction): what a map
+    built by an earlier version lacks, e.g. the confidence table of its place answers."""
+    from app.localize.calibration import calibrate_map
+    from app.maps.calibration_meta import MapCalibration
+    from app.maps.writer import MapWriter
+
+    writer = MapWriter(args.map)
+    calibrate_map(writer)
+    cal = MapCalibration.of(writer.snapshot.meta)
+    _print(
+        {
+            "map": writer.snapshot.name,
+            "calibration_version": cal.version,
+            "current": cal.current,
+            "confidence_table": cal.confidence_table is not None,
+            "place_extent": cal.place_extent,
+        }
+    )
+    return 0 if cal.current else 1
+
+
 def add_info_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("map", type=Path, help="map directory")
     p.add_argument("--images", action="store_true", help="also list every image")

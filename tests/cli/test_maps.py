@@ -8,6 +8,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from app.cli import main
@@ -196,3 +197,33 @@ def test_the_default_map_logs_every_stage_with_counts_and_time_left(
     assert index[-1].endswith("s") and " descriptors done in " in index[-1]
     assert any(line.startswith("default map: calibrate: done in ") for line in lines)
     assert lines[-1].startswith("default map: built in ")
+
+
+def test_calibrate_measures_a_map_built_before_its_confidence_table(
+    small_map_dir: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """A map whose calibration is of an earlier version (no confidence table) gets the
+    current one from its own photos, without re-extracting them."""
+    from app.maps.calibration_meta import MapCalibration
+    from app.maps.writer import MapWriter
+
+    m = tmp_path / "m"
+    shutil.copytree(small_map_dir, m)
+    writer = MapWriter(m)
+    old = dict(writer.snapshot.meta["calibration"])
+    old["version"] = 2
+    old["places"] = {k: v for k, v in old["places"].items() if k != "confidence"}
+    writer.set_meta("calibration", old)
+    before = open_map(m)
+    assert MapCalibration.of(before.meta).confidence_table is None
+    capsys.readouterr()
+    assert main(["map", "calibrate", str(m)]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["current"] is True and out["confidence_table"] is True
+    after = open_map(m)
+    assert MapCalibration.of(after.meta).current
+    # the same features: nothing was extracted again
+    first = int(before.image_ids[0])
+    np.testing.assert_array_equal(
+        after.image_features(first).descriptors, before.image_features(first).descriptors
+    )
