@@ -10,8 +10,9 @@ import faiss
 from fastapi import FastAPI
 
 import app as package
+from app.api.admin_gate import AdminGateMiddleware
 from app.api.admission import Admission
-from app.api.errors import install_error_handlers
+from app.api.errors import UnhandledErrorMiddleware, install_error_handlers
 from app.api.holder import MapHolder
 from app.api.metrics import Metrics, RequestLogMiddleware
 from app.api.protocol import STATE_CALLBACK, STATE_TIMEOUT
@@ -78,6 +79,10 @@ def create_app(settings: Settings | None = None, ref_map: ReferenceMap | None = 
     api.include_router(compare.router)
     api.include_router(ops.router)
     api.include_router(sessions.router)
+    # innermost first: the body limit, the admin token (before any body is read), a JSON 500
+    # for a bug, the request log around them all
     api.add_middleware(BodyLimitMiddleware, limit=settings.max_upload_bytes)
+    api.add_middleware(AdminGateMiddleware, settings=settings)
+    api.add_middleware(UnhandledErrorMiddleware)
     api.add_middleware(RequestLogMiddleware, metrics=metrics)
     return api

@@ -2,12 +2,12 @@
 
 from __future__ import annotations
 
-import hmac
 from typing import Annotated
 
-from fastapi import Depends, HTTPException, Request
+from fastapi import Depends, Request
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 
+from app.api.admin_gate import check_admin
 from app.api.holder import MapHolder
 from app.api.metrics import Metrics
 from app.jobs import JobRunner
@@ -49,20 +49,10 @@ def require_admin(
     settings: SettingsDep,
     credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)],
 ) -> None:
-    """403 when admin is disabled (no token configured), 401 for a missing or wrong token."""
-    if not settings.admin_enabled:
-        raise HTTPException(
-            403, "the admin API is disabled; set VPR_ADMIN_TOKEN on the server to enable it"
-        )
-    challenge = {"WWW-Authenticate": "Bearer"}
-    if credentials is None or credentials.scheme.lower() != "bearer":
-        raise HTTPException(
-            401, "missing admin token; send 'Authorization: Bearer <token>'", challenge
-        )
-    assert settings.admin_token is not None
-    expected = settings.admin_token.get_secret_value().encode()
-    if not hmac.compare_digest(credentials.credentials.encode(), expected):
-        raise HTTPException(401, "wrong admin token", challenge)
+    """403 when admin is disabled (no token configured), 401 for a missing or wrong token
+    (``app.api.admin_gate.check_admin``, which also runs before the body is read)."""
+    header = None if credentials is None else f"{credentials.scheme} {credentials.credentials}"
+    check_admin(settings, header)
 
 
 AdminDep = Annotated[None, Depends(require_admin)]

@@ -34,6 +34,7 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse, Response
 from starlette.exceptions import HTTPException
 from starlette.requests import ClientDisconnect
+from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from app.errors import (
     BackendNotImplemented,
@@ -141,4 +142,33 @@ def install_error_handlers(app: FastAPI) -> None:
     app.add_exception_handler(RequestValidationError, on_validation_error)  # type: ignore[arg-type]
     app.add_exception_handler(VprError, on_domain_error)
     app.add_exception_handler(ValueError, on_domain_error)
-    app.add_exception_handler(Exception, on_domain_error)  # last resort: JSON 500
+    # Anything else is a bug: UnhandledErrorMiddleware answers it (Starlette's own last
+    # resort would re-raise it to the server, which then drops the keep-alive connection
+    # without saying so, and the client's next request on it fails).
+
+
+class UnhandledErrorMiddleware:
+    """A JSON 500 for an exception no handler took, logged with its traceback; the
+    connection stays usable (the server discards what is left of the request's body)."""
+
+    def __init__(self, app: ASGIApp) -> None:
+        self.app = app
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        started = False
+
+        async def tracking_send(message: Message) -> None:
+            nonlocal started
+            started = started or message["type"] == "http.response.start"
+            await send(message)
+
+        try:
+            await self.app(scope, receive, tracking_send)
+        except Exception:
+            log.exception("unhandled error on %s %s", scope.get("method"), scope.get("path"))
+            if started:  # half an answer is out: only closing the connection can tell
+                raise
+            await _json(500, "internal error; see the server log")(scope, receive, send)

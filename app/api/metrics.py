@@ -13,6 +13,9 @@ from app.api.protocol import SCOPE_FLAG
 
 access_log = logging.getLogger("app.api.access")
 
+# The methods a label may name; any other (HTTP lets a client make up its own) is "other",
+# so that no client can grow the metrics by inventing methods.
+METHODS = frozenset({"GET", "HEAD", "POST", "PUT", "DELETE", "PATCH", "OPTIONS"})
 LATENCY_BUCKETS = (0.005, 0.01, 0.025, 0.05, 0.1, 0.15, 0.2, 0.3, 0.5, 0.75, 1.0, 2.0, 5.0, 10.0)
 
 
@@ -109,10 +112,11 @@ class RequestLogMiddleware:
                 self.metrics.clients_gone.inc()
             route = getattr(scope.get("route"), "path", None) or "unmatched"
             method = scope.get("method", "")
-            self.metrics.requests.labels(method, route, str(status)).inc()
-            self.metrics.latency.labels(method, route).observe(seconds)
+            label = method if method in METHODS else "other"
+            self.metrics.requests.labels(label, route, str(status)).inc()
+            self.metrics.latency.labels(label, route).observe(seconds)
             line: dict[str, object] = {
-                "method": method,
+                "method": method[:16],
                 "path": scope.get("path", ""),
                 "status": status,
                 "ms": round(seconds * 1e3, 2),

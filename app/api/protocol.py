@@ -9,6 +9,9 @@ has started yet, and is closed; a request the app is still reading sees a discon
 
 The deadline and a callback counting timeouts come from the app's lifespan state
 (``vpr_read_timeout_s``, ``vpr_on_read_timeout``), so worker processes each read their own.
+
+A client that half-closes its socket once its request is sent (``shutdown(SHUT_WR)``) still
+gets its answer; uvicorn's own protocol drops it (``eof_received``).
 """
 
 from __future__ import annotations
@@ -62,6 +65,20 @@ class DeadlineH11Protocol(H11Protocol):
     def connection_lost(self, exc: Exception | None) -> None:
         self._disarm()
         super().connection_lost(exc)
+
+    def eof_received(self) -> bool | None:  # type: ignore[override]
+        """The client closed its side. After a complete request (a client that half-closes
+        once it has sent it) the answer is still written, then the connection closed; with
+        a request incomplete or none, the connection closes now (the client is gone)."""
+        cycle = self.cycle
+        answering = (
+            cycle is not None and not cycle.response_complete and self.conn.their_state is h11.DONE
+        )
+        if not answering:
+            return None  # asyncio closes the transport
+        assert cycle is not None
+        cycle.keep_alive = False  # no next request can come: close after the answer
+        return True  # keep the transport open for writing
 
     def on_response_complete(self) -> None:
         super().on_response_complete()

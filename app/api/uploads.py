@@ -21,13 +21,14 @@ from __future__ import annotations
 
 import io
 import json
+from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass
 
 import cv2
 import numpy as np
 from PIL import Image
-from starlette.datastructures import UploadFile
+from starlette.datastructures import FormData, UploadFile
 from starlette.requests import Request
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
@@ -198,6 +199,7 @@ async def read_image_bytes(
     content_type = request.headers.get("content-type", "")
     if content_type.lower().startswith("multipart/form-data"):
         form = await request.form(max_files=2, max_fields=10)
+        refuse_repeated_fields(form)
         field = form.get("image")
         if field is None:
             raise InvalidImage("missing multipart field 'image' (the photo to localize)")
@@ -221,8 +223,27 @@ async def read_image_bytes(
     return b"".join(chunks)
 
 
+def refuse_repeated_fields(form: FormData) -> None:
+    """InvalidImage (400) naming a field sent more than once: which one was meant is not
+    ours to guess (a parser keeps the last and drops the others without a word)."""
+    counts = Counter(key for key, _ in form.multi_items())
+    repeated = sorted(key for key, n in counts.items() if n > 1)
+    if repeated:
+        names = ", ".join(f"{key!r} ({counts[key]} times)" for key in repeated)
+        raise InvalidImage(f"multipart field sent more than once: {names}; send each once")
+
+
+async def refuse_repeated_form_fields(request: Request) -> None:
+    """``refuse_repeated_fields`` of a request's form (parsed once, then cached)."""
+    refuse_repeated_fields(await request.form())
+
+
+MAX_HEADER_BYTES = 16 * 1024  # all request headers together, as nginx's default buffers
+
+
 class BodyLimitMiddleware:
-    """Refuses request bodies over ``limit`` bytes with 413, without reading them whole.
+    """Refuses request bodies over ``limit`` bytes with 413, without reading them whole, and
+    headers over MAX_HEADER_BYTES in all with 431.
 
     A declared Content-Length over the limit is refused before any body byte is read; a
     streamed (chunked) body is counted as it arrives and refused as soon as it passes.
@@ -237,7 +258,15 @@ class BodyLimitMiddleware:
             await self.app(scope, receive, send)
             return
         declared = None
-        for name, value in scope.get("headers", ()):
+        headers = scope.get("headers", ())
+        if sum(len(name) + len(value) + 4 for name, value in headers) > MAX_HEADER_BYTES:
+            detail = (
+                f"request headers are larger than {MAX_HEADER_BYTES} bytes in all; send "
+                "fewer or shorter headers"
+            )
+            await _send_json(send, 431, detail)
+            return
+        for name, value in headers:
             if name == b"content-length":
                 try:
                     declared = int(value)

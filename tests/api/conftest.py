@@ -9,6 +9,7 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import cv2
 import httpx
@@ -76,11 +77,12 @@ def jpeg_of(path: Path, quality: int = 92) -> bytes:
 
 
 @contextmanager
-def serve(settings: Settings, wait_ready: bool = True) -> Iterator[str]:
-    """A real uvicorn server of ``create_app(settings)`` on a free loopback port; its URL."""
+def serve(settings: Settings, wait_ready: bool = True, app: Any = None) -> Iterator[str]:
+    """A real uvicorn server of ``app`` (default ``create_app(settings)``) on a free loopback
+    port; its URL."""
     port = free_port()
     config = uvicorn.Config(
-        create_app(settings),
+        app if app is not None else create_app(settings),
         host="127.0.0.1",
         port=port,
         log_level="warning",

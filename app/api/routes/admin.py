@@ -22,7 +22,7 @@ from app.api.schemas import (
     ReferenceCreated,
     ReferencePage,
 )
-from app.api.uploads import decode_cost, decode_photo, read_header
+from app.api.uploads import decode_cost, decode_photo, read_header, refuse_repeated_form_fields
 from app.api.workers import lower_priority
 from app.errors import InvalidSource, NotFound
 from app.jobs import Job
@@ -168,6 +168,7 @@ async def add_reference(
     has a full camera: its 3D points are triangulated with its neighbours' keypoints.
     """
     holder.require_writable()  # 409 before the photo is read and described
+    await refuse_repeated_form_fields(request)  # 400: two images, two x...
     intrinsics = check_intrinsics((fx, fy, cx, cy))
     position, orientation = checked_pose(x, y, z, [qw, qx, qy, qz], settings.max_coordinate)
     data = await image.read()

@@ -204,7 +204,10 @@ def odometry_steps(route: Route, odometry: np.ndarray) -> np.ndarray:
 def predict(
     route: Route, belief: np.ndarray, config: MotionConfig, odometry: np.ndarray | None = None
 ) -> np.ndarray:
-    """(V, R) belief one frame later (steps 1-4 of the module docstring), sums to 1."""
+    """(V, R) belief one frame later (steps 1-4 of the module docstring), sums to 1; a map
+    with no references (R = 0) has nothing to move."""
+    if belief.size == 0:
+        return np.zeros_like(belief, dtype=np.float64)
     v = np.asarray(config.velocities, dtype=np.float64)
     b = velocity_transition(v.size, config.velocity_change).T @ belief
     if odometry is None:
