@@ -71,6 +71,7 @@ def to_response(
             "height": photo.height,
             "working_width": int(photo.gray.shape[1]),
             "working_height": int(photo.gray.shape[0]),
+            "exif_orientation": photo.orientation,
         },
         "track": None if track is None else track_out(ref_map, track),  # type: ignore[arg-type]
     }

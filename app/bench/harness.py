@@ -67,16 +67,22 @@ def bench_map(map_dir: Path | str | None) -> Path:
 
 
 def start_server(
-    map_dir: Path | None, port: int, *, workers: int | None = None, quiet: bool = False
+    map_dir: Path | None,
+    port: int,
+    *,
+    workers: int | None = None,
+    quiet: bool = False,
+    env: dict[str, str] | None = None,
 ) -> subprocess.Popen[bytes]:
     """``python -m app serve`` of this checkout's ``app`` on loopback ``port``.
 
     The child runs from this checkout's root with it first on ``PYTHONPATH``, so it serves the
     code that started it whichever copy is installed; ``map_dir`` (None: the default map) is
-    made absolute for that. ``workers`` sets ``VPR_WORKERS``; ``quiet`` drops its stdout.
+    made absolute for that. ``workers`` sets ``VPR_WORKERS``; ``quiet`` drops its stdout;
+    ``env`` adds variables (``VPR_*`` settings) to this process's environment.
     """
     root = str(Path(__file__).resolve().parents[2])
-    env = dict(os.environ)
+    env = {**os.environ, **(env or {})}
     env["PYTHONPATH"] = os.pathsep.join(p for p in (root, env.get("PYTHONPATH")) if p)
     if workers is not None:
         env["VPR_WORKERS"] = str(workers)

@@ -17,6 +17,7 @@ import numpy as np
 
 from app.describe.config import DEFAULT_MAX_KEYPOINTS, ExtractConfig
 from app.describe.global_desc import hog_descriptor
+from app.describe.orientation import file_orientation, upright
 from app.describe.photo_prep import prepare_gray, to_photo_pixels
 from app.errors import InvalidImage, InvalidSource
 
@@ -70,13 +71,14 @@ def grey_histogram(gray: np.ndarray) -> np.ndarray:
 
 
 def read_gray(path: Path) -> np.ndarray:
-    """(H, W) uint8 grey image of a file; InvalidSource naming the file when unreadable."""
+    """(H, W) uint8 grey image of a file, turned upright by its EXIF orientation
+    (``app.describe.orientation``); InvalidSource naming the file when unreadable."""
     from app.features import to_gray
 
-    image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)  # as stored: the tag is ours to apply
     if image is None:
         raise InvalidSource(f"image {Path(path).name!r} ({path}) cannot be read as an image")
-    return np.ascontiguousarray(to_gray(image))
+    return upright(np.ascontiguousarray(to_gray(image)), file_orientation(path))
 
 
 def describe_gray(

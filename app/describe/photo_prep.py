@@ -2,11 +2,11 @@
 
 Map photos and queries go through the same two steps (``ExtractConfig.working_width``,
 ``clahe_clip``): a resize to the map's working width (area averaging when shrinking, bilinear
-when enlarging; the height keeps the aspect ratio), then CLAHE, contrast-limited adaptive
-histogram equalisation over 8x8 tiles (Zuiderveld 1994), which lifts dark regions of a night
-photo above a fixed Hessian threshold. Keypoints found on the prepared image are carried back
-to pixels of the photo itself (``to_photo_pixels``), so that intrinsics, stored sizes and
-everything downstream keep meaning pixels of the photo.
+when enlarging; the height keeps the aspect ratio, up to ``TALLEST`` working widths), then
+CLAHE, contrast-limited adaptive histogram equalisation over 8x8 tiles (Zuiderveld 1994),
+which lifts dark regions of a night photo above a fixed Hessian threshold. Keypoints found on
+the prepared image are carried back to pixels of the photo itself (``to_photo_pixels``), so
+that intrinsics, stored sizes and everything downstream keep meaning pixels of the photo.
 """
 
 from __future__ import annotations
@@ -15,13 +15,20 @@ import cv2
 import numpy as np
 
 CLAHE_TILES = (8, 8)
+# A photo is resized to the working width, but never to more than this many working widths
+# in height: a 1 x 128 strip would otherwise become 640 x 81920 (52 MP) before SURF. Every
+# camera and phone frame (portrait 9:16 is 1.8) is well inside; a taller photo is resized to
+# this height instead, so its pixels at work stay below 2.5 x working width squared.
+TALLEST = 2.5
 
 
 def working_size(width: int, height: int, working_width: int | None) -> tuple[int, int]:
-    """(width, height) of a width x height photo at ``working_width`` (None or 0: its own)."""
+    """(width, height) of a width x height photo at ``working_width`` (None or 0: its own),
+    at most ``TALLEST`` working widths high."""
     if not working_width or working_width == width:
         return int(width), int(height)
-    return int(working_width), max(1, round(height * working_width / width))
+    s = min(working_width / width, TALLEST * working_width / height)
+    return max(1, round(width * s)), max(1, round(height * s))
 
 
 def prepare_gray(

@@ -17,6 +17,7 @@ import numpy as np
 
 from app.describe.config import ExtractConfig
 from app.describe.extract import ImageFeatures
+from app.describe.orientation import file_orientation, upright
 from app.errors import InvalidImage, InvalidSource
 from app.maps import db
 from app.maps import index as fx
@@ -210,7 +211,8 @@ def make_row(
 
 
 def image_input(image: Any, name: str | None) -> tuple[bytes, np.ndarray, str]:
-    """(encoded bytes to store, (H, W) uint8 grey, name) of a path, encoded bytes or array."""
+    """(encoded bytes to store, (H, W) uint8 grey turned upright by the file's EXIF
+    orientation, name) of a path, encoded bytes or array."""
     from app.features import to_gray
 
     if isinstance(image, (str, Path)):
@@ -231,7 +233,10 @@ def image_input(image: Any, name: str | None) -> tuple[bytes, np.ndarray, str]:
     name = normalise_name(name or f"added-{uuid.uuid4().hex[:12]}.png")
     if arr is None:
         raise InvalidSource(f"image {name!r} cannot be decoded as an image")
-    return data, np.ascontiguousarray(to_gray(arr)), name
+    gray = np.ascontiguousarray(to_gray(arr))
+    if isinstance(image, (str, Path, bytes)):  # a file's EXIF orientation, as read_gray
+        gray = upright(gray, file_orientation(data))
+    return data, gray, name
 
 
 def record_of(row: db.ImageRow, n_keypoints: int) -> ImageRecord:

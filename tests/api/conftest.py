@@ -66,6 +66,39 @@ def api_map_dir(small_scene_dir: Path, tmp_path_factory: pytest.TempPathFactory)
     return out
 
 
+@pytest.fixture(scope="session")
+def robust_map_dir(small_scene_dir: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The API map's photos built with the ``robust`` preset at a 640 px working width
+    (upright SURF; the 320x240 photos and queries are enlarged to it), as maps of photos
+    without full cameras are."""
+    import dataclasses
+
+    from app.describe.config import preset_config
+    from app.localize.prepare import prepare_map
+    from app.maps.importers import load_source
+    from app.maps.model import MapSource
+
+    src = load_source(small_scene_dir)
+    kept = tuple(im for im in src.images if im.sequence not in HELD_OUT)
+    out = tmp_path_factory.mktemp("robust-map") / "map"
+    config = dataclasses.replace(preset_config("robust"), working_width=640)
+    prepare_map(MapSource(images=kept, name="api-robust"), out, config=config)
+    return out
+
+
+@pytest.fixture(scope="session")
+def robust(robust_map_dir: Path, small_scene_dir: Path, tmp_path_factory: pytest.TempPathFactory
+           ) -> Iterator[Live]:  # fmt: skip
+    """A server on ``robust_map_dir`` (admin token set; its map is not written to)."""
+    settings = Settings(
+        map=robust_map_dir,
+        admin_token=SecretStr(TOKEN),
+        jobs_dir=tmp_path_factory.mktemp("robust-jobs"),
+    )
+    with serve(settings) as url:
+        yield Live(url, robust_map_dir, small_scene_dir, settings)
+
+
 def scene_photo(scene_dir: Path, sequence: int) -> Path:
     return scene_dir / "images" / f"{sequence:04d}.png"
 
@@ -173,3 +206,33 @@ def private(api_map_dir: Path, small_scene_dir: Path, tmp_path: Path) -> Iterato
     settings = Settings(map=map_dir, admin_token=SecretStr(TOKEN), jobs_dir=tmp_path / "jobs")
     with serve(settings) as url:
         yield Live(url, map_dir, small_scene_dir, settings)
+
+
+@contextmanager
+def serve_process(map_dir: Path, env: dict[str, str] | None = None) -> Iterator[tuple[str, Any]]:
+    """``python -m app serve`` of this checkout in a process of its own (a server that may
+    be killed, or whose memory is measured), on a free loopback port: (URL, the process)."""
+    from app.bench.harness import start_server, wait_ready
+
+    port = free_port()
+    proc = start_server(map_dir, port, quiet=True, env=env)
+    url = f"http://127.0.0.1:{port}"
+    try:
+        wait_ready(url, proc, timeout=180)
+        yield url, proc
+    finally:
+        if proc.poll() is None:
+            proc.terminate()
+            try:
+                proc.wait(timeout=30)
+            except Exception:
+                proc.kill()
+                proc.wait(timeout=30)
+
+
+def peak_rss_mb(pid: int) -> float:
+    """The kernel's high-water mark of a process's resident memory (VmHWM), MB."""
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("VmHWM:"):
+            return int(line.split()[1]) / 1024
+    raise AssertionError(f"no VmHWM for process {pid}")

@@ -22,7 +22,7 @@ from app.api.schemas import (
     ReferenceCreated,
     ReferencePage,
 )
-from app.api.uploads import decode_cost, decode_photo, read_header, refuse_repeated_form_fields
+from app.api.uploads import decode_photo, read_header, refuse_repeated_form_fields, work_cost
 from app.api.workers import lower_priority
 from app.errors import InvalidSource, NotFound
 from app.jobs import Job
@@ -177,8 +177,8 @@ async def add_reference(
     def work() -> tuple[ImageRecord, ReferenceMap]:
         photo = decode_photo(data, settings.max_pixels, settings.max_side)  # validates
         stored: bytes | np.ndarray = data
-        if photo.reduced or photo.format not in STORED_AS_SENT:
-            stored = photo.gray  # saved as PNG: rebuilds then read it at working size
+        if photo.reduced or photo.format not in STORED_AS_SENT or photo.orientation != 1:
+            stored = photo.gray  # saved as PNG: rebuilds read it at working size, upright
 
         def operation(writer: Any) -> tuple[int, ReferenceMap]:
             return writer.add_reference(
@@ -197,7 +197,7 @@ async def add_reference(
 
     header = read_header(data, settings.max_pixels)
     admission: Admission = request.app.state.admission  # decoding and SURF take a turn too
-    cost = decode_cost(header, settings.max_side)
+    cost = work_cost(header, settings.max_side, settings.max_pixels, holder.get())
     async with admission.turn(cost, request.client):
         rec, new_map = await request.app.state.workers.run(work, cost > admission.light_cost)
     return {

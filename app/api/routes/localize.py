@@ -19,10 +19,10 @@ from app.api.threads import InFlight as InFlight  # re-exported: imported from h
 from app.api.uploads import (
     IMAGE_TYPES,
     Photo,
-    decode_cost,
     decode_photo,
     read_header,
     read_image_bytes,
+    work_cost,
 )
 from app.backends.base import backend_names
 from app.errors import ImageTooLarge, InvalidImage, Overloaded
@@ -129,20 +129,22 @@ async def localize_photo(
     admission: Admission = request.app.state.admission
     client = request.client  # (host, port): one keep-alive connection, e.g. one robot
 
+    px = settings.max_pixels
+
     def early(first: bytes) -> None:
         try:
-            head = read_header(first, settings.max_pixels)
+            head = read_header(first, px)
         except ImageTooLarge:
             raise
         except InvalidImage:
             return  # header not within the first bytes: decided once the body is in
-        if not admission.would_admit(decode_cost(head, settings.max_side), client):
+        if not admission.would_admit(work_cost(head, settings.max_side, px, ref_map), client):
             metrics.rejected.inc()
             raise admission.refuse(client)
 
     data = await read_image_bytes(request, early)
     header = read_header(data, settings.max_pixels)  # 400/413 before taking a turn
-    cost = decode_cost(header, settings.max_side)
+    cost = work_cost(header, settings.max_side, settings.max_pixels, ref_map)  # 413 if too big
     heavy = cost > admission.light_cost
 
     def work() -> tuple[LocalizeResult, Photo, float, TrackAnswer | None, float | None]:

@@ -77,12 +77,20 @@ class MapRef(BaseModel):
 
 
 class ImageOut(BaseModel):
-    """The photo as sent and the working size it was localized at (VPR_MAX_SIDE)."""
+    """The photo as sent (upright: its EXIF orientation applied, as a viewer shows it) and
+    the working size it was localized at (VPR_MAX_SIDE)."""
 
     width: int
     height: int
     working_width: int
     working_height: int
+    exif_orientation: int = Field(
+        default=1,
+        ge=1,
+        le=8,
+        description="the file's EXIF orientation, applied before localizing (1: none; "
+        "6: stored turned 90 degrees anticlockwise, so turned clockwise)",
+    )
 
 
 class TrackOut(BaseModel):
@@ -167,6 +175,7 @@ class LocalizeResponse(BaseModel):
                     "height": 3024,
                     "working_width": 1600,
                     "working_height": 1200,
+                    "exif_orientation": 1,
                 },
             }
         }
