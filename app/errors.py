@@ -68,3 +68,17 @@ class Conflict(VprError):
 class MapReadOnly(Conflict):
     """A write was asked of a map served read-only (VPR_MAP_READ_ONLY, or a folder that
     cannot be written)."""
+
+
+class StorageUnavailable(VprError):
+    """A store the service writes (robot sessions, the map) cannot be used right now: locked
+    by another process, read-only, damaged or gone; the client may retry after
+    ``retry_after`` seconds (503)."""
+
+    def __init__(self, message: str, retry_after: int = 1) -> None:
+        super().__init__(message)
+        self.retry_after = int(retry_after)
+
+
+class StorageFull(VprError):
+    """The disk under a store has no space left (507); nothing of the request was kept."""

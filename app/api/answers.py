@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from app.api.sessions import TrackAnswer, track_out
+from app.api.sessions import TrackAnswer, TrackFailed, track_out
 from app.api.uploads import Photo
 from app.localize import LocalizeResult
 
@@ -15,7 +15,7 @@ def to_response(
     photo: Photo,
     decode_ms: float,
     total_ms: float,
-    track: TrackAnswer | None = None,
+    track: TrackAnswer | TrackFailed | None = None,
     track_ms: float | None = None,
 ) -> dict:
     def pos(p: np.ndarray) -> dict[str, float]:
@@ -73,7 +73,8 @@ def to_response(
             "working_height": int(photo.gray.shape[0]),
             "exif_orientation": photo.orientation,
         },
-        "track": None if track is None else track_out(ref_map, track),  # type: ignore[arg-type]
+        "track": track_out(ref_map, track) if isinstance(track, TrackAnswer) else None,  # type: ignore[arg-type]
+        "track_reason": track.reason if isinstance(track, TrackFailed) else None,
     }
 
 

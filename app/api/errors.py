@@ -17,6 +17,8 @@ validation errors add ``errors`` with FastAPI's per-field list.
 | Conflict (a rebuild is running)         | 409    |
 | MapReadOnly (admin write, read-only map) | 409   |
 | MapError (map on disk damaged)          | 503    |
+| StorageUnavailable (store locked, gone) | 503    |
+| StorageFull (no space left on the disk) | 507    |
 | NoFeaturesError                         | 422    |
 | ValueError from the core (bad argument) | 422    |
 | client went away before its request was in | 499 (logged, never sent) |
@@ -47,6 +49,8 @@ from app.errors import (
     NoFeaturesError,
     NotFound,
     Overloaded,
+    StorageFull,
+    StorageUnavailable,
     VprError,
 )
 
@@ -83,6 +87,8 @@ STATUS: tuple[tuple[type[Exception], int], ...] = (
     (MapNotReady, 503),
     (Overloaded, 503),
     (MapError, 503),
+    (StorageUnavailable, 503),
+    (StorageFull, 507),
     (ValueError, 422),
 )
 

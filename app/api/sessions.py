@@ -8,6 +8,8 @@ over, and its answer says so (``restarted``, ``reason``).
 
 from __future__ import annotations
 
+import hashlib
+import logging
 import re
 import time
 from dataclasses import dataclass
@@ -16,13 +18,16 @@ from typing import Any
 
 import numpy as np
 
-from app.api.session_store import MemoryStore, SessionRecord, SessionStore, SqliteStore, touched
-from app.errors import NotFound
+from app.api.session_sqlite import SqliteStore
+from app.api.session_store import MemoryStore, SessionRecord, SessionStore, touched
+from app.errors import NotFound, StorageUnavailable
 from app.localize.evidence import Evidence
 from app.localize.tracking.filter import TrackConfig, TrackEstimate, estimate, update
 from app.localize.tracking.motion import route_of
 from app.maps.model import ReferenceMap
 from app.settings import Settings
+
+log = logging.getLogger("app.api")
 
 SESSION_ID = r"^[A-Za-z0-9_-]{1,64}$"
 _SESSION_RE = re.compile(SESSION_ID)
@@ -46,6 +51,25 @@ class TrackAnswer:
     restarted: bool
     reason: str | None
     state_bytes: int
+
+
+@dataclass(frozen=True)
+class TrackFailed:
+    """A frame localized, but its session's track could not be moved (the session store
+    failed); ``reason`` says what failed. The answer carries no ``track`` and this reason."""
+
+    reason: str
+
+
+def references_key(ref_map: ReferenceMap) -> str:
+    """What a track's state is over: the map, its base generation and its references in row
+    order. A write that changes none of them (a calibration stored in the map's meta) keeps
+    the key, and the tracks go on; any other map change starts them over."""
+    h = hashlib.blake2b(digest_size=12)
+    base = getattr(ref_map, "manifest", {}).get("base", "")
+    h.update(f"{ref_map.name}\x1f{base}\x1f".encode())
+    h.update(np.asarray(ref_map.image_ids, np.int64).tobytes())
+    return h.hexdigest()
 
 
 def make_store(settings: Settings) -> SessionStore:
@@ -81,21 +105,39 @@ class Sessions:
         evidence: Evidence | None,
         odometry: np.ndarray | None = None,
         now: float | None = None,
-    ) -> TrackAnswer:
+    ) -> TrackAnswer | TrackFailed:
         """One frame of ``session_id`` on ``ref_map``: the session's track one step on, by
-        the frame's ``evidence`` (a localize result's; None: the frame gave none)."""
+        the frame's ``evidence`` (a localize result's; None: the frame gave none); a
+        ``TrackFailed`` saying why when the session store failed."""
+        check_session_id(session_id)
+        try:
+            return self._track(session_id, ref_map, evidence, odometry, now)
+        except StorageUnavailable as exc:
+            log.warning("session %s: frame answered without its track (%s)", session_id, exc)
+            return TrackFailed(f"the track was not moved: {exc}")
+
+    def _track(
+        self,
+        session_id: str,
+        ref_map: ReferenceMap,
+        evidence: Evidence | None,
+        odometry: np.ndarray | None,
+        now: float | None,
+    ) -> TrackAnswer:
         now = time.time() if now is None else now
         frame = evidence
         route = route_of(ref_map, self.config.motion)
+        key = references_key(ref_map)
         out: dict[str, Any] = {}
 
         def change(rec: SessionRecord | None) -> SessionRecord:
             restarted, reason, state = False, None, None
-            if rec is not None and (rec.map_name, rec.generation) == (
-                ref_map.name,
-                int(ref_map.generation),
+            if (
+                rec is not None
+                and rec.map_name == ref_map.name
+                and (rec.generation == int(ref_map.generation) or rec.references == key)
             ):
-                state = rec.state
+                state = rec.state  # the same map, or only its meta changed
             elif rec is not None:
                 restarted = True
                 reason = (
@@ -121,6 +163,7 @@ class Sessions:
                     1,
                     new_state,
                     last,
+                    key,
                 )
             return touched(
                 rec,
@@ -131,9 +174,10 @@ class Sessions:
                 total_frames=rec.total_frames + 1,
                 state=new_state,
                 last=last,
+                references=key,
             )
 
-        self.store.step(check_session_id(session_id), now, change)
+        self.store.step(session_id, now, change)
         answer: TrackAnswer = out["answer"]
         return answer
 
@@ -147,7 +191,11 @@ class Sessions:
             raise NotFound(f"no session {session_id!r} (never started, deleted or expired)")
         current = (
             ref_map is not None
-            and (rec.map_name, rec.generation) == (ref_map.name, int(ref_map.generation))
+            and rec.map_name == ref_map.name
+            and (
+                rec.generation == int(ref_map.generation)
+                or rec.references == references_key(ref_map)
+            )
             and rec.state is not None
         )
         belief = None

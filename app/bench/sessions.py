@@ -99,7 +99,8 @@ def _http(map_dir: Path, url: str | None, paths: list[Path], rounds: int) -> dic
 
 
 def main(args: argparse.Namespace) -> int:
-    from app.api.session_store import MemoryStore, SqliteStore
+    from app.api.session_sqlite import SqliteStore
+    from app.api.session_store import MemoryStore
     from app.api.sessions import Sessions
     from app.bench.harness import bench_map
     from app.describe.extract import read_gray

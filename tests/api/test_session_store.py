@@ -10,7 +10,8 @@ from typing import Any
 import numpy as np
 import pytest
 
-from app.api.session_store import MemoryStore, SessionRecord, SqliteStore, touched
+from app.api.session_sqlite import SqliteStore
+from app.api.session_store import MemoryStore, SessionRecord, touched
 from app.localize.tracking.filter import TrackConfig, initial_state
 
 

@@ -13,7 +13,7 @@ from app.api.admission import Admission
 from app.api.answers import to_response
 from app.api.deps import MapDep, MetricsDep, SettingsDep
 from app.api.schemas import ErrorResponse, LocalizeResponse
-from app.api.sessions import SESSION_ID, Sessions, TrackAnswer, odometry_of
+from app.api.sessions import SESSION_ID, Sessions, TrackAnswer, TrackFailed, odometry_of
 from app.api.threads import CORES, IN_FLIGHT, threads_for
 from app.api.threads import InFlight as InFlight  # re-exported: imported from here elsewhere
 from app.api.uploads import (
@@ -147,7 +147,9 @@ async def localize_photo(
     cost = work_cost(header, settings.max_side, settings.max_pixels, ref_map)  # 413 if too big
     heavy = cost > admission.light_cost
 
-    def work() -> tuple[LocalizeResult, Photo, float, TrackAnswer | None, float | None]:
+    def work() -> tuple[
+        LocalizeResult, Photo, float, TrackAnswer | TrackFailed | None, float | None
+    ]:
         t0 = time.perf_counter()
         photo = decode_photo(data, settings.max_pixels, settings.max_side)
         decode_ms = (time.perf_counter() - t0) * 1e3

@@ -195,3 +195,8 @@ class LocalizeResponse(BaseModel):
     track: TrackOut | None = Field(
         default=None, description="the session's track (with ?session=ID), else null"
     )
+    track_reason: str | None = Field(
+        default=None,
+        description="with ?session=ID and no track: why (the session store failed; the "
+        "frame's own answer above stands)",
+    )
