@@ -16,6 +16,7 @@ Several worker processes serve one map: each watches its ``manifest.json`` (a st
 ``RELOAD_POLL_S``) and, when another process wrote a newer generation, loads it in the
 background (``app.maps.store.reopen``: the rows and added images only, unless the base
 generation changed) while requests keep the snapshot they have; then the newer one is served.
+A generation this process's own writer wrote is not loaded again: ``write`` serves it.
 
 A map served read-only (VPR_MAP_READ_ONLY, or a folder this process cannot write) is opened
 with SQLite immutable; nothing in its folder is created, removed or changed (no crash
@@ -151,7 +152,12 @@ class MapHolder:
         if seen == self._seen:
             return False
         swapped = False
-        if int(read_manifest(self.path)["generation"]) > current.generation:
+        on_disk = int(read_manifest(self.path)["generation"])
+        writer = self._writer
+        if writer is not None and writer.wrote(on_disk):
+            self._seen = seen  # this process's own write: ``write`` serves its snapshot
+            return False
+        if on_disk > current.generation:
             from app.maps.store import reopen
 
             t0 = time.perf_counter()
@@ -215,6 +221,10 @@ class MapHolder:
             return operation(writer)
         finally:
             self._serve(writer.snapshot)  # the newest, whichever write finished last
+
+    def deferred(self) -> str | None:
+        """What of the map's upkeep its writer has put off (``MapWriter.deferred``)."""
+        return None if self._writer is None else self._writer.deferred
 
     def begin_rebuild(self, submit: Callable[[], Any]) -> Any:
         """Claim the one rebuild slot and start its job (``submit() -> job``); Conflict with

@@ -3,6 +3,8 @@ generation, and writing that generation in place (under the map's write lock).""
 
 from __future__ import annotations
 
+import shutil
+import sqlite3
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -12,6 +14,7 @@ import numpy as np
 from app.describe.config import ExtractConfig
 from app.describe.extract import ImageFeatures
 from app.maps import index as fx
+from app.maps.disk import storage_error
 from app.maps.generation import VERSION
 from app.maps.generation_write import point_descriptors, write_generation
 from app.maps.pose_build import base_pose_points
@@ -29,6 +32,14 @@ def compaction_due(snap: Map) -> bool:
     nb = int(snap._base.arrays["offsets"][-1])
     pending = snap.n_descriptors - nb + len(snap._excluded)
     return pending > max(COMPACT_MIN, COMPACT_FRACTION * nb)
+
+
+def compaction_bytes(snap: Map) -> int:
+    """About how many bytes a compaction of ``snap`` writes: its base generation's files
+    grown by the share of descriptors added since, and a tenth more."""
+    base = sum(int(f["size"]) for f in snap.manifest["files"].values())
+    nb = max(int(snap._base.arrays["offsets"][-1]), 1)
+    return int(1.1 * base * max(snap.n_descriptors, nb) / nb)
 
 
 def write_base(
@@ -66,19 +77,25 @@ def write_base(
     )
     pdesc = point_descriptors(len(points[0]), dim, dict(entries), *points[1:4])
     name = gen_name(generation)
-    files = write_generation(path, name, entries, dim, spec, pdesc, points, reuse)
-    files |= base_pose_points(path, name, snap, entries, dim, keep_pose_points)
-    m = next_manifest(
-        snap,
-        version=VERSION,  # the new generation is written in this version's layout
-        base=name,
-        files=files,
-        delta_images=[],
-        removed_images=[],
-        extract=config.to_json(),
-        index=spec.to_json(),
-        dim=dim,
-    )
+    try:
+        files = write_generation(path, name, entries, dim, spec, pdesc, points, reuse)
+        files |= base_pose_points(path, name, snap, entries, dim, keep_pose_points)
+        m = next_manifest(
+            snap,
+            version=VERSION,  # the new generation is written in this version's layout
+            base=name,
+            files=files,
+            delta_images=[],
+            removed_images=[],
+            extract=config.to_json(),
+            index=spec.to_json(),
+            dim=dim,
+        )
+    except BaseException as exc:
+        shutil.rmtree(path / name, ignore_errors=True)  # a full disk keeps no half generation
+        if isinstance(exc, (OSError, sqlite3.Error)):
+            raise storage_error(exc, path, "the map was not compacted") from exc
+        raise
     cleanup(path, name)
     rows = list(snap._rows.values())
     return Map(path, m, rows, load_base(path, m, verify=False), [])

@@ -25,6 +25,7 @@ from app.describe.extract import KEYPOINT_FIELDS, ImageFeatures
 from app.errors import MapError
 from app.maps import db
 from app.maps import index as fx
+from app.maps.disk import full, no_space
 from app.maps.generation import (
     IN_INDEX,
     INDEX_FILE,
@@ -111,6 +112,8 @@ def read_database(
         finally:
             conn.close()
     except sqlite3.Error as exc:
+        if no_space(exc, Path(map_dir)):  # not damaged: SQLite could not grow its files
+            raise full(exc, Path(map_dir), "the map could not be opened") from exc
         raise MapError(
             f"{path}: not a readable map database ({exc}); restore it from a backup or "
             "build the map again"

@@ -1,10 +1,13 @@
 """Writing maps: build from a source, add/remove images, rebuild, compact, set meta.
 
 Durability: an add is acknowledged (the call returns) only after its feature file is fsynced
-and its SQLite row committed; the manifest then lists it. A crash between those steps is
-healed on load (``open_map``). A new base generation (build, rebuild, compaction) is written
-beside the old one and swapped in by the manifest's ``os.replace``. One ``MapWriter`` per
-process serialises writes with a thread lock; an ``flock`` on the map keeps other processes out.
+and its SQLite row committed (``app.maps.add_commit``: all or nothing, ``StorageFull`` when
+the disk is full); the manifest then lists it. A crash between those steps is healed on load
+(``open_map``); so is a manifest the disk had no room for (served from memory meanwhile),
+and a compaction after a durable change is put off rather than failing it (``deferred``).
+A new base generation (build, rebuild, compaction) is written beside the old one and swapped
+in by the manifest's ``os.replace``. One ``MapWriter`` per process serialises writes with a
+thread lock; an ``flock`` on the map keeps other processes out.
 
 A rebuild extracts every photo and writes its generation (under a ``.building-`` name)
 without holding the write lock, so adds and removes made meanwhile answer at once: they apply
@@ -17,6 +20,8 @@ from __future__ import annotations
 
 import contextlib
 import fcntl
+import logging
+import sqlite3
 import threading
 from collections.abc import Iterator
 from pathlib import Path
@@ -28,10 +33,12 @@ from app.describe.config import ExtractConfig, resolve_working_width
 from app.describe.extract import describe_gray
 from app.errors import Conflict, InvalidSource, MapReadOnly, NoFeaturesError, NotFound
 from app.maps import db
-from app.maps.compaction import compaction_due, write_base
-from app.maps.generation import atomic_write_bytes, read_manifest, write_manifest
+from app.maps.add_commit import commit_added
+from app.maps.compaction import compaction_bytes, compaction_due, write_base
+from app.maps.disk import no_space, room_for, storage_error
+from app.maps.generation import read_manifest
 from app.maps.generation_swap import rebuild_lock, stage_generation, swap_in
-from app.maps.pose_build import store_added_points
+from app.maps.manifest_keeper import ManifestKeeper
 from app.maps.records import (
     feature_bytes,
     image_input,
@@ -44,6 +51,7 @@ from app.maps.store import load_base, open_map, read_only_reason, reopen
 from app.progress import ProgressFn, Stage
 
 MIN_KEYPOINTS = 10
+log = logging.getLogger(__name__)
 
 
 class MapWriter:
@@ -56,6 +64,7 @@ class MapWriter:
             raise MapReadOnly(f"map is read-only ({reason}); it cannot be edited")
         self._lock = threading.Lock()
         self._snap = open_map(self.path)
+        self._manifests = ManifestKeeper(self.path, self._snap.generation)
         self._rebuilding = False
         self._deferred_unlinks: list[Path] = []  # photos removed while a rebuild reads them
 
@@ -63,21 +72,31 @@ class MapWriter:
     def snapshot(self) -> Map:
         return self._snap
 
+    @property
+    def deferred(self) -> str | None:
+        """What of the map's upkeep is put off now (a manifest or a compaction the disk had
+        no room for), or None; acknowledged changes are durable either way."""
+        return self._manifests.deferred
+
+    def wrote(self, generation: int) -> bool:
+        """Whether this writer wrote (or is writing) the manifest of ``generation``."""
+        return self._manifests.wrote(generation)
+
     @contextlib.contextmanager
     def _locked(self) -> Iterator[Map]:
         with self._lock, open(self.path / ".write.lock", "a+") as lockf:
             fcntl.flock(lockf.fileno(), fcntl.LOCK_EX)
             try:
-                if read_manifest(self.path)["generation"] != self._snap.generation:
+                on_disk = int(read_manifest(self.path)["generation"])
+                if on_disk != self._manifests.on_disk:
                     self._snap = reopen(self._snap)  # another process wrote meanwhile
+                    self._manifests.seen(on_disk)
                 yield self._snap
             finally:
                 fcntl.flock(lockf.fileno(), fcntl.LOCK_UN)
 
     def _next_manifest(self, snap: Map, **changes: Any) -> dict[str, Any]:
-        m = {**snap.manifest, **changes, "generation": snap.generation + 1}
-        write_manifest(self.path, m)
-        return m
+        return self._manifests.next(snap, **changes)
 
     def add(
         self,
@@ -135,27 +154,10 @@ class MapWriter:
                     f"image {name!r} would share its file with {clash!r}, already in map "
                     f"{snap.name!r}; choose another name"
                 )
-            conn = db.connect(self.path)
-            try:
-                conn.execute("BEGIN IMMEDIATE")
-                row = db.insert_image(
-                    conn, make_row(name, label, pos, q, k, sequence, round, gray.shape, fbytes)
-                )
-                (self.path / "features").mkdir(exist_ok=True)
-                atomic_write_bytes(self.path / "features" / f"{row.id:08d}.npz", fbytes)
-                store_added_points(self.path, snap, row.id, feats, k, q, pos)
-                img = self.path / row.image_file
-                img.parent.mkdir(parents=True, exist_ok=True)
-                atomic_write_bytes(img, data)
-                conn.execute("COMMIT")
-            except BaseException:
-                if conn.in_transaction:
-                    conn.execute("ROLLBACK")
-                raise
-            finally:
-                conn.close()
-            delta = [*snap._delta, (row.id, feats)]
-            m = self._next_manifest(snap, delta_images=[i for i, _ in delta])
+            new = make_row(name, label, pos, q, k, sequence, round, gray.shape, fbytes)
+            row = commit_added(self.path, snap, new, fbytes, feats, data, (k, q, pos))
+            delta = [*snap._delta, (row.id, feats)]  # durable from here on
+            m = self._manifests.record(snap, delta_images=[i for i, _ in delta])
             self._snap = snap.with_changes(m, [*snap._rows.values(), row], delta)
         self._maybe_compact()
         return row.id, self._snap
@@ -166,18 +168,21 @@ class MapWriter:
         with self._locked() as snap:
             if image_id not in snap._rows:
                 raise NotFound(f"image {image_id} is not in map {snap.name!r}")
-            conn = db.connect(self.path)
             try:
-                db.delete_image(conn, image_id)
-            finally:
-                conn.close()
+                conn = db.connect(self.path)
+                try:
+                    db.delete_image(conn, image_id)
+                finally:
+                    conn.close()
+            except (OSError, sqlite3.Error) as exc:
+                raise storage_error(exc, self.path, "the reference was not deleted") from exc
             row = snap._rows[image_id]
             rows = [r for r in snap._rows.values() if r.id != image_id]
             delta = [(i, f) for i, f in snap._delta if i != image_id]
             removed = list(snap.manifest.get("removed_images", []))
             if len(delta) == len(snap._delta):
                 removed.append(image_id)
-            m = self._next_manifest(
+            m = self._manifests.record(
                 snap, delta_images=[i for i, _ in delta], removed_images=removed
             )
             self._snap = snap.with_changes(m, rows, delta)
@@ -188,10 +193,9 @@ class MapWriter:
                 (self.path / row.image_file).unlink(missing_ok=True)
         if self._rebuilding:
             return self._snap  # the rebuild's new generation leaves it out
-        if self._snap.index_spec.kind == "flat" and len(self._snap._excluded):
-            # exact search with an id filter loses BLAS speed; a flat base is cheap to rewrite
-            return self.compact()
-        self._maybe_compact()
+        # exact search with an id filter loses BLAS speed; a flat base is cheap to rewrite
+        flat = self._snap.index_spec.kind == "flat" and len(self._snap._excluded) > 0
+        self._maybe_compact(now=flat)
         return self._snap
 
     def set_meta(self, key: str, value: Any) -> Map:
@@ -204,11 +208,27 @@ class MapWriter:
             self._snap = snap.with_changes(m, list(snap._rows.values()), list(snap._delta))
         return self._snap
 
-    def _maybe_compact(self) -> None:
-        if self._rebuilding:
-            return  # the rebuild's generation replaces the base soon
-        if compaction_due(self._snap):
+    def _maybe_compact(self, now: bool = False) -> None:
+        """Compact when due (or ``now``), after a durable change: a compaction the disk has
+        no room for is put off (``deferred``), one that fails leaves the map as it was."""
+        if self._rebuilding or not (now or compaction_due(self._snap)):
+            return  # (a rebuild's generation replaces the base soon)
+        need = compaction_bytes(self._snap)
+        if not room_for(self.path, need):
+            self._manifests.defer(
+                "compaction",
+                f"compaction put off: it needs about {need / 2**20:.0f} MiB and the map's disk "
+                "has less free; the changes stay in the delta",
+            )
+            return
+        try:
             self.compact()
+        except Exception as exc:  # noqa: BLE001 - the change itself is durable already
+            log.warning("map %s: compaction failed (%s); the changes stay in the delta",
+                        self.path, exc, exc_info=not no_space(exc))  # fmt: skip
+            self._manifests.defer("compaction", f"compaction put off ({exc})")
+        else:
+            self._manifests.defer("compaction", None)
 
     def compact(
         self,

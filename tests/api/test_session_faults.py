@@ -5,7 +5,6 @@ immutable, deleted, damaged)."""
 from __future__ import annotations
 
 import contextlib
-import os
 import shutil
 import subprocess
 import sys
@@ -19,7 +18,7 @@ import pytest
 from pydantic import SecretStr
 
 from app.settings import Settings
-from tests.api.conftest import TOKEN, Live, serve, serve_process
+from tests.api.conftest import TOKEN, Live, fill_disk, serve, serve_process, tmpfs
 
 
 def _frame(url: str, data: bytes, session: str = "robot-1") -> dict[str, Any]:
@@ -83,32 +82,14 @@ def test_store_locked_by_another_process(live: Live, tmp_path: Path) -> None:
 
 
 def test_store_on_a_full_disk_then_freed(live: Live, tmp_path: Path) -> None:
-    disk = tmp_path / "small"
-    disk.mkdir()
-    subprocess.run(["mount", "-t", "tmpfs", "-o", "size=256k", "tmpfs", str(disk)], check=True)
-    try:
-        data = live.jpeg(live.held_out[0])
-        with _sessions_server(live, disk) as url:
-            assert _frame(url, data)["track"]["frames"] == 1
-            _fill(disk / "filler")
-            for _ in range(3):
-                _no_track(_frame(url, data), "full")
-            (disk / "filler").unlink()
-            assert _frame(url, data)["track"] is not None
-    finally:
-        subprocess.run(["umount", "-l", str(disk)], check=True)
-
-
-def _fill(path: Path) -> None:
-    """Write ``path`` until its file system has no byte left."""
-    fd = os.open(path, os.O_WRONLY | os.O_CREAT)
-    try:
-        for size in (1 << 16, 4096, 512, 1):
-            with contextlib.suppress(OSError):
-                while True:
-                    os.write(fd, b"\0" * size)
-    finally:
-        os.close(fd)
+    data = live.jpeg(live.held_out[0])
+    with tmpfs(tmp_path / "small", "256k") as disk, _sessions_server(live, disk) as url:
+        assert _frame(url, data)["track"]["frames"] == 1
+        fill_disk(disk / "filler")
+        for _ in range(3):
+            _no_track(_frame(url, data), "full")
+        (disk / "filler").unlink()
+        assert _frame(url, data)["track"] is not None
 
 
 def test_store_files_made_immutable_deleted_and_damaged(live: Live, tmp_path: Path) -> None:

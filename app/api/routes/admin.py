@@ -124,6 +124,7 @@ def upload_name(filename: str | None) -> str:
         400: {"model": ErrorResponse},
         409: _READ_ONLY,
         422: {"model": ErrorResponse},
+        507: {"model": ErrorResponse, "description": "no space left: nothing was stored"},
     },
 )
 async def add_reference(
@@ -204,6 +205,8 @@ async def add_reference(
         "id": int(rec.id),
         "generation": int(new_map.generation),
         "n_keypoints": rec.n_keypoints,
+        "durable": True,  # 201 only once committed; a full disk is 507 with nothing kept
+        "warning": holder.deferred(),
     }
 
 
@@ -211,7 +214,12 @@ async def add_reference(
     "/references/{image_id}",
     response_model=Deleted,
     operation_id="delete_reference",
-    responses={**AUTH, 404: {"model": ErrorResponse}, 409: _READ_ONLY},  # type: ignore[dict-item]
+    responses={
+        **AUTH,  # type: ignore[dict-item]
+        404: {"model": ErrorResponse},
+        409: _READ_ONLY,
+        507: {"model": ErrorResponse},
+    },
 )
 def delete_reference(
     _: AdminDep, holder: HolderDep, image_id: Annotated[int, PathParam(ge=0, le=MAX_INT64)]

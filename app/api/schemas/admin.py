@@ -41,12 +41,28 @@ class ReferenceOut(BaseModel):
 
 
 class ReferenceCreated(BaseModel):
+    """A 201: the reference is durable (committed; it survives a crash or a power cut)."""
+
     model_config = ConfigDict(
-        json_schema_extra={"example": {"id": 479, "generation": 4, "n_keypoints": 903}}
+        json_schema_extra={
+            "example": {
+                "id": 479,
+                "generation": 4,
+                "n_keypoints": 903,
+                "durable": True,
+                "warning": None,
+            }
+        }
     )
     id: int
     generation: int
     n_keypoints: int
+    durable: bool = Field(default=True, description="always true: 201 only once durable")
+    warning: str | None = Field(
+        default=None,
+        description="map upkeep put off (a manifest or compaction the disk had no room for); "
+        "the reference is durable all the same",
+    )
 
 
 class ReferencePage(BaseModel):
