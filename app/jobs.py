@@ -17,7 +17,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
-from app.errors import NotFound, VprError
+from app.errors import Conflict, NotFound, VprError
 
 JobFn = Callable[[Callable[[float], None], Path], Any]
 
@@ -40,7 +40,9 @@ class Job:
 class JobRunner:
     """Runs jobs in background threads; ``get`` returns consistent snapshots."""
 
-    def __init__(self, root: Path | None = None, max_jobs: int = 100) -> None:
+    def __init__(
+        self, root: Path | None = None, max_jobs: int = 100, one_at_a_time: tuple[str, ...] = ()
+    ) -> None:
         if root is None:
             root = Path(tempfile.mkdtemp(prefix="vpr-jobs-"))
         self.root = Path(root)
@@ -49,16 +51,27 @@ class JobRunner:
         self._threads: dict[str, threading.Thread] = {}
         self._lock = threading.Lock()
         self._max_jobs = max_jobs
+        self._single = frozenset(one_at_a_time)  # kinds of which one job runs at a time
 
     def submit(self, kind: str, fn: JobFn) -> Job:
-        """Start ``fn(progress, files_dir)`` in a new thread; returns the queued job."""
+        """Start ``fn(progress, files_dir)`` in a new thread; returns the queued job.
+        Conflict (with the running job's id) for a kind of ``one_at_a_time`` while one of
+        that kind has not finished."""
         job_id = uuid.uuid4().hex[:16]
         files = self.root / job_id
-        files.mkdir(parents=True, exist_ok=True)
         job = Job(job_id, kind, "queued", 0.0, time.time(), None, None, None, files)
         with self._lock:
+            running = [j for j in self._jobs.values() if j.kind == kind and j.finished is None]
+            if kind in self._single and running:
+                other = running[0].id
+                raise Conflict(
+                    f"a {kind} job is already running (job {other}); one runs at a time: "
+                    f"wait for it, GET /admin/jobs/{other}",
+                    job_id=other,
+                )
             self._forget_old()
             self._jobs[job_id] = job
+        files.mkdir(parents=True, exist_ok=True)
         thread = threading.Thread(target=self._run, args=(job_id, fn), name=f"job-{kind}")
         thread.daemon = True
         with self._lock:

@@ -68,7 +68,8 @@ def create_app(settings: Settings | None = None, ref_map: ReferenceMap | None = 
     )
     api.state.settings = settings
     api.state.holder = holder
-    api.state.jobs = JobRunner(settings.jobs_dir)
+    # a comparison keeps a core busy for minutes: one at a time (409 with its job_id)
+    api.state.jobs = JobRunner(settings.jobs_dir, one_at_a_time=("compare",))
     api.state.metrics = metrics
     api.state.admission = Admission(settings.inflight_limit, settings.max_queue)
     api.state.workers = workers

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import socket
+import time
 import uuid
 from typing import Any
 
@@ -177,3 +178,20 @@ def test_oversized_headers_are_refused_with_431(live: Any) -> None:
     r = httpx.get(f"{live.url}/health", headers=big, timeout=10)
     assert r.status_code == 431 and "16384 bytes" in r.json()["detail"]
     assert httpx.get(f"{live.url}/health", headers={"x-pad": "a" * 8000}).status_code == 200
+
+
+# -- also noted: one comparison at a time ----------------------------------------------------
+def test_a_second_comparison_while_one_runs_is_409_with_its_job_id(admin: httpx.Client) -> None:
+    body = {"backends": ["emd"], "refusals": False}
+    first = admin.post("/admin/compare", json=body)
+    assert first.status_code == 202, first.text
+    job = first.json()["job_id"]
+    second = admin.post("/admin/compare", json=body)
+    assert second.status_code == 409, second.text
+    assert second.json()["job_id"] == job and "one runs at a time" in second.json()["detail"]
+    while admin.get(f"/admin/jobs/{job}").json()["state"] in ("queued", "running"):
+        time.sleep(0.1)
+    third = admin.post("/admin/compare", json=body)
+    assert third.status_code == 202
+    while admin.get(f"/admin/jobs/{third.json()['job_id']}").json()["finished"] is None:
+        time.sleep(0.1)

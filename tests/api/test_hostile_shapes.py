@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import io
 import struct
+import time
 from typing import Any
 
 import cv2
@@ -136,7 +137,7 @@ def test_exif_orientation_is_applied_to_an_added_reference(private: Any) -> None
         assert r.json()["matches"][0]["image_id"] == image_id
         job = admin.post("/admin/index/rebuild").json()["job_id"]  # read back from disk
         while (state := admin.get(f"/admin/jobs/{job}").json())["state"] in ("queued", "running"):
-            pass
+            time.sleep(0.1)
         assert state["state"] == "succeeded", state
         r = _post(private.url, private.jpeg(sequence), "image/jpeg")
         assert r.json()["matches"][0]["image_id"] == image_id

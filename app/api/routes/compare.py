@@ -35,7 +35,11 @@ class CompareRequest(BaseModel):
     status_code=202,
     response_model=JobAccepted,
     operation_id="compare_backends",
-    responses={**AUTH, 422: {"model": ErrorResponse}},  # type: ignore[dict-item]
+    responses={
+        **AUTH,  # type: ignore[dict-item]
+        409: {"model": ErrorResponse, "description": "a comparison is running (its job_id)"},
+        422: {"model": ErrorResponse},
+    },
 )
 def compare_backends(
     _: AdminDep, jobs: JobsDep, ref_map: MapDep, body: CompareRequest | None = None
