@@ -4,7 +4,8 @@ Starts a real server (``python -m app serve``) in a subprocess on a free loopbac
 1. the robot alone: 640x480 JPEG frames at ``--robot-hz`` (it waits for each answer, and
    sends the next frame at the next tick): its unloaded latency;
 2. the same robot beside ``--clients`` clients that each send ``--megapixels`` photos (a map
-   photo enlarged, with sensor-like grain so the JPEG is as large as a camera's) in a loop.
+   photo enlarged, with sensor-like grain so the JPEG is as large as a camera's) in a loop;
+   ``--shape tall`` and ``strip`` send the shapes that cost most memory (``shaped``).
    By default a client waits the Retry-After it is given after a 503; ``--no-backoff``
    makes them retry at once, as a hostile client would.
 The two phases alternate ``--rounds`` times (``--baseline`` and ``--duration`` seconds in
@@ -60,15 +61,41 @@ class Tally:
         return f"p50 {p[0]:.0f}  p95 {p[1]:.0f}  p99 {p[2]:.0f} ms ({len(self.ok_ms)} answers)"
 
 
-def photos(map_dir: Path, megapixels: float, n: int, seed: int = 0) -> tuple[list[bytes], list]:
-    """(big JPEGs of ``megapixels``, 640x480 robot JPEGs) made from the map's own photos."""
+SHAPES = ("photo", "tall", "strip")
+
+
+def shaped(img: np.ndarray, shape: str, megapixels: float, rng: np.random.Generator) -> bytes:
+    """One client's photo of ``shape`` from a map photo (BGR): ``photo`` a 4:3 camera JPEG of
+    ``megapixels`` with sensor-like grain; ``tall`` a PNG of that many pixels 2.5 times as
+    high as wide (the most a photo is described at, and decoded whole); ``strip`` a PNG one
+    pixel wide and 128-200 high (a few hundred bytes that were enlarged to the working
+    width: 640x81920 before SURF)."""
+    if shape == "strip":
+        column = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)[:, [img.shape[1] // 2]]
+        strip = cv2.resize(column, (1, int(rng.integers(128, 201))), interpolation=cv2.INTER_AREA)
+        return cv2.imencode(".png", strip)[1].tobytes()
+    aspect = 4 / 3 if shape == "photo" else 1 / 2.5
+    width = int(math.sqrt(megapixels * 1e6 * aspect))
+    height = int(megapixels * 1e6 // width)
+    large = cv2.resize(img, (width, height), interpolation=cv2.INTER_CUBIC)
+    if shape == "tall":
+        return cv2.imencode(".png", large, [cv2.IMWRITE_PNG_COMPRESSION, 1])[1].tobytes()
+    # grain of sigma 6 at quality 92: ~7.5 MiB at 25 MP, as a phone camera writes
+    noise = rng.normal(0, 6, large.shape[:2]).astype(np.float32)[..., None]
+    large = np.clip(large + noise, 0, 255).astype(np.uint8)
+    return cv2.imencode(".jpg", large, [cv2.IMWRITE_JPEG_QUALITY, 92])[1].tobytes()
+
+
+def photos(
+    map_dir: Path, megapixels: float, n: int, seed: int = 0, shape: str = "photo"
+) -> tuple[list[bytes], list]:
+    """(``n`` big photos of ``shape`` (``shaped``), 640x480 robot JPEGs) made from the map's
+    own photos."""
     files = sorted((map_dir / "images").glob("*"))
     if not files:
         raise SystemExit(f"{map_dir}/images has no photos to send")
     picks = [files[i] for i in np.linspace(0, len(files) - 1, max(n, 20)).astype(int)]
     rng = np.random.default_rng(seed)
-    width = int(math.sqrt(megapixels * 1e6 * 4 / 3))
-    height = int(megapixels * 1e6 // width)
     big, robot = [], []
     for i, path in enumerate(picks):
         img = cv2.imread(str(path), cv2.IMREAD_COLOR)
@@ -77,20 +104,16 @@ def photos(map_dir: Path, megapixels: float, n: int, seed: int = 0) -> tuple[lis
         small = cv2.resize(img, ROBOT_SIZE, interpolation=cv2.INTER_AREA)
         robot.append(cv2.imencode(".jpg", small, [cv2.IMWRITE_JPEG_QUALITY, 90])[1].tobytes())
         if i < n:
-            large = cv2.resize(img, (width, height), interpolation=cv2.INTER_CUBIC)
-            # grain of sigma 6 at quality 92: ~7.5 MiB at 25 MP, as a phone camera writes
-            noise = rng.normal(0, 6, large.shape[:2]).astype(np.float32)[..., None]
-            large = np.clip(large + noise, 0, 255).astype(np.uint8)
-            jpg = cv2.imencode(".jpg", large, [cv2.IMWRITE_JPEG_QUALITY, 92])[1].tobytes()
-            big.append(jpg)
+            big.append(shaped(img, shape, megapixels, rng))
     return big, robot
 
 
 def post(client: httpx.Client, data: bytes) -> tuple[str, float, float | None, bool]:
     """(status or error name, ms, Retry-After seconds or None, localized)."""
     t0 = time.perf_counter()
+    ctype = "image/png" if data[:4] == b"\x89PNG" else "image/jpeg"
     try:
-        r = client.post("/localize", content=data, headers={"content-type": "image/jpeg"})
+        r = client.post("/localize", content=data, headers={"content-type": ctype})
     except httpx.HTTPError as exc:
         return type(exc).__name__, (time.perf_counter() - t0) * 1e3, None, False
     ms = (time.perf_counter() - t0) * 1e3
@@ -192,6 +215,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--map", type=Path, default=None, help="map dir (default: default map)")
     parser.add_argument("--clients", type=int, default=16, help="clients sending big photos")
     parser.add_argument("--megapixels", type=float, default=25.0, help="size of their photos")
+    parser.add_argument(
+        "--shape",
+        choices=SHAPES,
+        default="photo",
+        help="their photos: photo (4:3 JPEG), tall (PNG 2.5x as high as wide), strip (1 px "
+        "wide PNG, 128-200 high; --megapixels unused)",
+    )
     parser.add_argument("--duration", type=float, default=30.0, help="loaded phase, seconds")
     parser.add_argument("--baseline", type=float, default=10.0, help="robot alone, seconds")
     parser.add_argument("--robot-hz", type=float, default=10.0, help="robot frame rate")
@@ -205,7 +235,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def main(args: argparse.Namespace) -> int:
     map_dir = bench_map(args.map)
-    big, frames = photos(Path(map_dir), args.megapixels, min(args.clients, 8))
+    big, frames = photos(Path(map_dir), args.megapixels, min(args.clients, 8), shape=args.shape)
     port = free_port()
     url = f"http://127.0.0.1:{port}"
     proc = start_server(Path(map_dir), port)
@@ -229,8 +259,10 @@ def main(args: argparse.Namespace) -> int:
         for k in ("MAX_INFLIGHT", "MAX_QUEUE", "MAX_SIDE")
     )
     print(f"map {map_dir}  {env}")
+    kind = {"photo": f"{args.megapixels:g} MP JPEG", "tall": f"{args.megapixels:g} MP tall PNG",
+            "strip": "1-px-wide PNG strips"}[args.shape]  # fmt: skip
     print(
-        f"{args.clients} clients x {args.megapixels:g} MP JPEG ({min(mb):.1f}-{max(mb):.1f} MiB), "
+        f"{args.clients} clients x {kind} ({min(mb):.2g}-{max(mb):.2g} MiB), "
         f"{'no backoff' if args.no_backoff else 'waiting Retry-After'}, {args.duration:g} s "
         f"beside the robot ({args.baseline:g} s alone) in {args.rounds} rounds; "
         f"robot {ROBOT_SIZE[0]}x{ROBOT_SIZE[1]} at {args.robot_hz:g} Hz"
