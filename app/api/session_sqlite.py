@@ -94,6 +94,7 @@ class SqliteStore:
         if held is not None and held[0] == self._epoch and held[2] == _inode(self.path):
             return held[1]
         if held is not None:  # recreated, or the file was deleted or replaced under it
+            self._local.db = None
             held[1].close()
         db = sqlite3.connect(self.path, timeout=BUSY_TIMEOUT_S, isolation_level=None)
         try:
@@ -133,12 +134,17 @@ class SqliteStore:
             gone = _code(exc) in _RECREATE or any(m in message for m in _GONE_MESSAGES)
             if gone:
                 self._recreate(epoch, f"is gone or damaged ({message})")
-            held = getattr(self._local, "db", None)
-            if held is not None and held[1].in_transaction:
+            elif _code(exc) == "SQLITE_CANTOPEN":  # its folder removed: made again next time
                 try:
-                    held[1].execute("ROLLBACK")
-                except sqlite3.Error:
+                    self.path.parent.mkdir(parents=True, exist_ok=True)
+                except OSError:
                     pass
+            held = getattr(self._local, "db", None)
+            try:
+                if held is not None and held[1].in_transaction:
+                    held[1].execute("ROLLBACK")
+            except sqlite3.Error:
+                pass
             state = "recreated empty" if gone else "left as it is, tried again next time"
             raise StorageUnavailable(
                 f"the session store {self.path} failed to {what} ({_code(exc) or 'error'}: "

@@ -95,3 +95,17 @@ def test_sqlite_steps_do_not_interleave_across_processes(tmp_path: Path) -> None
     rec = SqliteStore(tmp_path, 600.0, 8).get("x", 40.0)
     assert rec is not None
     assert rec.frames == 80 and rec.last["n"] == 80  # no step lost to a concurrent one
+
+
+def test_sqlite_store_whose_folder_is_removed_comes_back(tmp_path: Path) -> None:
+    import shutil
+
+    from app.errors import StorageUnavailable
+
+    store = SqliteStore(tmp_path / "s", 60.0, 8)
+    store.step("x", 0.0, bump(0.0))
+    shutil.rmtree(tmp_path / "s")
+    with pytest.raises(StorageUnavailable, match="SQLITE_CANTOPEN"):
+        store.step("x", 1.0, bump(1.0))
+    assert store.step("x", 2.0, bump(2.0)).frames == 1  # a new, empty store
+    assert (tmp_path / "s" / "sessions.sqlite").is_file()
