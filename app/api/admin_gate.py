@@ -4,8 +4,10 @@
 wrong token); the routes' ``AdminDep`` applies it, and ``AdminGateMiddleware`` applies it to
 every request under ``/admin`` before the app sees it: an unauthenticated request is answered
 without its body being read or parsed (no form parsing, so a flood of fields cannot be what
-it hears about; no ``100 Continue`` to an ``Expect: 100-continue``), and the connection is
-closed when a body was announced, since it stays unread on the socket.
+it hears about; no ``100 Continue`` to an ``Expect: 100-continue``). The connection stays
+open: what the client still sends of the body is discarded by the server as it arrives
+(within VPR_READ_TIMEOUT_S), where closing at once would reset the connection under a client
+still sending, and lose it the answer.
 """
 
 from __future__ import annotations
@@ -55,12 +57,10 @@ class AdminGateMiddleware:
         if scope["type"] != "http" or not is_admin_path(scope.get("path", "")):
             await self.app(scope, receive, send)
             return
-        authorization, has_body = None, False
+        authorization = None
         for name, value in scope.get("headers", ()):
             if name == b"authorization":
                 authorization = value.decode("latin-1")
-            elif name == b"transfer-encoding" or (name == b"content-length" and value != b"0"):
-                has_body = True
         try:
             check_admin(self.settings, authorization)
         except HTTPException as refused:
@@ -71,8 +71,6 @@ class AdminGateMiddleware:
             ]
             extra = refused.headers or {}
             headers += [(k.lower().encode(), v.encode()) for k, v in extra.items()]
-            if has_body:
-                headers.append((b"connection", b"close"))  # the unread body stays on the socket
             start = {"type": "http.response.start", "status": refused.status_code}
             await send({**start, "headers": headers})
             await send({"type": "http.response.body", "body": body})

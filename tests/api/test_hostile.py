@@ -90,7 +90,7 @@ def test_one_bit_png_of_25_megapixels_is_reduced(tight: Any) -> None:
     assert r.status_code == 200, r.text
     body = r.json()
     assert body["image"] == {"width": 5000, "height": 5000, "working_width": TIGHT_SIDE,
-                             "working_height": TIGHT_SIDE}  # fmt: skip
+                             "working_height": TIGHT_SIDE, "exif_orientation": 1}  # fmt: skip
     assert body["localized"] is False and "too few features" in body["reason"]
 
 

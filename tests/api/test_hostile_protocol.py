@@ -84,8 +84,11 @@ def _admin_post(url: str, body: bytes, boundary: bytes, extra: bytes = b"") -> b
     with socket.create_connection(_host_port(url)) as sock:
         sock.sendall(head)
         if b"100-continue" not in extra:
-            sock.sendall(body)
-        answer, _ = _read_all(sock, timeout=10)  # the server closes: the body was not read
+            sock.sendall(body)  # the server answers at once, and discards the rest
+        answer = _read_response(sock, timeout=10)
+        sock.sendall(b"GET /health HTTP/1.1\r\nHost: t\r\n\r\n")  # the connection goes on
+        if b"100-continue" not in extra:
+            assert _status(_read_response(sock, timeout=10)) == 200
     return answer
 
 
