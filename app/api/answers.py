@@ -17,7 +17,7 @@ from app.api.schemas import (
     Position,
     TimingOut,
 )
-from app.api.sessions import track_out
+from app.api.sessions import TrackAnswer, TrackFailed, track_out
 from app.geo import GeoOrigin
 from app.localize import LocalizeResult
 from app.maps.model import ReferenceMap
@@ -81,8 +81,10 @@ def localize_response(done: Localized, ref_map: ReferenceMap, total_ms: float) -
             height=photo.height,
             working_width=int(photo.gray.shape[1]),
             working_height=int(photo.gray.shape[0]),
+            exif_orientation=photo.orientation,
         ),
-        track=None if done.track is None else track_out(ref_map, done.track),
+        track=track_out(ref_map, done.track) if isinstance(done.track, TrackAnswer) else None,
+        track_reason=done.track.reason if isinstance(done.track, TrackFailed) else None,
         geo=geo_out(result, ref_map),
     )
 

@@ -12,7 +12,7 @@ One gate, three parts, in this order:
 3. on that thread, the request's SURF and FAISS thread counts (``app.api.threads``).
 
 A request's cost is the pixels its decode at working size touches
-(``app.api.uploads.decode_cost``); above the robot camera's size it is heavy.
+(``app.api.uploads.work_cost``); above the robot camera's size it is heavy.
 """
 
 from __future__ import annotations
@@ -24,12 +24,13 @@ from fastapi import Depends, Request
 from starlette.requests import ClientDisconnect
 
 from app.api.admission import Admission
-from app.api.deps import AdmissionDep, MetricsDep, SettingsDep, WorkersDep
+from app.api.deps import AdmissionDep, MapDep, MetricsDep, SettingsDep, WorkersDep
 from app.api.metrics import Metrics
 from app.api.threads import request_threads
-from app.api.uploads import decode_cost, read_header
+from app.api.uploads import read_header, work_cost
 from app.api.workers import Workers
 from app.errors import ImageTooLarge, InvalidImage, Overloaded
+from app.maps.model import ReferenceMap
 from app.settings import Settings
 
 T = TypeVar("T")
@@ -45,8 +46,10 @@ class Compute:
         admission: Admission,
         workers: Workers,
         metrics: Metrics,
+        ref_map: ReferenceMap | None = None,
     ) -> None:
         self._request = request
+        self._map = ref_map
         self._client = request.client  # (host, port): one keep-alive connection, e.g. a robot
         self._settings = settings
         self._admission = admission
@@ -54,25 +57,27 @@ class Compute:
         self._metrics = metrics
 
     def cost_of(self, data: bytes) -> int:
-        """The cost of the encoded image ``data``, from its header alone; InvalidImage (400)
-        and ImageTooLarge (413) as decoding would raise them, before any turn is taken."""
-        header = read_header(data, self._settings.max_pixels)
-        return decode_cost(header, self._settings.max_side)
+        """The cost of the encoded image ``data``, from its header alone, priced by the pixels
+        it would be described at on the map (``app.api.uploads.work_cost``); InvalidImage
+        (400) and ImageTooLarge (413) as decoding or that size would raise them, before any
+        turn is taken."""
+        px = self._settings.max_pixels
+        return work_cost(read_header(data, px), self._settings.max_side, px, self._map)
 
     def refuse_early(self, first: bytes) -> None:
         """Overloaded (503) when the image header in the body's ``first`` bytes shows a
         request that would get no turn now (``app.api.uploads.read_image_bytes`` calls it
         before the rest of the body is read); ImageTooLarge (413) for a header above
         VPR_MAX_PIXELS. A header not within those bytes is decided once the body is in."""
+        px = self._settings.max_pixels
         try:
-            header = read_header(first, self._settings.max_pixels)
+            header = read_header(first, px)
         except ImageTooLarge:
             raise
         except InvalidImage:
             return
-        if not self._admission.would_admit(
-            decode_cost(header, self._settings.max_side), self._client
-        ):
+        cost = work_cost(header, self._settings.max_side, px, self._map)
+        if not self._admission.would_admit(cost, self._client):
             self._metrics.rejected.inc()
             raise self._admission.refuse(self._client)
 
@@ -105,8 +110,9 @@ async def get_compute(
     admission: AdmissionDep,
     workers: WorkersDep,
     metrics: MetricsDep,
+    ref_map: MapDep,
 ) -> Compute:
-    return Compute(request, settings, admission, workers, metrics)
+    return Compute(request, settings, admission, workers, metrics, ref_map)
 
 
 ComputeDep = Annotated[Compute, Depends(get_compute)]

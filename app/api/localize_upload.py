@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from app.api.schemas import LocalizeQuery
-from app.api.sessions import Sessions, TrackAnswer, odometry_of
+from app.api.sessions import Sessions, TrackAnswer, TrackFailed, odometry_of
 from app.api.uploads import Photo, decode_photo
 from app.backends.base import backend_names
 from app.localize import LocalizeResult, localize
@@ -76,7 +76,7 @@ class Localized:
     result: LocalizeResult
     photo: Photo
     decode_ms: float
-    track: TrackAnswer | None = None
+    track: TrackAnswer | TrackFailed | None = None
     track_ms: float | None = None
 
 

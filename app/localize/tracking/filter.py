@@ -236,6 +236,8 @@ def _transition(
 ) -> tuple[np.ndarray, float, np.ndarray]:
     """The prediction step of the HMM (module docstring): (belief given on the map, on_map,
     speed belief given off the map) one frame later."""
+    if route.n == 0:  # a map with no references: nothing to move, nowhere to arrive
+        return belief, on, off_speed
     m = config.motion
     speeds = velocity_transition(len(m.velocities), m.velocity_change).T
     on_speed = belief.sum(axis=1)

@@ -212,12 +212,15 @@ def predict(
     route: Route, belief: np.ndarray, config: MotionConfig, odometry: np.ndarray | None = None
 ) -> tuple[np.ndarray, float]:
     """((V, R) belief one frame later, summing to 1; the share of the mass that stayed on the
-    routes): steps 1-4 of the module docstring.
+    routes): steps 1-4 of the module docstring; a map with no references (R = 0) has nothing
+    to move.
 
     The share that left (carried past a route's end or across a break) is the probability
     that the robot walked off the mapped routes this frame: the caller moves it off the map
     (``app.localize.tracking.filter``); the belief returned is given that it did not.
     """
+    if belief.size == 0:
+        return np.zeros_like(belief, dtype=np.float64), 1.0
     v = np.asarray(config.velocities, dtype=np.float64)
     b = velocity_transition(v.size, config.velocity_change).T @ belief
     if odometry is None:

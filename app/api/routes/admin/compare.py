@@ -24,7 +24,10 @@ router = APIRouter()
     status_code=202,
     response_model=JobAccepted,
     operation_id="compare_backends",
-    responses={422: {"model": ErrorResponse}},
+    responses={
+        409: {"model": ErrorResponse, "description": "a comparison is running (its job_id)"},
+        422: {"model": ErrorResponse},
+    },
 )
 def compare_backends(
     jobs: JobsDep, ref_map: MapDep, body: CompareRequest | None = None

@@ -10,7 +10,7 @@ from pathlib import Path
 from typing import Annotated, Any
 
 import numpy as np
-from fastapi import APIRouter, File, Form, Query, UploadFile
+from fastapi import APIRouter, File, Form, Query, Request, UploadFile
 from fastapi import Path as PathParam
 
 from app.api.answers import position_out
@@ -23,7 +23,7 @@ from app.api.schemas import (
     ReferenceOut,
     ReferencePage,
 )
-from app.api.uploads import decode_photo
+from app.api.uploads import decode_photo, refuse_repeated_form_fields
 from app.errors import InvalidSource
 from app.localize.pose.camera import check_intrinsics
 from app.maps.model import ImageRecord, ReferenceMap
@@ -106,9 +106,15 @@ def upload_name(filename: str | None) -> str:
     status_code=201,
     response_model=ReferenceCreated,
     operation_id="add_reference",
-    responses={400: {"model": ErrorResponse}, 409: _READ_ONLY, 422: {"model": ErrorResponse}},
+    responses={
+        400: {"model": ErrorResponse},
+        409: _READ_ONLY,
+        422: {"model": ErrorResponse},
+        507: {"model": ErrorResponse, "description": "no space left: nothing was stored"},
+    },
 )
 async def add_reference(
+    request: Request,
     holder: HolderDep,
     settings: SettingsDep,
     compute: ComputeDep,
@@ -149,6 +155,7 @@ async def add_reference(
     has a full camera: its 3D points are triangulated with its neighbours' keypoints.
     """
     holder.require_writable()  # 409 before the photo is read and described
+    await refuse_repeated_form_fields(request)  # 400: two images, two x...
     intrinsics = check_intrinsics((fx, fy, cx, cy))
     position, orientation = checked_pose(x, y, z, [qw, qx, qy, qz], settings.max_coordinate)
     data = await image.read()
@@ -157,8 +164,8 @@ async def add_reference(
     def work() -> tuple[ImageRecord, ReferenceMap]:
         photo = decode_photo(data, settings.max_pixels, settings.max_side)  # validates
         stored: bytes | np.ndarray = data
-        if photo.reduced or photo.format not in STORED_AS_SENT:
-            stored = photo.gray  # saved as PNG: rebuilds then read it at working size
+        if photo.reduced or photo.format not in STORED_AS_SENT or photo.orientation != 1:
+            stored = photo.gray  # saved as PNG: rebuilds read it at working size, upright
 
         def operation(writer: Any) -> tuple[int, ReferenceMap]:
             return writer.add_reference(
@@ -178,7 +185,11 @@ async def add_reference(
     # decoding and describing the photo take a turn, as a localize does
     rec, new_map = await compute.run(compute.cost_of(data), work)
     return ReferenceCreated(
-        id=int(rec.id), generation=int(new_map.generation), n_keypoints=rec.n_keypoints
+        id=int(rec.id),
+        generation=int(new_map.generation),
+        n_keypoints=rec.n_keypoints,
+        durable=True,  # 201 only once committed; a full disk is 507 with nothing kept
+        warning=holder.deferred(),
     )
 
 
@@ -186,7 +197,7 @@ async def add_reference(
     "/references/{image_id}",
     response_model=Deleted,
     operation_id="delete_reference",
-    responses={404: {"model": ErrorResponse}, 409: _READ_ONLY},
+    responses={404: {"model": ErrorResponse}, 409: _READ_ONLY, 507: {"model": ErrorResponse}},
 )
 def delete_reference(
     holder: HolderDep, image_id: Annotated[int, PathParam(ge=0, le=MAX_INT64)]
