@@ -76,6 +76,10 @@ class Settings(BaseSettings):
     )
     session_ttl_s: float = Field(default=300.0, gt=0, description="idle session lifetime (s)")
     max_sessions: int = Field(default=64, ge=1, description="sessions kept (LRU beyond)")
+    session_prior: bool = Field(
+        default=True,
+        description="a session sure of where it is searches its next frame near there only",
+    )
     session_dir: Path | None = Field(
         default=None, description="shared session store folder; none = in memory"
     )

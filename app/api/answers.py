@@ -15,6 +15,7 @@ from app.api.schemas import (
     MatchOut,
     PoseOut,
     Position,
+    PriorOut,
     TimingOut,
 )
 from app.api.sessions import TrackAnswer, TrackFailed, track_out
@@ -86,6 +87,14 @@ def localize_response(done: Localized, ref_map: ReferenceMap, total_ms: float) -
         track=track_out(ref_map, done.track) if isinstance(done.track, TrackAnswer) else None,
         track_reason=done.track.reason if isinstance(done.track, TrackFailed) else None,
         geo=geo_out(result, ref_map),
+        prior=None
+        if done.prior is None
+        else PriorOut(
+            centre=position_out(done.prior.centre),
+            radius=float(done.prior.radius),
+            horizontal=done.prior.horizontal,
+            source=done.prior_from or "query",
+        ),
     )
 
 

@@ -71,13 +71,16 @@ class LocalizeParams:
 @dataclass(frozen=True)
 class Localized:
     """What one upload came to: the localizer's result, the photo it was run on, and the
-    times of the steps around it (ms; ``track_ms`` None without a session)."""
+    times of the steps around it (ms; ``track_ms`` None without a session); the prior the
+    candidates were narrowed by, and whose (``query`` or ``session``)."""
 
     result: LocalizeResult
     photo: Photo
     decode_ms: float
     track: TrackAnswer | TrackFailed | None = None
     track_ms: float | None = None
+    prior: Prior | None = None
+    prior_from: str | None = None
 
 
 def localize_upload(
@@ -101,6 +104,11 @@ def localize_upload(
     camera = None
     if params.intrinsics is not None:
         camera = to_working_size(params.intrinsics, upload, working)
+    prior, prior_from = params.prior, "query" if params.prior is not None else None
+    if prior is None and params.session is not None and settings.session_prior:
+        if params.backend == "surf":
+            prior = sessions.prior(params.session, ref_map)
+            prior_from = "session" if prior is not None else None
     result = localize(
         ref_map,
         photo.gray,
@@ -111,10 +119,14 @@ def localize_upload(
         intrinsics=camera,
         rerank=params.rerank,
         with_pose=params.with_pose,
-        prior=params.prior,
+        prior=prior,
     )
     if params.session is None:
-        return Localized(result, photo, decode_ms)
+        return Localized(result, photo, decode_ms, prior=prior, prior_from=prior_from)
     t1 = time.perf_counter()
-    track = sessions.track(params.session, ref_map, result.evidence, params.odometry)
-    return Localized(result, photo, decode_ms, track, (time.perf_counter() - t1) * 1e3)
+    missed = prior_from == "session" and not result.localized
+    track = sessions.track(
+        params.session, ref_map, result.evidence, params.odometry, prior_missed=missed
+    )
+    ms = (time.perf_counter() - t1) * 1e3
+    return Localized(result, photo, decode_ms, track, ms, prior, prior_from)

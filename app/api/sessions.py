@@ -24,6 +24,7 @@ from app.api.session_sqlite import SqliteStore
 from app.api.session_store import MemoryStore, SessionRecord, SessionStore, touched
 from app.errors import NotFound, StorageUnavailable
 from app.localize.evidence import Evidence
+from app.localize.place.prior import Prior, prior_radius, session_prior
 from app.localize.tracking.filter import TrackConfig, TrackEstimate, estimate, update
 from app.localize.tracking.motion import route_of
 from app.maps.model import ReferenceMap
@@ -99,6 +100,32 @@ class Sessions:
         self.store = store
         self.config = config or TrackConfig()
 
+    def prior(
+        self, session_id: str, ref_map: ReferenceMap, now: float | None = None
+    ) -> Prior | None:
+        """Where the session's track is sure the robot is, as a prior for its next frame
+        (``app.localize.place.prior``): the track's position and 10 reference spacings about
+        it (a robot two references a frame for a few frames, and the place radius), None
+        unless the track says ``localized`` on this map. A frame answered with the prior that
+        did not localize drops it for the next one: a kidnapped robot is searched for again
+        over the whole map. A session store that fails gives no prior (the frame is searched
+        over the whole map)."""
+        now = time.time() if now is None else now
+        try:
+            rec = self.store.get(check_session_id(session_id), now)
+        except StorageUnavailable:
+            return None
+        if rec is None or rec.state is None or rec.last.get("prior_missed"):
+            return None
+        if rec.map_name != ref_map.name or rec.references != references_key(ref_map):
+            return None
+        route = route_of(ref_map, self.config.motion)
+        if rec.state.n_refs != route.n or route.n == 0:
+            return None
+        est = estimate(route, rec.state, self.config)
+        return session_prior(est.position, est.confidence, prior_radius(route.spacing),
+                             self.config.threshold)  # fmt: skip
+
     def track(
         self,
         session_id: str,
@@ -106,13 +133,15 @@ class Sessions:
         evidence: Evidence | None,
         odometry: np.ndarray | None = None,
         now: float | None = None,
+        prior_missed: bool = False,
     ) -> TrackAnswer | TrackFailed:
         """One frame of ``session_id`` on ``ref_map``: the session's track one step on, by
         the frame's ``evidence`` (a localize result's; None: the frame gave none); a
-        ``TrackFailed`` saying why when the session store failed."""
+        ``TrackFailed`` saying why when the session store failed. ``prior_missed``: the
+        frame was answered with the session's prior and did not localize (``prior``)."""
         check_session_id(session_id)
         try:
-            return self._track(session_id, ref_map, evidence, odometry, now)
+            return self._track(session_id, ref_map, evidence, odometry, now, prior_missed)
         except StorageUnavailable as exc:
             log.warning("session %s: frame answered without its track (%s)", session_id, exc)
             return TrackFailed(f"the track was not moved: {exc}")
@@ -124,6 +153,7 @@ class Sessions:
         evidence: Evidence | None,
         odometry: np.ndarray | None,
         now: float | None,
+        prior_missed: bool = False,
     ) -> TrackAnswer:
         now = time.time() if now is None else now
         frame = evidence
@@ -152,7 +182,7 @@ class Sessions:
             frames = 0 if state is None else state.frames
             new_state, est = update(route, state, frame, self.config, odometry)
             out["answer"] = TrackAnswer(est, frames + 1, restarted, reason, new_state.nbytes)
-            last = _summary(ref_map, est)
+            last = _summary(ref_map, est) | {"prior_missed": prior_missed}
             if rec is None:
                 return SessionRecord(
                     session_id,

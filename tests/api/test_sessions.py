@@ -178,3 +178,31 @@ def test_a_map_change_starts_every_session_over(private: Live) -> None:
         assert nxt["restarted"] is False and nxt["frames"] == 2
         info = c.get("/sessions/m").json()
         assert info["current"] is True and info["total_frames"] == 4
+
+
+def test_a_sure_session_searches_near_its_track_and_lets_go_when_that_fails(
+    live: Live, client: httpx.Client
+) -> None:
+    """Once the track says localized, the next frame's candidates are the references near
+    it (``prior.source == "session"``); a frame from across the map, answered with that
+    prior, does not localize, and the frame after it is searched over the whole map again."""
+    sid = "prior-walk"
+    bodies = [_frame(client, live, seq, session=sid).json() for seq in range(11, 19)]
+    sure = [i for i, b in enumerate(bodies) if b["track"]["localized"]]
+    assert sure, [b["track"]["confidence"] for b in bodies]
+    after = bodies[sure[0] + 1 :]
+    assert after and all(b["prior"] and b["prior"]["source"] == "session" for b in after)
+    for b in after:
+        centre = np.array([b["prior"]["centre"][k] for k in "xyz"])
+        for m in b["matches"]:
+            p = np.array([m["position"][k] for k in "xyz"])
+            assert np.linalg.norm(p - centre) <= b["prior"]["radius"] + 1e-9
+    assert all(b["localized"] for b in after[-2:])
+    # carried to the far side of the map
+    far = _frame(client, live, 45, session=sid).json()
+    assert far["prior"] is not None and far["prior"]["source"] == "session"
+    assert not far["localized"]
+    again = _frame(client, live, 46, session=sid).json()
+    assert again["prior"] is None  # the whole map is searched again
+    # without a session no prior is invented
+    assert _frame(client, live, 12).json()["prior"] is None

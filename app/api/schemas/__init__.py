@@ -25,6 +25,7 @@ from app.api.schemas.localize import MapRef as MapRef
 from app.api.schemas.localize import MatchOut as MatchOut
 from app.api.schemas.localize import PoseOut as PoseOut
 from app.api.schemas.localize import Position as Position
+from app.api.schemas.localize import PriorOut as PriorOut
 from app.api.schemas.localize import TimingOut as TimingOut
 from app.api.schemas.localize import TrackOut as TrackOut
 from app.api.schemas.localize_query import LocalizeQuery as LocalizeQuery

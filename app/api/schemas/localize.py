@@ -166,6 +166,19 @@ class GeoOut(BaseModel):
     of: str = Field(description="'pose' or 'estimate': which position this is")
 
 
+class PriorOut(BaseModel):
+    """The prior the candidates were narrowed to: only references within ``radius`` of
+    ``centre`` could answer."""
+
+    centre: Position
+    radius: float = Field(description="map units (metres on a geo-referenced map)")
+    horizontal: bool = Field(default=False, description="the distance in x, y only (lat, lon)")
+    source: str = Field(
+        description="'query' (near or lat, lon) or 'session' (the session's track was sure "
+        "of the robot's place: VPR_SESSION_PRIOR)"
+    )
+
+
 class LocalizeResponse(BaseModel):
     """Where the photo was taken, or why that cannot be said."""
 
@@ -239,6 +252,9 @@ class LocalizeResponse(BaseModel):
     )
     geo: GeoOut | None = Field(
         default=None, description="the answer in WGS84, on a map with a geodetic origin"
+    )
+    prior: PriorOut | None = Field(
+        default=None, description="the prior the candidates were narrowed to, else null"
     )
     track_reason: str | None = Field(
         default=None,
