@@ -105,9 +105,12 @@ def test_store_files_made_immutable_deleted_and_damaged(live: Live, tmp_path: Pa
             p.unlink()
         body = _frame(url, data)
         assert body["track"] is not None and body["track"]["frames"] == 1  # a new store
+        assert _frame(url, data)["track"]["frames"] == 2
         db.write_bytes(b"this is not a database" * 100)  # damaged while serving
-        _no_track(_frame(url, data), "recreated")
+        # the frame's first read (its session prior) finds the damage and recreates the
+        # file on the spot: the frame's track starts over, in the new file
         assert _frame(url, data)["track"]["frames"] == 1
+        assert _frame(url, data)["track"]["frames"] == 2
         assert httpx.get(f"{url}/sessions/robot-1").status_code == 200
 
 

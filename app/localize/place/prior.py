@@ -23,11 +23,22 @@ from app.maps.model import ReferenceMap
 @dataclass(frozen=True)
 class Prior:
     """The ball (or, ``horizontal``, the vertical cylinder) of radius ``radius`` map units
-    about ``centre`` (3,) float64 where the photo was taken."""
+    about ``centre`` (3,) float64 where the photo was taken.
+
+    ``compare``: the photo is compared with the references within the ball alone (the k-NN
+    search over their descriptors, the cues z-scored among them: fast on a big map); False:
+    compared with every reference as without a prior, and only the places within the ball
+    are verified and may answer. A robot session's own prior is of the second kind: its
+    track reads the frame's appearance over the whole map, and one compared with a few
+    references alone looked to it like every other place had vanished (at night its
+    localized share fell from 0.56 to 0.38, GardensPoint day_left -> night_right, SURF,
+    frames 50-99).
+    """
 
     centre: np.ndarray
     radius: float
     horizontal: bool = False
+    compare: bool = True
 
     def __post_init__(self) -> None:
         c = np.asarray(self.centre, np.float64).reshape(-1)
@@ -98,11 +109,12 @@ def session_prior(
 ) -> Prior | None:
     """The prior a robot session's track gives its next frame: None unless the track is sure
     (``confidence`` >= ``sure``, the track's own ``localized`` level), else the ball of
-    ``radius`` about its ``position`` (3,). ``radius`` should cover how far the robot can
-    move between two frames plus the place radius (``prior_radius``)."""
+    ``radius`` about its ``position`` (3,), verifying only (``compare`` False). ``radius``
+    should cover how far the robot can move between two frames plus the place radius
+    (``prior_radius``)."""
     if not confidence >= sure:
         return None
-    return Prior(np.asarray(position, np.float64), float(radius))
+    return Prior(np.asarray(position, np.float64), float(radius), compare=False)
 
 
 def prior_radius(spacing: float, reach_spacings: float = 10.0, floor: float = 1.0) -> float:

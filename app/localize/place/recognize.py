@@ -26,7 +26,9 @@ With a ``Prior`` (``app.localize.place.prior``) only the references within its r
 candidates: the k-NN search runs over their descriptors alone (exactly, or over the whole
 index with the others' matches dropped when they are too many), the cues are z-scored among
 them, and the answer never names another reference; in the evidence the others carry no
-votes and the candidates' lowest appearance.
+votes and the candidates' lowest appearance. A prior that does not ``compare`` (a robot
+session's own) leaves the search and the cues as without it and narrows the verified
+shortlist, and the answer, to its references.
 """
 
 from __future__ import annotations
@@ -104,6 +106,9 @@ def recognize(
     pool = None if prior is None else np.flatnonzero(prior.contains(refs.positions))
     if pool is not None and not len(pool):
         raise ValueError(f"no reference of the map lies {prior.describe() if prior else ''}")
+    answerable = pool  # the references that may be verified and answer
+    if prior is not None and not prior.compare:
+        pool = None  # compared with every reference; only the answer is narrowed
     t0 = time.perf_counter()
     desc = np.ascontiguousarray(query.descriptors[: cfg.query_descriptors], np.float32)
     rows, cand_of, dids, d1, votes, knn_ms = _search(ref_map, refs, desc, cfg, pool)
@@ -115,6 +120,9 @@ def recognize(
         hog_sim = refs.hog[sub] @ np.asarray(query.hog, np.float64)
     fused = fuse([votes[sub], vlad_sim, hog_sim])
     cand = shortlist(fused, refs.conditions[sub], cfg.shortlist)
+    if pool is None and answerable is not None:  # the prior's best places beside the map's
+        near = answerable[shortlist(fused[answerable], refs.conditions[answerable], cfg.shortlist)]
+        cand = np.concatenate([near, cand[~np.isin(cand, near)]])
     if pool is not None:  # back to all references: the others carry the lowest appearance
         cand = pool[cand]
         fused = _spread(fused, pool, n)
@@ -127,6 +135,8 @@ def recognize(
     cand_pos = refs.positions[cand]
     table = ConfidenceTable.from_json(MapCalibration.of(ref_map.meta).confidence_table)
     decision = decide(inliers, np.arange(len(cand)), cand_pos, radius, cfg.decision, table)
+    if answerable is not None and pool is None:
+        decision = _within_prior(decision, inliers, cand, answerable, cand_pos, radius, cfg, table)
     if cfg.use_zoom:
         there = along_route(
             decision.winner, inliers, zoom, zoom_se, cand_pos, 2.0 * radius,
@@ -142,11 +152,46 @@ def recognize(
         decision.second, radius, votes, vlad_sim, hog_sim, zoom, zoom_se,
     )  # fmt: skip
     order, conf = _answer_order(
-        fused, cand, inliers, decision, refs.positions, radius, cfg, n, pool, table
+        fused, cand, inliers, decision, refs.positions, radius, cfg, n, answerable, table
     )  # fmt: skip
     return Recognition(
         evidence, decision, order, conf, (t1 - t0) * 1e3, (t2 - t1) * 1e3, knn_ms
     )  # fmt: skip
+
+
+def _within_prior(
+    overall: Decision,
+    inliers: np.ndarray,
+    cand: np.ndarray,
+    answerable: np.ndarray,
+    cand_pos: np.ndarray,
+    radius: float,
+    cfg: RecognitionConfig,
+    table: ConfidenceTable | None,
+) -> Decision:
+    """The decision of a prior that only verifies: among the candidates within it, a
+    look-alike outside it no ambiguity; but when a place outside it verifies with more
+    inliers than any within, the photo is not where the prior says (a robot kidnapped, a
+    track gone wrong): not localized, and the winner stays that outside place for the
+    evidence."""
+    inside = np.isin(cand, answerable)
+    if not inside.any():
+        return replace(overall, localized=False, reason="no reference of the prior verified")
+    idx = np.flatnonzero(inside)
+    d = decide(inliers[idx], np.arange(len(idx)), cand_pos[idx], radius, cfg.decision, table)
+    d = replace(d, winner=int(idx[d.winner]) if d.winner >= 0 else -1)
+    outside = int(inliers[~inside].max()) if (~inside).any() else 0
+    if outside > d.inliers:
+        return replace(
+            overall,
+            localized=False,
+            confidence=min(overall.confidence, d.confidence),
+            reason=(
+                f"the photo verifies better outside the prior ({outside} inliers) than within "
+                f"it ({d.inliers}): it is not where the prior says"
+            ),
+        )
+    return d
 
 
 @overload
@@ -294,6 +339,9 @@ def _answer_order(
     if decision.winner >= 0:
         first = int(cand[decision.winner])
         verified = [first] + [c for c in verified if c != first]
+    if pool is not None:  # a prior's answer names its references alone
+        allowed = set(pool.tolist())
+        verified = [c for c in verified if c in allowed]
     rest = np.argsort(-fused, kind="stable")
     rest = rest[~np.isin(rest, cand)]
     if pool is not None:

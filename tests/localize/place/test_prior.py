@@ -120,5 +120,30 @@ def test_prior_of_the_query_parameters() -> None:
 def test_a_sure_session_gives_a_prior() -> None:
     assert session_prior(np.zeros(3), 0.5, 10.0) is None
     p = session_prior(np.ones(3), 0.95, prior_radius(1.2))
-    assert p is not None and p.radius == pytest.approx(12.0)
+    assert p is not None and p.radius == pytest.approx(12.0) and not p.compare
     assert prior_radius(0.01) == 1.0
+
+
+def test_a_prior_that_only_verifies_keeps_the_appearance_of_every_reference(
+    small_map_dir: Path,
+) -> None:
+    """A session's prior (compare False): the photo is compared with the whole map as
+    without a prior, so its appearance over every reference is the same; the prior's best
+    places are verified beside the map's, and when the photo verifies better outside the
+    ball it is not localized, and the answer still names references within it alone."""
+    ref_map = open_map(small_map_dir)
+    rec = ref_map.image(int(ref_map.image_ids[11]))
+    gray = _photo(small_map_dir, rec.name)
+    free = localize(ref_map, gray, k=4)
+    far = ref_map.image(int(ref_map.image_ids[40]))
+    prior = Prior(far.position, 4.0, compare=False)
+    only = localize(ref_map, gray, k=10, prior=prior)
+    assert free.evidence is not None and only.evidence is not None
+    np.testing.assert_allclose(only.evidence.scores, free.evidence.scores)
+    inside = prior.contains(ref_map.positions)
+    assert inside[only.evidence.shortlist].any() and not inside[only.evidence.shortlist].all()
+    assert only.matches and (_distances(only, far.position) <= 4.0).all()
+    assert not only.localized and "outside the prior" in (only.reason or "")
+    assert not inside[only.evidence.winner]  # the track still reads where the photo is
+    near = localize(ref_map, gray, k=4, prior=Prior(rec.position, 4.0, compare=False))
+    assert near.localized and near.matches[0].image_id == free.matches[0].image_id
