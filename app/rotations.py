@@ -31,3 +31,11 @@ def rotation_angle_deg(Ra: np.ndarray, Rb: np.ndarray) -> float:
     which keeps small angles exact (the arccos of the trace loses them below ~0.01 deg)."""
     f = float(np.linalg.norm(np.asarray(Ra) - np.asarray(Rb))) / (2.0 * np.sqrt(2.0))
     return float(np.degrees(2.0 * np.arcsin(min(f, 1.0))))
+
+
+def rotation_vector(R: np.ndarray) -> np.ndarray:
+    """(3,) float64 axis times angle (radians) of a 3x3 rotation: the w of R = exp([w]x),
+    exact for small angles (no arccos)."""
+    from scipy.spatial.transform import Rotation
+
+    return np.asarray(Rotation.from_matrix(np.asarray(R, np.float64)).as_rotvec(), np.float64)
