@@ -13,7 +13,8 @@ from their stored features and histograms, ICP-BP lifted from their stored descr
 
 Stored in the map's meta as ``calibration`` = {"version", "quantile", "backends": {name:
 {"average_selection", "refusal"} or {"error"}}, "places": the extent of one place for SURF
-place recognition's decision (``app.localize.place.extent``)}; SURF's selection is also
+place recognition's decision (``app.localize.place.extent``), "pose": the inflation of the
+pose covariance (``app.localize.pose.calibration``)}; SURF's selection is also
 kept under ``average_selection``, where maps built before per-backend calibration had it.
 """
 
@@ -28,6 +29,8 @@ from app.backends.base import backend_names, get_backend
 from app.backends.refusal import DEFAULT_QUANTILE, calibrate_limits
 from app.errors import BackendUnavailable
 from app.localize.place.extent import place_extent
+from app.localize.pose.calibration import calibrate_pose
+from app.localize.pose.estimate import PoseConfig
 from app.localize.result import MAX_AVERAGE, rank
 from app.maps.calibration_meta import CALIBRATION_KEY, CALIBRATION_VERSION
 from app.maps.model import ReferenceMap
@@ -169,6 +172,7 @@ def calibrate_all(ref_map: ReferenceMap, quantile: float = DEFAULT_QUANTILE) -> 
             backends[name] = {"error": str(exc)}
     out = {"version": CALIBRATION_VERSION, "quantile": quantile, "backends": backends}
     out["places"] = place_extent(ref_map)
+    out["pose"] = calibrate_pose(ref_map, PoseConfig())
     return out
 
 

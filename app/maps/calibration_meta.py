@@ -4,7 +4,8 @@ The calibration is computed by ``app.localize.calibration`` after every build an
 and stored in the manifest's meta as JSON; this is the one place that reads it back. The
 stored form: {"version": int, "backends": {name: {"average_selection": {"n": int, ...},
 "refusal": {"limits": {statistic: float}, ...}} or {"error": str}}, "places": {
-"ridge_median": float, ...}}. Maps built before per-backend calibration kept SURF's average
+"ridge_median": float, ...}, "pose": {"inflation_per_inlier": {"position": float,
+"orientation": float}, ...}}. Maps built before per-backend calibration kept SURF's average
 under ``meta["average_selection"]``.
 """
 
@@ -16,7 +17,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 CALIBRATION_KEY = "calibration"
-CALIBRATION_VERSION = 2  # 2: + the extent of a place (app.localize.place.extent)
+CALIBRATION_VERSION = 3  # 2: + the extent of a place (app.localize.place.extent); 3: + pose
 MAX_AVERAGE = 4  # the paper averages the 1st to the 4th best
 
 
@@ -31,6 +32,7 @@ class MapCalibration:
     version: int | None = None
     backends: dict[str, dict[str, Any]] = field(default_factory=dict)
     places: dict[str, Any] = field(default_factory=dict)
+    pose: dict[str, Any] = field(default_factory=dict)
     legacy_average: dict[str, Any] = field(default_factory=dict)
     raw: dict[str, Any] = field(default_factory=dict)
 
@@ -44,6 +46,7 @@ class MapCalibration:
             version if isinstance(version, int) else None,
             {str(k): _dict(v) for k, v in _dict(cal.get("backends")).items()},
             _dict(cal.get("places")),
+            _dict(cal.get("pose")),
             _dict(meta.get("average_selection")),
             cal,
         )
@@ -81,4 +84,17 @@ class MapCalibration:
         ridge = self.places.get("ridge_median")
         if isinstance(ridge, int | float) and not isinstance(ridge, bool) and math.isfinite(ridge):
             return float(ridge)
+        return None
+
+    @property
+    def pose_inflation(self) -> tuple[float, float] | None:
+        """(position, orientation) inflation per inlier of the pose covariance, calibrated on
+        the map's own photos (``app.localize.pose.calibration``), None if uncalibrated."""
+        inflation = _dict(self.pose.get("inflation_per_inlier"))
+        values = [inflation.get(k) for k in ("position", "orientation")]
+        if all(
+            isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v) and v >= 0
+            for v in values
+        ):
+            return float(values[0]), float(values[1])  # type: ignore[arg-type]
         return None

@@ -19,16 +19,14 @@ thresholds held from 640x480 to 1536x1024.
 
 from __future__ import annotations
 
-import threading
 import time
-import weakref
 from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial import cKDTree
 
-from app.localize.pose.camera import shared_camera
+from app.localize.pose.covariance import inflate, pose_covariance
+from app.localize.pose.geometry import map_geometry
 from app.localize.pose.pnp import camera_pose, match_points, refusal, reprojection_errors, solve_pnp
 from app.localize.verify import verify_references
 from app.maps.model import ReferenceMap
@@ -86,55 +84,35 @@ class PoseConfig:
 class Pose:
     """A verified camera pose: position (3,) float64 centre; orientation (4,) float64
     camera-to-world quaternion qw, qx, qy, qz; R (3, 3) float64 the same rotation; inliers
-    after refinement and their RMS reprojection error in pixels; method "pnp"."""
+    after refinement and their RMS reprojection error in pixels; covariance (6, 6) float64 of
+    (position, rotation about the map's X, Y, Z axes), map units and radians
+    (``app.localize.pose.covariance``); method "pnp"."""
 
     position: np.ndarray
     orientation: np.ndarray
     R: np.ndarray
     inliers: int
     reprojection_px: float
+    covariance: np.ndarray
     method: str = "pnp"
 
 
 @dataclass(frozen=True)
 class PoseOutcome:
     """The pose or why there is none, the inlier count of each ranked reference (None when
-    it was not verified), the 2D-3D matches PnP worked on and the milliseconds spent."""
+    it was not verified), the 2D-3D matches PnP worked on, the milliseconds spent, and the
+    most inliers of any PnP solution tried, refused or not (what chance reaches on photos of
+    other places, ``app.evaluation.pose_chance``)."""
 
     pose: Pose | None
     reason: str | None
     inliers: tuple[int | None, ...]
     n_matches: int
     ms: float
+    pnp_inliers: int = 0
 
 
-@dataclass(frozen=True)
-class _MapGeometry:
-    shared: tuple[np.ndarray, tuple[int, int]] | None
-    max_spacing: float
-
-
-_GEOMETRY: weakref.WeakKeyDictionary[object, _MapGeometry] = weakref.WeakKeyDictionary()
-_GEOMETRY_LOCK = threading.Lock()
-
-
-def map_geometry(ref_map: ReferenceMap) -> _MapGeometry:
-    """The map's shared camera and reference spacing, computed once per snapshot."""
-    with _GEOMETRY_LOCK:
-        geo = _GEOMETRY.get(ref_map)
-    if geo is None:
-        centres = np.asarray(ref_map.positions, np.float64).reshape(-1, 3)
-        spacing = 0.0
-        if len(centres) >= 2:
-            d, _ = cKDTree(centres).query(centres, k=2)
-            spacing = float(d[:, 1].max())
-        geo = _MapGeometry(shared_camera(ref_map), spacing)
-        with _GEOMETRY_LOCK:
-            _GEOMETRY[ref_map] = geo
-    return geo
-
-
-def _solve(
+def solve_against(
     pp: PosePoints,
     xy: np.ndarray,
     desc: np.ndarray,
@@ -143,9 +121,13 @@ def _solve(
     ref_ids: np.ndarray,
     centres: np.ndarray,
     max_distance: float | None,
+    inflation: tuple[float, float],
     cfg: PoseConfig,
 ) -> tuple[Pose | None, str | None, np.ndarray, int]:
-    """(pose or None, reason, inlier point indices (I,), matches) against ref_ids' points."""
+    """(pose or None, reason, inlier point indices (I,), matches) of a query's keypoints xy
+    (Q, 2) and descriptors (Q, D) against the points that ref_ids (image ids) observe: 2D-3D
+    matching, PnP, the refusal checks (``centres`` (R, 3) the references' centres), the
+    covariance with its standard deviations scaled by ``inflation`` (position, orientation)."""
     pts = pp.seen_by(ref_ids)
     qi, pi = match_points(desc, np.asarray(pp.descriptors)[pts], cfg.ratio)
     none = np.zeros(0, np.int64)
@@ -169,7 +151,9 @@ def _solve(
         return None, reason, inlier_points, len(qi)
     err = reprojection_errors(X[mask], x2[mask], K, rvec, tvec)
     rms = float(np.sqrt(np.mean(err**2)))
-    pose = Pose(C, quaternion_from_matrix(R), R, int(mask.sum()), rms)
+    n = int(mask.sum())
+    cov = inflate(pose_covariance(X[mask], x2[mask], K, rvec, tvec), inflation, n)
+    pose = Pose(C, quaternion_from_matrix(R), R, n, rms, cov)
     return pose, None, inlier_points, len(qi)
 
 
@@ -198,6 +182,7 @@ def estimate_pose(
     ranked = [int(i) for i in np.asarray(ranked_ids).reshape(-1)]
     pp = ref_map.pose_points
     pose, reason, inlier_points, n_matches = None, no_camera_reason, np.zeros(0, np.int64), 0
+    most = 0
     if len(pp) == 0:
         reason = "the map has no 3D points for pose (its references lack full cameras)"
     elif K is None:
@@ -209,9 +194,11 @@ def estimate_pose(
         for n in dict.fromkeys((cfg.references, cfg.retry_references)):
             if n > cfg.references and len(ranked) <= cfg.references:
                 break
-            pose, reason, inlier_points, n_matches = _solve(
-                pp, xy, desc, K, image_size, np.array(ranked[:n]), centres, max_d, cfg
-            )
+            pose, reason, inlier_points, n_matches = solve_against(
+                pp, xy, desc, K, image_size, np.array(ranked[:n]), centres, max_d,
+                geo.inflation, cfg,
+            )  # fmt: skip
+            most = max(most, len(inlier_points))
             if pose is not None:
                 break
     counted = ranked if n_verify is None else ranked[:n_verify]
@@ -219,7 +206,7 @@ def estimate_pose(
         ref_map, pp, counted, inlier_points, xy, desc, image_size, cfg, verified or {}
     )
     ms = (time.perf_counter() - t0) * 1e3
-    return PoseOutcome(pose, reason, inliers, n_matches, ms)
+    return PoseOutcome(pose, reason, inliers, n_matches, ms, most)
 
 
 def _reference_inliers(

@@ -16,7 +16,8 @@ from typing import Any
 import numpy as np
 
 from app.localize.pose.camera import query_camera
-from app.localize.pose.estimate import PoseConfig, PoseOutcome, estimate_pose, map_geometry
+from app.localize.pose.estimate import PoseConfig, PoseOutcome, estimate_pose
+from app.localize.pose.geometry import map_geometry
 from app.maps.model import ReferenceMap
 
 
@@ -26,6 +27,16 @@ def pose_possible(ref_map: ReferenceMap, intrinsics: np.ndarray | None) -> bool:
     if points is None or len(points) == 0:
         return False
     return intrinsics is not None or map_geometry(ref_map).shared is not None
+
+
+def no_pose_reason(ref_map: ReferenceMap, intrinsics: np.ndarray | None) -> str:
+    """Why ``pose_possible`` is False for this map and query camera."""
+    points = getattr(ref_map, "pose_points", None)
+    if points is None or len(points) == 0:
+        return "the map has no 3D points for pose (its references lack full cameras)"
+    return (
+        "no camera intrinsics: pass fx, fy, cx, cy (the map's references do not share one camera)"
+    )
 
 
 def pose_step(
