@@ -5,7 +5,16 @@ place recognised and verified (``app.localize.place.recognize``); the answer's m
 references in recognition's order (the verified winner first), each with its raw ``score``
 (ratio-test votes), its geometric ``inliers`` and a ``confidence``. ``localized`` follows the
 decision rule of ``app.localize.place.decision`` (and the service's min-features / min-matches
-settings); a refusal keeps the matches and the evidence, so a caller sees what was close.
+settings), unless the metric pose decides: where the map has 3D points and the photo a
+camera, a photo that recognition refuses (too few two-view inliers, or a far reference that
+verifies nearly as well: two photos of one facade taken metres apart) still gets its pose
+sought on recognition's ranked shortlist, and a pose that passes its own checks
+(``app.localize.pose.estimate``: inliers above what photos of other places reach, spread in
+the photo and in space, near the map) makes the answer localized. Its matches and estimate
+are then those of any localized answer: recognition's order, the selected average of their
+positions (the place answer keeps one meaning whatever decided; the metric answer is the
+``pose`` beside it, with its covariance). A refusal keeps the matches and the evidence, so a
+caller sees what was close, and ``pose_reason`` says why there is no pose either.
 The pose step reuses recognition's two-view inliers instead of verifying references again.
 """
 
@@ -20,7 +29,7 @@ from app.describe.extract import describe_upload
 from app.localize.place.recognize import Recognition, recognize
 from app.localize.place.settings import RecognitionConfig, recognition_config
 from app.localize.pose.estimate import PoseConfig, PoseOutcome
-from app.localize.pose.step import pose_possible, pose_step, with_inliers
+from app.localize.pose.step import no_pose_reason, pose_possible, pose_step, with_inliers
 from app.localize.result import (
     LocalizeResult,
     Match,
@@ -39,9 +48,11 @@ def refused_result(
     backend: str,
     matches: tuple[Match, ...] = (),
     evidence: object | None = None,
+    pose_reason: str | None = None,
 ) -> LocalizeResult:
-    """A ``localized: false`` answer: no averages, no estimate, no pose."""
-    why = f"not localized: {reason}"
+    """A ``localized: false`` answer: no averages, no estimate, no pose (``pose_reason``
+    says why, by default that the photo is not localized)."""
+    why = pose_reason or f"not localized: {reason}"
     return LocalizeResult(
         False, reason, matches, (), None, timings, n_features, backend, None, why,
         evidence,  # type: ignore[arg-type]
@@ -109,22 +120,28 @@ def localize_place(
             f"no reference with enough matches (the answer has {int(votes[ev.winner])} < "
             f"{min_matches}); the photo may show a place the map does not cover"
         )
-    if reason is not None:
-        return refused_result(reason, timings, n_features, BACKEND, matches, ev)
     verified = {
         int(ev.reference_ids[i]): int(n) for i, n in zip(ev.shortlist, ev.inliers, strict=True)
     }
     ranked = ev.reference_ids[rec.order]
+    features = query if with_pose else None
+    if reason is not None and not seek_pose:
+        why = f"not localized: {reason}"
+        if with_pose:
+            why += f"; no pose sought: {no_pose_reason(ref_map, intrinsics)}"
+        return refused_result(reason, timings, n_features, BACKEND, matches, ev, why)
     geo = pose_step(
-        ref_map, ranked, query if with_pose else None, gray.shape, len(matches), intrinsics,
-        pose, verified,
+        ref_map, ranked, features, gray.shape, len(matches), intrinsics, pose, verified
     )  # fmt: skip
+    timings = replace(timings, pose_ms=geo.ms)
+    if reason is not None and geo.pose is None:
+        why = f"not localized: {reason}; no pose either: {geo.reason}"
+        return refused_result(reason, timings, n_features, BACKEND, matches, ev, why)
     if with_pose:
         matches = with_inliers(matches, geo, rerank)
     elif rerank:
         matches = with_inliers(matches, _kept(matches), True)
     averages, estimate = averages_and_estimate(ref_map, BACKEND, matches)
-    timings = replace(timings, pose_ms=geo.ms)
     return LocalizeResult(
         True, None, matches, averages, estimate, timings, n_features, BACKEND, geo.pose,
         geo.reason, ev,
