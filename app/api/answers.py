@@ -90,4 +90,5 @@ def pose_out(result: LocalizeResult) -> dict | None:
         "inliers": int(p.inliers),
         "reprojection_px": round(float(p.reprojection_px), 4),
         "method": p.method,
+        "covariance": [float(v) for v in np.asarray(p.covariance, np.float64).reshape(36)],
     }

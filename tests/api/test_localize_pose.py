@@ -43,7 +43,15 @@ def test_pose_with_the_photo_intrinsics(live: Any, client: httpx.Client, truth: 
     assert r.status_code == 200, r.text
     body = r.json()
     assert body["pose_reason"] is None and body["pose"]["method"] == "pnp"
-    assert set(body["pose"]) == {"position", "orientation", "inliers", "reprojection_px", "method"}
+    assert set(body["pose"]) == {
+        "position", "orientation", "inliers", "reprojection_px", "method", "covariance"
+    }  # fmt: skip
+    # 6x6 row-major, REP 103 order: metres then radians; symmetric, positive definite
+    cov = np.array(body["pose"]["covariance"]).reshape(6, 6)
+    np.testing.assert_allclose(cov, cov.T, rtol=1e-9, atol=1e-15)
+    assert np.all(np.linalg.eigvalsh(cov) > 0)
+    sd = np.sqrt(np.diag(cov))
+    assert np.all((sd[:3] > 1e-4) & (sd[:3] < 0.5)) and np.all((sd[3:] > 1e-6) & (sd[3:] < 0.05))
     assert body["pose"]["inliers"] >= 30 and body["pose"]["reprojection_px"] < 2
     d, a = _error(body, truth[seq])
     assert d < 0.4 and a < 0.5

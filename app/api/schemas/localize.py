@@ -46,6 +46,16 @@ class PoseOut(BaseModel):
     inliers: int = Field(description="2D-3D correspondences consistent with the pose")
     reprojection_px: float = Field(description="RMS reprojection error of the inliers, pixels")
     method: str = Field(description="'pnp'")
+    covariance: list[float] = Field(
+        min_length=36,
+        max_length=36,
+        description="6x6 covariance, row-major, of (x, y, z, rotation about the map's X, Y, Z "
+        "axes): map units and radians, the order of REP 103 and geometry_msgs/"
+        "PoseWithCovariance. The rotation is a small rotation of the camera frame expressed "
+        "in the map frame: the true camera-to-map rotation is exp([w]x) R, R the answer's. "
+        "From the PnP Jacobian and the inliers' reprojection noise, inflated as calibrated on "
+        "the map's own photos (95 % of true poses inside its 95 % ellipsoid)",
+    )
 
 
 class AverageOut(BaseModel):
@@ -151,6 +161,9 @@ class LocalizeResponse(BaseModel):
                     "inliers": 171,
                     "reprojection_px": 0.48,
                     "method": "pnp",
+                    "covariance": [
+                        (4e-4 if i < 21 else 3e-7) if i % 7 == 0 else 0.0 for i in range(36)
+                    ],
                 },
                 "pose_reason": None,
                 "timing_ms": {
