@@ -9,7 +9,11 @@ intrinsics) and compared with its true camera:
   (0.25 m, 2 deg) and (0.5 m, 5 deg) (the Aachen Day-Night thresholds) are over all queries,
   a query without an estimate counting as a miss;
 - place recognition with and without re-ranking by geometric inliers: the share of queries
-  whose top reference is one of the two references nearest its true camera.
+  whose top reference is one of the two references nearest its true camera;
+- the honesty of the pose's covariance: the share of posed queries whose true camera centre
+  lies inside the answer's 95 % ellipsoid (squared Mahalanobis distance under the position
+  block at most the chi2(3) 95 % quantile, 7.815: ``coverage_95``), and the same for the
+  rotation R_true R^T = exp([w]x) under the orientation block (``coverage_95_orientation``).
 
 Protocol of Strecha et al. 2008's scenes: photos with even index form the map, odd ones the
 queries, downscaled to 1536x1024 (``python -m app map import-cameras``).
@@ -27,8 +31,11 @@ from typing import Any
 import numpy as np
 
 from app.describe.extract import read_gray
+from app.evaluation.pose_chance import ChanceRow, chance_level
 from app.evaluation.pose_report import write_outputs
 from app.localize import localize
+from app.localize.pose.calibration import CHI2_3_95
+from app.localize.pose.covariance import mahalanobis2, rotation_error_vector
 from app.localize.pose.estimate import PoseConfig
 from app.maps.cameras import camera_of
 from app.maps.model import MapSource, ReferenceMap
@@ -57,6 +64,8 @@ class QueryRow:
     top1_reranked_near: bool
     query_ms: float
     pose_ms: float
+    d2_position: float = float("nan")
+    d2_orientation: float = float("nan")
 
 
 def error_summary(pos: np.ndarray, rot: np.ndarray) -> dict[str, Any]:
@@ -81,6 +90,17 @@ def error_summary(pos: np.ndarray, rot: np.ndarray) -> dict[str, Any]:
     return out
 
 
+def coverage(d2_position: np.ndarray, d2_orientation: np.ndarray) -> dict[str, Any]:
+    """``coverage_95`` and ``coverage_95_orientation``: the share of the posed queries (finite
+    d2, (N,)) inside the 95 % ellipsoid of their covariance; None without a posed query."""
+    out: dict[str, Any] = {}
+    for key, d2 in (("coverage_95", d2_position), ("coverage_95_orientation", d2_orientation)):
+        d2 = np.asarray(d2, np.float64)
+        posed = d2[~np.isnan(d2)]
+        out[key] = float(np.mean(posed <= CHI2_3_95)) if posed.size else None
+    return out
+
+
 def _near(ref_map: ReferenceMap, truth: np.ndarray, image_id: int | None) -> bool:
     if image_id is None:
         return False
@@ -99,11 +119,14 @@ def evaluate_query(ref_map: ReferenceMap, image: Any, config: PoseConfig, k: int
     r = localize(ref_map, gray, k=k, intrinsics=np.asarray(image.intrinsics), pose=config)
     ms = (time.perf_counter() - t0) * 1e3
     nan = float("nan")
-    pos_err = rot_err = rms = nan
+    pos_err = rot_err = rms = d2p = d2o = nan
     if r.pose is not None:
         pos_err = float(np.linalg.norm(r.pose.position - cam.C))
         rot_err = rotation_angle_deg(r.pose.R, cam.R)
         rms = float(r.pose.reprojection_px)
+        cov = r.pose.covariance
+        d2p = mahalanobis2(cam.C - r.pose.position, cov[:3, :3])
+        d2o = mahalanobis2(rotation_error_vector(cam.R, r.pose.R), cov[3:, 3:])
     r_pos = r_rot = nan
     top = r.matches[0] if r.matches else None
     if r.estimate is not None and top is not None:
@@ -129,6 +152,8 @@ def evaluate_query(ref_map: ReferenceMap, image: Any, config: PoseConfig, k: int
         top1_reranked_near=ok and _near(ref_map, cam.C, top_rr.image_id if top_rr else None),
         query_ms=ms,
         pose_ms=float(r.timings.pose_ms),
+        d2_position=d2p,
+        d2_orientation=d2o,
     )
 
 
@@ -150,6 +175,7 @@ def summarise(rows: list[QueryRow]) -> dict[str, Any]:
     }
     report["retrieval"]["not_localized"] = int(sum(not r.localized for r in rows))
     report["pose_ms_median"] = float(np.median(col("pose_ms"))) if n else None
+    report.update(coverage(col("d2_position"), col("d2_orientation")))
     posed = [r.inliers for r in rows if np.isfinite(r.position_error)]
     report["inliers_median"] = float(np.median(posed)) if posed else None
     report["pose_refusals"] = dict(
@@ -171,9 +197,14 @@ def evaluate_pose(
     out: Path | str,
     config: PoseConfig | None = None,
     progress: Callable[[int, int], None] | None = None,
+    outside: list[Path] | None = None,
 ) -> dict[str, Any]:
     """Run every query of ``queries`` against ``ref_map`` and write OUT/report.json,
-    queries.csv, error_cdf.png and report.md; returns the report."""
+    queries.csv, error_cdf.png and report.md; returns the report.
+
+    outside: photos of places the map does not cover: their PnP chance level
+    (``app.evaluation.pose_chance``) goes under the report's ``outside`` and in outside.csv.
+    """
     cfg = config or PoseConfig()
     if not queries.images:
         raise ValueError("the query source has no photos")
@@ -183,7 +214,10 @@ def evaluate_pose(
         if progress is not None:
             progress(n, len(queries.images))
     report = summarise(rows)
+    chance_rows: list[ChanceRow] = []
+    if outside:
+        report["outside"], chance_rows = chance_level(ref_map, outside, cfg)
     report["map"] = {"name": ref_map.name, "images": int(len(ref_map.image_ids))}
     report["pose_config"] = {k: getattr(cfg, k) for k in cfg.__dataclass_fields__}
-    report["files"] = write_outputs(Path(out), report, rows)
+    report["files"] = write_outputs(Path(out), report, rows, chance_rows)
     return report

@@ -82,7 +82,24 @@ def write_markdown(path: Path, report: dict[str, Any], rows: list[QueryRow]) -> 
         f"Place recognition ({rec['rule']}): by votes {_fmt(rec['top1_votes'], ' %', 100, 1)}, "
         f"re-ranked by inliers {_fmt(rec['top1_reranked_by_inliers'], ' %', 100, 1)}.",
         "",
+        "Covariance: the true camera centre lies inside the answer's 95 % ellipsoid for "
+        f"{_fmt(p['coverage_95'], ' %', 100, 1)} of the posed queries, the true rotation for "
+        f"{_fmt(p['coverage_95_orientation'], ' %', 100, 1)}.",
+        "",
     ]
+    chance = report.get("outside")
+    if chance:
+        lines += [
+            "## Photos of other places",
+            "",
+            f"{chance['n_photos']} photos of places the map does not cover: PnP reached at most "
+            f"{chance['pnp_inliers_max']} inliers (median "
+            f"{_fmt(chance['pnp_inliers_median'], '', 1, 0)}, "
+            f"p99 {_fmt(chance['pnp_inliers_p99'], '', 1, 1)}; floor {chance['floor']}); "
+            f"{chance['posed']} posed, {chance['place_localized']} taken for a place by "
+            "recognition (outside.csv).",
+            "",
+        ]
     if report["pose_refusals"]:
         lines += ["## Queries without a pose", ""]
         lines += [f"- {n} x {why or '(no reason)'}" for why, n in report["pose_refusals"].items()]
@@ -107,14 +124,19 @@ def write_markdown(path: Path, report: dict[str, Any], rows: list[QueryRow]) -> 
     path.write_text("\n".join(lines))
 
 
-def write_outputs(out: Path, report: dict[str, Any], rows: list[QueryRow]) -> list[str]:
-    """Write the four files into ``out`` (created; three without matplotlib); returns their
-    names."""
+def write_outputs(
+    out: Path, report: dict[str, Any], rows: list[QueryRow], outside: list[Any] | None = None
+) -> list[str]:
+    """Write the four files into ``out`` (created; three without matplotlib), and
+    outside.csv with photos of other places; returns their names."""
     from app.evaluation.figures import NO_FIGURES, can_draw
 
     out.mkdir(parents=True, exist_ok=True)
     files = ["report.json", "queries.csv", "error_cdf.png", "report.md"]
     write_rows_csv(out / "queries.csv", rows)
+    if outside:
+        write_rows_csv(out / "outside.csv", outside)
+        files.insert(2, "outside.csv")
     if can_draw():
         write_cdf(out / "error_cdf.png", rows)
     else:  # without matplotlib: the same files but the PNG, and a note saying so

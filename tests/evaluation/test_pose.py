@@ -24,8 +24,16 @@ KEYS = {
     "within_0_25m_2deg",
     "within_0_5m_5deg",
     "query_ms_median",
+    "coverage_95",
+    "coverage_95_orientation",
 }
-ERROR_KEYS = KEYS - {"n_queries", "pnp_failed", "query_ms_median"}
+ERROR_KEYS = KEYS - {
+    "n_queries",
+    "pnp_failed",
+    "query_ms_median",
+    "coverage_95",
+    "coverage_95_orientation",
+}
 
 
 def _queries(scene: Path, out: Path, sequences: tuple[int, ...], full: bool = True) -> Path:
@@ -60,8 +68,11 @@ def test_evaluate_pose_writes_the_report(
     )
     assert report["query_ms_median"] > 0
     assert 0 <= report["recognition"]["top1_votes"] <= 1
+    assert report["coverage_95"] in (0.0, 0.25, 0.5, 0.75, 1.0)
+    assert report["coverage_95"] >= 0.75 and report["coverage_95_orientation"] >= 0.75
     rows = list(csv.DictReader(open(out / "queries.csv")))
     assert [r["name"] for r in rows] == ["0007.png", "0015.png", "0023.png", "0031.png"]
+    assert all(float(r["d2_position"]) >= 0 for r in rows)
     png = cv2.imread(str(out / "error_cdf.png"))
     assert png is not None and png.shape[1] > 500
     md = (out / "report.md").read_text()
@@ -89,6 +100,33 @@ def test_evaluate_pose_without_matplotlib_writes_all_but_the_figure(
     assert "note: PNG figures left out" in capsys.readouterr().err
 
 
+def test_photos_of_other_places_give_the_chance_level(
+    small_even_map_dir: Path, small_scene_dir: Path, surf_reference: Path, tmp_path: Path
+) -> None:
+    queries = _queries(small_scene_dir, tmp_path / "q", (11,))
+    out = tmp_path / "out"
+    code = main(["evaluate", "pose", "--map", str(small_even_map_dir), "--queries", str(queries),
+                 "--out", str(out), "--outside", str(surf_reference / "images"),
+                 "--no-progress"])  # fmt: skip
+    assert code == 0
+    report = json.loads((out / "report.json").read_text())
+    chance = report["outside"]
+    assert chance["n_photos"] == 8 and chance["posed"] == 0
+    assert chance["floor"] == report["pose_config"]["min_inliers"]
+    assert 0 <= chance["pnp_inliers_max"] < chance["floor"]
+    rows = list(csv.DictReader(open(out / "outside.csv")))
+    assert len(rows) == 8 and {r["posed"] for r in rows} == {"False"}
+    assert max(int(r["pnp_inliers"]) for r in rows) == chance["pnp_inliers_max"]
+    assert (
+        "outside.csv" in report["files"]
+        and "Photos of other places" in (out / "report.md").read_text()
+    )
+    nowhere = str(tmp_path / "nowhere")
+    code = main(["evaluate", "pose", "--map", str(small_even_map_dir), "--queries", str(queries),
+                 "--out", str(out), "--outside", nowhere, "--no-progress"])  # fmt: skip
+    assert code == 2
+
+
 def test_queries_without_full_cameras_are_an_error(
     small_even_map_dir: Path, small_scene_dir: Path, tmp_path: Path, capsys: pytest.CaptureFixture
 ) -> None:
@@ -113,3 +151,18 @@ def test_error_summary_hand_checked() -> None:
     s = error_summary(np.array([0.1, 0.3]), np.array([nan, nan]))
     assert s["position_error_median"] == 0.2 and s["rotation_error_median_deg"] is None
     assert s["within_0_5m_5deg"] == 0.0
+
+
+def test_coverage_hand_checked() -> None:
+    import numpy as np
+
+    from app.evaluation.pose import coverage
+
+    nan, inf = float("nan"), float("inf")
+    # chi2(3) 95 %: 7.815; NaN = not posed (left out), inf = a singular covariance (outside)
+    c = coverage(np.array([1.0, 7.8, 7.9, nan, inf]), np.array([0.1, 0.1, 0.1, nan, 0.1]))
+    assert c == {"coverage_95": 0.5, "coverage_95_orientation": 1.0}
+    assert coverage(np.array([nan]), np.array([nan])) == {
+        "coverage_95": None,
+        "coverage_95_orientation": None,
+    }
