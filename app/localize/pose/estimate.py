@@ -15,10 +15,19 @@ fundamental-matrix RANSAC between the query and it (``app.localize.verify``).
 Defaults were measured on Strecha's fountain-P11 and Herz-Jesus-P8 (even photos as the map,
 odd ones as queries, 1536x1024) and the synthetic paper scene (odd against even); pixel
 thresholds held from 640x480 to 1536x1024.
+
+The inlier floor is a chance level, as place recognition's is (``app.localize.place
+.decision``): photos of places a map does not cover, posed against it as uploads
+(``python -m app evaluate pose --outside DIR``, ``app.evaluation.pose_chance``), reach at
+most ``NULL_INLIERS`` PnP inliers, whatever their pose's other checks say; a pose needs
+``MIN_INLIERS`` = 1.5 x that, a count chance did not come near. RANSAC's minimal sample
+(5 points) agrees with itself, so chance is never below 5. The measurement, per map and set
+of photos, and the command: README "The inlier floor".
 """
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -33,6 +42,9 @@ from app.maps.model import ReferenceMap
 from app.maps.pose_points import PosePoints
 from app.rotations import quaternion_from_matrix
 
+NULL_INLIERS = 7  # the most PnP inliers a photo of another place reached (README)
+MIN_INLIERS = math.ceil(1.5 * NULL_INLIERS)
+
 
 @dataclass(frozen=True)
 class PoseConfig:
@@ -44,7 +56,8 @@ class PoseConfig:
     ratio: Lowe's ratio (distances) of a 2D-3D match against the nearest other point.
     ransac_px, ransac_iterations, confidence: cv2.solvePnPRansac's; refine_px: the re-scored
         inliers the refinement uses and the final inlier threshold.
-    Refusal: fewer than min_inliers, or fewer than min_inlier_ratio of the matches; inlier
+    Refusal: fewer than min_inliers (``MIN_INLIERS``, 1.5 x the chance level), or fewer
+        than min_inlier_ratio of the matches; inlier
         spread below min_spread of the image diagonal; 3D inliers on a line (second singular
         value below min_3d_spread of the first); a camera farther than max_distance_factor
         times the reference spacing (largest nearest-neighbour distance between reference
@@ -60,7 +73,7 @@ class PoseConfig:
     ransac_iterations: int = 1000
     confidence: float = 0.9999
     refine_px: float = 2.0
-    min_inliers: int = 30
+    min_inliers: int = MIN_INLIERS
     min_inlier_ratio: float = 0.1
     min_spread: float = 0.03
     min_3d_spread: float = 0.05
