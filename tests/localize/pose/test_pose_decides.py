@@ -69,6 +69,22 @@ def test_a_verified_pose_localizes_what_recognition_refuses(
         assert r.timings.pose_ms > 0
 
 
+def test_two_rounds_of_one_facade_are_no_ambiguity_for_the_pose(
+    small_even_map_dir: Path, scene: dict
+) -> None:
+    """Photo 57 (round 2, 56 m out) sees the facade a round-1 reference 11.7 m away sees
+    too: recognition calls it ambiguous, the map's 3D points confirm its pose."""
+    m = open_map(small_even_map_dir)
+    im = scene[57]
+    k = np.asarray(im.intrinsics)
+    plain = localize(m, _gray(im), intrinsics=k, with_pose=False)
+    assert not plain.localized and (plain.reason or "").startswith("ambiguous")
+    r = localize(m, _gray(im), intrinsics=k)
+    assert r.localized and r.reason is None and r.pose is not None
+    cam = camera_of(im.intrinsics, im.orientation, im.position)
+    assert np.linalg.norm(r.pose.position - cam.C) < 0.4 and r.pose.inliers >= 30
+
+
 def test_a_refused_pose_keeps_the_refusal_and_says_both(
     small_even_map_dir: Path, scene: dict
 ) -> None:
