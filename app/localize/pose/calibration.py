@@ -17,19 +17,18 @@ it is built, leave-one-out, each held-out photo posed as an upload would be:
    camera from it, for the position and for the orientation (3 degrees of freedom each).
 
 Were the covariance honest, d^2 would follow a chi-square law with 3 degrees of freedom.
-It does not, and the more inliers the worse: in the paper scene's map the mean d^2 of a
-held-out photo grows from 4.3 at 86 inliers to 9.1 at 330. The errors of the map's points
-and cameras are shared by the inliers, so the evidence of N inliers is worth fewer
-independent ones: the covariance is taken as (1 + c N) times the propagated one
+It does not, and the more inliers the worse (README "Pose covariance"): the errors of the
+map's points and cameras are shared by the inliers, so the evidence of N inliers is worth
+fewer independent ones: the covariance is taken as (1 + c N) times the propagated one
 (``app.localize.pose.covariance.inflate``), and c, for each part, is the smallest value >= 0
 with sum(d_i^2 / (1 + c N_i)) = chi2_{3n}^-1(0.20) for the n held-out photos: the one-sided
 80 % upper confidence bound of the chi-square scale. On a large map that is nearly the
 mean-matched scale; a map of six photos, which measures it loosely, gets a larger ellipsoid,
 honest where a too small one is not. A held-out photo sees its neighbours from farther than
-a query between them does, so it has fewer inliers (on Strecha's maps a third of a query's):
-a constant factor fitted to it would be too small for the queries, the factor per inlier
-carries over. Without a calibration (fewer than ``MIN_SAMPLES`` held-out photos posed, or a
-map built before it) ``app.localize.pose.covariance.DEFAULT_INFLATION`` applies.
+a query between them does, so it has fewer inliers: a constant factor fitted to it would be
+too small for the queries, the factor per inlier carries over. Without a calibration (fewer
+than ``MIN_SAMPLES`` held-out photos posed, or a map built before it)
+``app.localize.pose.covariance.DEFAULT_INFLATION`` applies.
 """
 
 from __future__ import annotations

@@ -34,7 +34,7 @@ from app.rotations import rotation_vector
 DOF = 6
 # Inflation per inlier (position, orientation) of a map without its own calibration: the
 # largest measured on the maps of README "Pose covariance", rounded up.
-DEFAULT_INFLATION = (0.05, 0.05)
+DEFAULT_INFLATION = (0.08, 0.08)
 
 
 def skew(v: np.ndarray) -> np.ndarray:
