@@ -57,11 +57,10 @@ class PoseConfig:
     ransac_px, ransac_iterations, confidence: cv2.solvePnPRansac's; refine_px: the re-scored
         inliers the refinement uses and the final inlier threshold.
     Refusal: fewer than min_inliers (``MIN_INLIERS``, 1.5 x the chance level), or fewer
-        than min_inlier_ratio of the matches; inlier
-        spread below min_spread of the image diagonal; 3D inliers on a line (second singular
-        value below min_3d_spread of the first); a camera farther than max_distance_factor
-        times the reference spacing (largest nearest-neighbour distance between reference
-        centres) from every reference.
+        than min_inlier_ratio of the matches; inlier spread below min_spread of the image
+        diagonal; 3D inliers on a line (second singular value below min_3d_spread of the
+        first); a camera farther than max_distance_factor times the reference spacing
+        (largest nearest-neighbour distance between reference centres) from every reference.
     verify_ratio: Lowe's ratio of the two-view matches of the fundamental-matrix check.
     """
 
@@ -139,8 +138,9 @@ def solve_against(
 ) -> tuple[Pose | None, str | None, np.ndarray, int]:
     """(pose or None, reason, inlier point indices (I,), matches) of a query's keypoints xy
     (Q, 2) and descriptors (Q, D) against the points that ref_ids (image ids) observe: 2D-3D
-    matching, PnP, the refusal checks (``centres`` (R, 3) the references' centres), the
-    covariance with its standard deviations scaled by ``inflation`` (position, orientation)."""
+    matching, PnP, the refusal checks (``centres`` (R, 3) the references' centres), and the
+    covariance inflated by ``inflation`` (per inlier: position, orientation;
+    ``app.localize.pose.covariance.inflate``)."""
     pts = pp.seen_by(ref_ids)
     qi, pi = match_points(desc, np.asarray(pp.descriptors)[pts], cfg.ratio)
     none = np.zeros(0, np.int64)
