@@ -151,9 +151,11 @@ def refused_result(
     backend: str,
     matches: tuple[Match, ...] = (),
     evidence: Evidence | None = None,
+    pose_reason: str | None = None,
 ) -> LocalizeResult:
-    """A ``localized: false`` answer: no averages, no estimate, no pose."""
-    why = f"not localized: {reason}"
+    """A ``localized: false`` answer: no averages, no estimate, no pose (``pose_reason``
+    says why, by default that the photo is not localized)."""
+    why = pose_reason or f"not localized: {reason}"
     return LocalizeResult(
         False, reason, matches, (), None, timings, n_features, backend, None, why, evidence
     )

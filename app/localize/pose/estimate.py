@@ -15,25 +15,35 @@ fundamental-matrix RANSAC between the query and it (``app.localize.verify``).
 Defaults were measured on Strecha's fountain-P11 and Herz-Jesus-P8 (even photos as the map,
 odd ones as queries, 1536x1024) and the synthetic paper scene (odd against even); pixel
 thresholds held from 640x480 to 1536x1024.
+
+The inlier floor is a chance level, as place recognition's is (``app.localize.place
+.decision``): photos of places a map does not cover, posed against it as uploads
+(``python -m app evaluate pose --outside DIR``, ``app.evaluation.pose_chance``), reach at
+most ``NULL_INLIERS`` PnP inliers, whatever their pose's other checks say; a pose needs
+``MIN_INLIERS`` = 1.5 x that, a count chance did not come near. RANSAC's minimal sample
+(5 points) agrees with itself, so chance is never below 5. The measurement, per map and set
+of photos, and the command: README "The inlier floor".
 """
 
 from __future__ import annotations
 
-import threading
+import math
 import time
-import weakref
 from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial import cKDTree
 
-from app.localize.pose.camera import shared_camera
+from app.localize.pose.covariance import inflate, pose_covariance
+from app.localize.pose.geometry import map_geometry
 from app.localize.pose.pnp import camera_pose, match_points, refusal, reprojection_errors, solve_pnp
 from app.localize.verify import verify_references
 from app.maps.model import ReferenceMap
 from app.maps.pose_points import PosePoints
 from app.rotations import quaternion_from_matrix
+
+NULL_INLIERS = 7  # the most PnP inliers a photo of another place reached (README)
+MIN_INLIERS = math.ceil(1.5 * NULL_INLIERS)
 
 
 @dataclass(frozen=True)
@@ -46,11 +56,11 @@ class PoseConfig:
     ratio: Lowe's ratio (distances) of a 2D-3D match against the nearest other point.
     ransac_px, ransac_iterations, confidence: cv2.solvePnPRansac's; refine_px: the re-scored
         inliers the refinement uses and the final inlier threshold.
-    Refusal: fewer than min_inliers, or fewer than min_inlier_ratio of the matches; inlier
-        spread below min_spread of the image diagonal; 3D inliers on a line (second singular
-        value below min_3d_spread of the first); a camera farther than max_distance_factor
-        times the reference spacing (largest nearest-neighbour distance between reference
-        centres) from every reference.
+    Refusal: fewer than min_inliers (``MIN_INLIERS``, 1.5 x the chance level), or fewer
+        than min_inlier_ratio of the matches; inlier spread below min_spread of the image
+        diagonal; 3D inliers on a line (second singular value below min_3d_spread of the
+        first); a camera farther than max_distance_factor times the reference spacing
+        (largest nearest-neighbour distance between reference centres) from every reference.
     verify_ratio: Lowe's ratio of the two-view matches of the fundamental-matrix check.
     """
 
@@ -62,7 +72,7 @@ class PoseConfig:
     ransac_iterations: int = 1000
     confidence: float = 0.9999
     refine_px: float = 2.0
-    min_inliers: int = 30
+    min_inliers: int = MIN_INLIERS
     min_inlier_ratio: float = 0.1
     min_spread: float = 0.03
     min_3d_spread: float = 0.05
@@ -86,55 +96,35 @@ class PoseConfig:
 class Pose:
     """A verified camera pose: position (3,) float64 centre; orientation (4,) float64
     camera-to-world quaternion qw, qx, qy, qz; R (3, 3) float64 the same rotation; inliers
-    after refinement and their RMS reprojection error in pixels; method "pnp"."""
+    after refinement and their RMS reprojection error in pixels; covariance (6, 6) float64 of
+    (position, rotation about the map's X, Y, Z axes), map units and radians
+    (``app.localize.pose.covariance``); method "pnp"."""
 
     position: np.ndarray
     orientation: np.ndarray
     R: np.ndarray
     inliers: int
     reprojection_px: float
+    covariance: np.ndarray
     method: str = "pnp"
 
 
 @dataclass(frozen=True)
 class PoseOutcome:
     """The pose or why there is none, the inlier count of each ranked reference (None when
-    it was not verified), the 2D-3D matches PnP worked on and the milliseconds spent."""
+    it was not verified), the 2D-3D matches PnP worked on, the milliseconds spent, and the
+    most inliers of any PnP solution tried, refused or not (what chance reaches on photos of
+    other places, ``app.evaluation.pose_chance``)."""
 
     pose: Pose | None
     reason: str | None
     inliers: tuple[int | None, ...]
     n_matches: int
     ms: float
+    pnp_inliers: int = 0
 
 
-@dataclass(frozen=True)
-class _MapGeometry:
-    shared: tuple[np.ndarray, tuple[int, int]] | None
-    max_spacing: float
-
-
-_GEOMETRY: weakref.WeakKeyDictionary[object, _MapGeometry] = weakref.WeakKeyDictionary()
-_GEOMETRY_LOCK = threading.Lock()
-
-
-def map_geometry(ref_map: ReferenceMap) -> _MapGeometry:
-    """The map's shared camera and reference spacing, computed once per snapshot."""
-    with _GEOMETRY_LOCK:
-        geo = _GEOMETRY.get(ref_map)
-    if geo is None:
-        centres = np.asarray(ref_map.positions, np.float64).reshape(-1, 3)
-        spacing = 0.0
-        if len(centres) >= 2:
-            d, _ = cKDTree(centres).query(centres, k=2)
-            spacing = float(d[:, 1].max())
-        geo = _MapGeometry(shared_camera(ref_map), spacing)
-        with _GEOMETRY_LOCK:
-            _GEOMETRY[ref_map] = geo
-    return geo
-
-
-def _solve(
+def solve_against(
     pp: PosePoints,
     xy: np.ndarray,
     desc: np.ndarray,
@@ -143,9 +133,14 @@ def _solve(
     ref_ids: np.ndarray,
     centres: np.ndarray,
     max_distance: float | None,
+    inflation: tuple[float, float],
     cfg: PoseConfig,
 ) -> tuple[Pose | None, str | None, np.ndarray, int]:
-    """(pose or None, reason, inlier point indices (I,), matches) against ref_ids' points."""
+    """(pose or None, reason, inlier point indices (I,), matches) of a query's keypoints xy
+    (Q, 2) and descriptors (Q, D) against the points that ref_ids (image ids) observe: 2D-3D
+    matching, PnP, the refusal checks (``centres`` (R, 3) the references' centres), and the
+    covariance inflated by ``inflation`` (per inlier: position, orientation;
+    ``app.localize.pose.covariance.inflate``)."""
     pts = pp.seen_by(ref_ids)
     qi, pi = match_points(desc, np.asarray(pp.descriptors)[pts], cfg.ratio)
     none = np.zeros(0, np.int64)
@@ -169,7 +164,9 @@ def _solve(
         return None, reason, inlier_points, len(qi)
     err = reprojection_errors(X[mask], x2[mask], K, rvec, tvec)
     rms = float(np.sqrt(np.mean(err**2)))
-    pose = Pose(C, quaternion_from_matrix(R), R, int(mask.sum()), rms)
+    n = int(mask.sum())
+    cov = inflate(pose_covariance(X[mask], x2[mask], K, rvec, tvec), inflation, n)
+    pose = Pose(C, quaternion_from_matrix(R), R, n, rms, cov)
     return pose, None, inlier_points, len(qi)
 
 
@@ -198,6 +195,7 @@ def estimate_pose(
     ranked = [int(i) for i in np.asarray(ranked_ids).reshape(-1)]
     pp = ref_map.pose_points
     pose, reason, inlier_points, n_matches = None, no_camera_reason, np.zeros(0, np.int64), 0
+    most = 0
     if len(pp) == 0:
         reason = "the map has no 3D points for pose (its references lack full cameras)"
     elif K is None:
@@ -209,9 +207,11 @@ def estimate_pose(
         for n in dict.fromkeys((cfg.references, cfg.retry_references)):
             if n > cfg.references and len(ranked) <= cfg.references:
                 break
-            pose, reason, inlier_points, n_matches = _solve(
-                pp, xy, desc, K, image_size, np.array(ranked[:n]), centres, max_d, cfg
-            )
+            pose, reason, inlier_points, n_matches = solve_against(
+                pp, xy, desc, K, image_size, np.array(ranked[:n]), centres, max_d,
+                geo.inflation, cfg,
+            )  # fmt: skip
+            most = max(most, len(inlier_points))
             if pose is not None:
                 break
     counted = ranked if n_verify is None else ranked[:n_verify]
@@ -219,7 +219,7 @@ def estimate_pose(
         ref_map, pp, counted, inlier_points, xy, desc, image_size, cfg, verified or {}
     )
     ms = (time.perf_counter() - t0) * 1e3
-    return PoseOutcome(pose, reason, inliers, n_matches, ms)
+    return PoseOutcome(pose, reason, inliers, n_matches, ms, most)
 
 
 def _reference_inliers(

@@ -137,13 +137,16 @@ def test_a_prior_that_only_verifies_keeps_the_appearance_of_every_reference(
     free = localize(ref_map, gray, k=4)
     far = ref_map.image(int(ref_map.image_ids[40]))
     prior = Prior(far.position, 4.0, compare=False)
-    only = localize(ref_map, gray, k=10, prior=prior)
+    only = localize(ref_map, gray, k=10, prior=prior, with_pose=False)
     assert free.evidence is not None and only.evidence is not None
     np.testing.assert_allclose(only.evidence.scores, free.evidence.scores)
     inside = prior.contains(ref_map.positions)
     assert inside[only.evidence.shortlist].any() and not inside[only.evidence.shortlist].all()
     assert only.matches and (_distances(only, far.position) <= 4.0).all()
     assert not only.localized and "outside the prior" in (only.reason or "")
+    posed = localize(ref_map, gray, k=10, prior=prior, with_pose=True)
+    assert not posed.localized and posed.pose is None  # a pose off the prior is no answer
+    assert "outside the prior" in (posed.reason or "")
     assert not inside[only.evidence.winner]  # the track still reads where the photo is
     near = localize(ref_map, gray, k=4, prior=Prior(rec.position, 4.0, compare=False))
     assert near.localized and near.matches[0].image_id == free.matches[0].image_id
