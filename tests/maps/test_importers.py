@@ -79,13 +79,18 @@ def test_csv_folder_round_trip(tmp_path: Path) -> None:
         (lambda root: (root / "poses.csv").unlink(), r"poses\.csv: poses file not found"),
         (
             lambda root: (root / "images" / "0002.png").unlink(),
-            r"line 3: image '0002\.png' not found",
+            r"line 3: image '0002\.png' not found in .* \(the photos sit beside poses\.csv "
+            r"or in an images/ folder beside it\)",
         ),
         (
             lambda root: _replace(root / "poses.csv", "L1,", "L1,abc"),
             r"line 3, column x: '.*' is not a number",
         ),
-        (lambda root: _replace(root / "poses.csv", "name,", "nom,"), r"missing column\(s\) name"),
+        (
+            lambda root: _replace(root / "poses.csv", "name,", "nom,"),
+            r"missing column\(s\) name; .* first line names the columns: "
+            r"name,label,x,y,z\[,qw,qx,qy,qz\]\[,fx,fy,cx,cy\]",
+        ),
     ],
 )
 def test_csv_bad_sources_are_named(tmp_path: Path, edit, message: str) -> None:
@@ -94,6 +99,35 @@ def test_csv_bad_sources_are_named(tmp_path: Path, edit, message: str) -> None:
     edit(tmp_path)
     with pytest.raises(InvalidSource, match=message):
         load_source(tmp_path, "csv")
+
+
+@pytest.mark.parametrize("columns", [5, 4, 9])
+def test_csv_without_header_names_the_header_it_needs(tmp_path: Path, columns: int) -> None:
+    """A poses.csv of rows alone (the GardensPoint recipe's ImageNNN.jpg,day_left,NNN,0,0) is
+    refused, not read by position: the message gives the header line and where photos go."""
+    names = _photos(tmp_path, 2)
+    rows = {
+        5: [f"{n},day_left,{i},0,0" for i, n in enumerate(names)],
+        4: [f"{n},{i},0,0" for i, n in enumerate(names)],
+        9: [f"{n},day_left,{i},0,0,1,0,0,0" for i, n in enumerate(names)],
+    }[columns]
+    (tmp_path / "poses.csv").write_text("\n".join(rows) + "\n")
+    with pytest.raises(InvalidSource) as err:
+        load_source(tmp_path)
+    text = str(err.value)
+    assert "no header line" in text and repr(rows[0]) in text
+    assert "name,label,x,y,z[,qw,qx,qy,qz][,fx,fy,cx,cy]" in text
+    assert "photos sit beside poses.csv" in text
+    # the header line added, the same rows load
+    (tmp_path / "poses.csv").write_text(
+        {5: "name,label,x,y,z", 4: "name,x,y,z", 9: "name,label,x,y,z,qw,qx,qy,qz"}[columns]
+        + "\n"
+        + "\n".join(rows)
+        + "\n"
+    )
+    src = load_source(tmp_path)
+    assert [im.name for im in src.images] == names
+    assert [float(im.position[0]) for im in src.images] == [0.0, 1.0]
 
 
 def _replace(path: Path, old: str, new: str) -> None:

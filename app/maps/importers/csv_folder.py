@@ -23,22 +23,50 @@ from app.maps.model import MapSource, SourceImage
 REQUIRED = ("name", "x", "y", "z")
 QUAT = ("qw", "qx", "qy", "qz")
 INTRINSICS = ("fx", "fy", "cx", "cy")
+HEADER = "name,label,x,y,z[,qw,qx,qy,qz][,fx,fy,cx,cy]"
+WHERE_PHOTOS = "the photos sit beside poses.csv or in an images/ folder beside it"
 
 
 def read_poses(path: Path) -> list[dict[str, str]]:
-    """Rows of a poses file as dicts; InvalidSource when it is missing or lacks columns."""
+    """Rows of a poses file as dicts; InvalidSource when it is missing or lacks columns.
+
+    The first line must name the columns: a file without that header line is refused rather
+    than read by position, since the header is what says which optional columns a row has
+    (nine cells are a quaternion or intrinsics) and a misread camera would go unnoticed."""
     if not path.is_file():
-        raise InvalidSource(f"{path}: poses file not found (expected name,label,x,y,z[,qw..qz])")
+        raise InvalidSource(f"{path}: poses file not found (its first line: {HEADER})")
     with open(path, newline="") as f:
         reader = csv.DictReader(f)
         cols = [c.strip() for c in reader.fieldnames or []]
         missing = [c for c in REQUIRED if c not in cols]
+        if missing and _is_data_row(cols):
+            raise InvalidSource(
+                f"{path}: no header line; its first line {','.join(cols)!r} is a pose row. "
+                f"Add the line naming the columns first: {HEADER} (intrinsics in pixels of "
+                f"each photo; {WHERE_PHOTOS})"
+            )
         if missing:
-            raise InvalidSource(f"{path}: missing column(s) {', '.join(missing)}; found {cols}")
+            raise InvalidSource(
+                f"{path}: missing column(s) {', '.join(missing)}; found {cols}. "
+                f"The first line names the columns: {HEADER}"
+            )
         rows = [{(k or "").strip(): (v or "").strip() for k, v in r.items()} for r in reader]
     if not rows:
         raise InvalidSource(f"{path}: no pose rows")
     return rows
+
+
+def _is_data_row(cells: list[str]) -> bool:
+    """Whether a would-be header reads as a pose row: a name, a label, then x, y, z numbers
+    (or a name then x, y, z)."""
+    xyz = cells[1:4] if len(cells) == 4 else cells[2:5]
+    if len(xyz) < 3:
+        return False
+    try:
+        [float(c) for c in xyz]
+    except ValueError:
+        return False
+    return True
 
 
 def row_intrinsics(r: dict[str, str], where: str) -> np.ndarray | None:
@@ -74,7 +102,7 @@ def load(root: Path | str) -> MapSource:
             raise InvalidSource(f"{where}: empty image name")
         path = images / name
         if not path.is_file():
-            raise InvalidSource(f"{where}: image {name!r} not found in {images}")
+            raise InvalidSource(f"{where}: image {name!r} not found in {images} ({WHERE_PHOTOS})")
         pos = np.array([number(r[c], f"{where}, column {c}") for c in "xyz"], np.float64)
         q = None
         if all(r.get(c, "") for c in QUAT):
