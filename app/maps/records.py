@@ -10,7 +10,7 @@ import unicodedata
 import uuid
 from collections.abc import Iterable
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import cv2
 import numpy as np
@@ -100,6 +100,35 @@ def name_clash(name: str, existing: Iterable[str]) -> str | None:
         ):
             return other
     return None
+
+
+class Named(Protocol):
+    """A stored image's id and name (a row or a record)."""
+
+    @property
+    def id(self) -> int: ...
+    @property
+    def name(self) -> str: ...
+
+
+def refuse_clash(name: str, rows: Iterable[Named], map_name: str) -> None:
+    """InvalidSource when ``name`` is taken in a map of ``rows``: the same name (already
+    there, under which id) or one it would share a file or folder with."""
+    by_name = {r.name: r for r in rows}
+    clash = name_clash(name, by_name)
+    if clash is None:
+        return
+    if name_key(clash) == name_key(name):
+        raise InvalidSource(
+            f"a reference named {clash!r} already exists in map {map_name!r} (id "
+            f"{by_name[clash].id})"
+            + (f", the same file as {name!r}" if clash != name else "")
+            + "; send another name, or delete that reference first"
+        )
+    raise InvalidSource(
+        f"image {name!r} would share its file with {clash!r}, already in map "
+        f"{map_name!r}; choose another name"
+    )
 
 
 def unit_quaternion(q: Any, name: str) -> np.ndarray | None:

@@ -43,7 +43,7 @@ from app.maps.records import (
     feature_bytes,
     image_input,
     make_row,
-    name_clash,
+    refuse_clash,
     unit_quaternion,
 )
 from app.maps.snapshot import Map
@@ -128,9 +128,10 @@ class MapWriter:
 
         Names are normalised (``app.maps.records.normalise_name``); a name that would share
         a file or folder with one already in the map (whatever './', '/' or case it is
-        spelled with) is refused with InvalidSource.
+        spelled with) is refused with InvalidSource, before the photo is described.
         """
         data, gray, name = image_input(image, name)
+        refuse_clash(name, self._snap._rows.values(), self._snap.name)
         pos = np.asarray(position, np.float64).reshape(-1)
         if pos.shape != (3,) or not np.all(np.isfinite(pos)):
             raise InvalidSource(
@@ -148,12 +149,7 @@ class MapWriter:
             )
         fbytes = feature_bytes(feats)
         with self._locked() as snap:
-            clash = name_clash(name, (r.name for r in snap._rows.values()))
-            if clash is not None:
-                raise InvalidSource(
-                    f"image {name!r} would share its file with {clash!r}, already in map "
-                    f"{snap.name!r}; choose another name"
-                )
+            refuse_clash(name, snap._rows.values(), snap.name)  # again: a write meanwhile
             new = make_row(name, label, pos, q, k, sequence, round, gray.shape, fbytes)
             row = commit_added(self.path, snap, new, fbytes, feats, data, (k, q, pos))
             delta = [*snap._delta, (row.id, feats)]  # durable from here on

@@ -43,7 +43,7 @@ def test_a_name_aliasing_a_reference_is_refused(live: Any, admin: httpx.Client, 
     total = admin.get("/admin/references").json()["total"]
     r = _add(admin, live.photo(live.held_out[0]), name=name)
     assert r.status_code == 422, r.text
-    assert "would share its file with" in r.json()["detail"]
+    assert "already exists in map" in r.json()["detail"]
     assert _digests(live.map_dir) == before  # no photo overwritten
     assert admin.get("/admin/references").json()["total"] == total
 
@@ -143,3 +143,61 @@ def test_writes_during_a_rebuild_answer_at_once_and_are_carried(private: Any) ->
         jpeg = {"content-type": "image/jpeg"}
         r = admin.post("/localize", content=private.jpeg(seq), headers=jpeg)
         assert r.json()["matches"][0]["name"] == "during.png"
+
+
+def _upload(admin: httpx.Client, photo: Path, filename: str, **form: Any) -> httpx.Response:
+    """An add whose multipart body is written by hand, so that its file name reaches the
+    server exactly as given (httpx would percent-encode a control character, leave out an
+    empty one)."""
+    fields = {"x": "1", "y": "2", "z": "3", **{k: str(v) for k, v in form.items()}}
+    cut = b"vpr-test-boundary"
+    body = b"".join(
+        b"--" + cut + b'\r\nContent-Disposition: form-data; name="' + k.encode() + b'"\r\n\r\n'
+        + v.encode() + b"\r\n"
+        for k, v in fields.items()
+    )  # fmt: skip
+    body += (b"--" + cut + b'\r\nContent-Disposition: form-data; name="image"; filename="'
+             + filename.encode() + b'"\r\nContent-Type: image/png\r\n\r\n'
+             + photo.read_bytes() + b"\r\n--" + cut + b"--\r\n")  # fmt: skip
+    headers = {"content-type": f"multipart/form-data; boundary={cut.decode()}"}
+    return admin.post("/admin/references", content=body, headers=headers)
+
+
+def test_an_upload_is_stored_under_its_file_name_once(live: Any, admin: httpx.Client) -> None:
+    """Without a name field the upload's file name is the reference's name, normalised and
+    answered; the same file sent again is refused, not stored twice under another name."""
+    photo = live.photo(live.held_out[0])
+    total = admin.get("/admin/references").json()["total"]
+    first = _upload(admin, photo, "Gate.PNG")
+    assert first.status_code == 201, first.text
+    new_id, name = first.json()["id"], first.json()["name"]
+    assert name == "Gate.PNG" and open_map(live.map_dir).image(new_id).name == name
+    listed = admin.get("/admin/references", params={"limit": 1000}).json()["items"]
+    assert [i["name"] for i in listed if i["id"] == new_id] == [name]
+    try:
+        for again in ("Gate.PNG", "./gate.png"):  # the same file, however spelled
+            r = _upload(admin, photo, again)
+            assert r.status_code == 422, r.text
+            detail = r.json()["detail"]
+            assert detail.startswith("a reference named 'Gate.PNG' already exists")
+            assert f"(id {new_id})" in detail and "send another name" in detail
+        renamed = _upload(admin, photo, "Gate.PNG", name="gate-2.png")  # the name field wins
+        assert renamed.status_code == 201 and renamed.json()["name"] == "gate-2.png"
+        assert admin.delete(f"/admin/references/{renamed.json()['id']}").status_code == 200
+    finally:
+        assert admin.delete(f"/admin/references/{new_id}").status_code == 200
+    assert admin.get("/admin/references").json()["total"] == total
+
+
+BAD_FILE_NAMES = {"../x.jpg": "'..'", ".hidden.jpg": "must not start with '.'",
+                  "bell\x07.jpg": "contains", "": "no file name"}  # fmt: skip
+
+
+@pytest.mark.parametrize("filename", list(BAD_FILE_NAMES))
+def test_bad_file_names_are_422_not_renamed(live: Any, admin: httpx.Client, filename: str) -> None:
+    before = _digests(live.map_dir)
+    r = _upload(admin, live.photo(live.held_out[0]), filename)
+    assert r.status_code == 422, r.text
+    detail = r.json()["detail"]
+    assert BAD_FILE_NAMES[filename] in detail and "name field" in detail
+    assert _digests(live.map_dir) == before

@@ -89,9 +89,12 @@ def test_names_are_one_spelling_per_file(map_copy: Path, small_scene: Path) -> N
     writer = MapWriter(map_copy)
     photo = small_scene / "images" / "0007.png"
     existing = writer.snapshot.image(int(writer.snapshot.image_ids[0])).name
-    for alias in (f"./{existing}", f"{existing}/", existing.upper(), f"{existing}/x.png"):
-        with pytest.raises(InvalidSource, match="would share its file"):
+    first = int(writer.snapshot.image_ids[0])
+    for alias in (f"./{existing}", f"{existing}/", existing.upper()):
+        with pytest.raises(InvalidSource, match=rf"'{existing}' already exists .* \(id {first}\)"):
             writer.add(photo, (0, 0, 0), name=alias)
+    with pytest.raises(InvalidSource, match="would share its file"):
+        writer.add(photo, (0, 0, 0), name=f"{existing}/x.png")  # a folder where a file is
     image_id, snap = writer.add_reference(photo, (0, 0, 0), name="dir//./new.png")
     assert snap.image(image_id).name == "dir/new.png"
     assert (map_copy / "images" / "dir" / "new.png").is_file()

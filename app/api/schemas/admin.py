@@ -47,6 +47,7 @@ class ReferenceCreated(BaseModel):
         json_schema_extra={
             "example": {
                 "id": 479,
+                "name": "gate.jpg",
                 "generation": 4,
                 "n_keypoints": 903,
                 "durable": True,
@@ -55,6 +56,10 @@ class ReferenceCreated(BaseModel):
         }
     )
     id: int
+    name: str = Field(
+        description="the name it is stored under: the name field, else the upload's file "
+        "name, normalised"
+    )
     generation: int
     n_keypoints: int
     durable: bool = Field(default=True, description="always true: 201 only once durable")

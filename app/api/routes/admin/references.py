@@ -5,8 +5,6 @@ The admin check is the router's above (``app.api.routes.admin``).
 
 from __future__ import annotations
 
-import uuid
-from pathlib import Path
 from typing import Annotated, Any
 
 import numpy as np
@@ -27,7 +25,7 @@ from app.api.uploads import decode_photo, refuse_repeated_form_fields
 from app.errors import InvalidSource
 from app.localize.pose.camera import check_intrinsics
 from app.maps.model import ImageRecord, ReferenceMap
-from app.maps.records import normalise_name, unit_quaternion
+from app.maps.records import normalise_name, refuse_clash, unit_quaternion
 
 router = APIRouter()
 
@@ -94,11 +92,20 @@ def checked_pose(
     return np.array([x, y, z], np.float64), q
 
 
-def upload_name(filename: str | None) -> str:
-    """A unique stored name for an upload given no ``name`` (upload names repeat)."""
-    base = Path(filename or "").name
-    safe = "".join(c if c.isalnum() or c in "-_." else "_" for c in base)[-80:].lstrip(".")
-    return f"{uuid.uuid4().hex[:8]}-{safe or 'upload.jpg'}"
+def stored_name(name: str | None, filename: str | None) -> str:
+    """The name an added reference is stored under: the ``name`` field, else the upload's
+    file name, normalised alike (``normalise_name``). ValueError (422) saying which of the two
+    is wrong and how: '..', a leading dot, control characters, no name at all."""
+    if name is not None:
+        return normalise_name(name)
+    if not filename:
+        raise ValueError("the image has no file name; send one, or a name field")
+    try:
+        return normalise_name(filename)
+    except InvalidSource as exc:
+        raise ValueError(
+            f"{exc} (the upload's file name); rename the file, or send a name field"
+        ) from None
 
 
 @router.post(
@@ -147,8 +154,10 @@ async def add_reference(
 ) -> ReferenceCreated:
     """Add a photo with its camera position; answers once the addition is durable.
 
-    Names are normalised (``./a.png``, ``a.png/`` and ``A.PNG`` are all ``a.png``'s file);
-    one that would share a file with a reference already in the map is refused (422). A
+    The reference is stored under ``name``, else the upload's file name, normalised
+    (``./a.png``, ``a.png/`` and ``A.PNG`` are all ``a.png``'s file) and answered as ``name``;
+    one already in the map, or that would share a file with one, is refused (422), as are
+    '..', leading dots and control characters. A
     photo larger than the working size (VPR_MAX_SIDE) is stored at working size, as grey PNG.
     During a rebuild the addition applies to the live map and is carried into the new one.
     With the orientation and the intrinsics (fx, fy, cx, cy in pixels of the photo) the photo
@@ -159,7 +168,11 @@ async def add_reference(
     intrinsics = check_intrinsics((fx, fy, cx, cy))
     position, orientation = checked_pose(x, y, z, [qw, qx, qy, qz], settings.max_coordinate)
     data = await image.read()
-    stored_name = normalise_name(name) if name is not None else upload_name(image.filename)
+    as_name = stored_name(name, image.filename)
+    ref_map = holder.get()
+    refuse_clash(  # before the photo takes a turn
+        as_name, (ref_map.image(int(i)) for i in ref_map.image_ids), ref_map.name
+    )
 
     def work() -> tuple[ImageRecord, ReferenceMap]:
         photo = decode_photo(data, settings.max_pixels, settings.max_side)  # validates
@@ -174,7 +187,7 @@ async def add_reference(
                 label=label,
                 orientation=orientation,
                 intrinsics=intrinsics,
-                name=stored_name,
+                name=as_name,
                 sequence=sequence,
                 round=round,
             )
@@ -186,6 +199,7 @@ async def add_reference(
     rec, new_map = await compute.run(compute.cost_of(data), work)
     return ReferenceCreated(
         id=int(rec.id),
+        name=rec.name,
         generation=int(new_map.generation),
         n_keypoints=rec.n_keypoints,
         durable=True,  # 201 only once committed; a full disk is 507 with nothing kept
