@@ -61,13 +61,10 @@ def test_pose_of_a_photo_at_another_size(live: Any, client: httpx.Client, truth:
     assert body["pose"] is not None, body["pose_reason"]
     d, _ = _error(body, truth[seq])
     assert d < 0.5
-    # the map's own camera, scaled alike, when every reference shares it (the admin tests
-    # may have added references without one)
+    # the map's own camera, scaled alike
     body = _post(client, buf.tobytes()).json()
-    if body["pose"] is None:
-        assert "do not share one camera" in body["pose_reason"]
-    else:
-        assert _error(body, truth[seq])[0] < 0.5
+    assert body["pose"] is not None, body["pose_reason"]
+    assert _error(body, truth[seq])[0] < 0.5
 
 
 def test_rerank_orders_matches_by_inliers(live: Any, client: httpx.Client) -> None:

@@ -1,9 +1,11 @@
-"""The query photo's camera: given with the request, or the map's own when all share one.
+"""The query photo's camera: given with the request, or the map's own camera.
 
-Intrinsics are (fx, fy, cx, cy) in OpenCV pixels of a photo (pixel centres at integers). A
-map whose references all have the same intrinsics at the same photo size lends its camera to
-queries without one, scaled to the query's size (a robot's camera that took the map's photos
-and now sends a resized frame); a query of another aspect ratio gets none. The photo the
+Intrinsics are (fx, fy, cx, cy) in OpenCV pixels of a photo (pixel centres at integers). The
+map's camera is the one (the same intrinsics at the same photo size) that most of the
+references with a camera share, more than half of them: a photo added without a camera, or
+with a phone's, does not take the map's away. It is lent to queries without one, scaled to
+the query's size (a robot's camera that took the map's photos and now sends a resized
+frame); a query of another aspect ratio gets none. The photo the
 service works on may be smaller than the upload: ``to_working_size`` carries intrinsics given
 in upload pixels over to it.
 """
@@ -57,18 +59,28 @@ def to_working_size(
 
 
 def shared_camera(ref_map: ReferenceMap) -> tuple[np.ndarray, tuple[int, int]] | None:
-    """(intrinsics (4,), (width, height)) shared by every reference of the map, else None."""
-    seen: tuple[np.ndarray, tuple[int, int]] | None = None
+    """(intrinsics (4,), (width, height)) of the map's camera: shared by more than half of
+    the references that have intrinsics (those without one do not count), else None."""
+    cameras: list[tuple[np.ndarray, tuple[int, int]]] = []
+    counts: list[int] = []
     for i in np.asarray(ref_map.image_ids):
         rec = ref_map.image(int(i))
         if rec.intrinsics is None:
-            return None
+            continue
         size = (int(rec.width), int(rec.height))
-        if seen is None:
-            seen = (np.asarray(rec.intrinsics, np.float64), size)
-        elif size != seen[1] or not np.allclose(rec.intrinsics, seen[0], rtol=1e-6, atol=1e-6):
-            return None
-    return seen
+        same = (
+            n
+            for n, (k, seen) in enumerate(cameras)
+            if size == seen and np.allclose(rec.intrinsics, k, rtol=1e-6, atol=1e-6)
+        )
+        n = next(same, len(cameras))
+        if n == len(cameras):
+            cameras.append((np.asarray(rec.intrinsics, np.float64), size))
+            counts.append(0)
+        counts[n] += 1
+    if not counts or 2 * max(counts) <= sum(counts):
+        return None
+    return cameras[int(np.argmax(counts))]
 
 
 def query_camera(
@@ -86,8 +98,8 @@ def query_camera(
         return intrinsics_matrix(given), None
     if shared is None:
         return None, (
-            "no camera intrinsics: pass fx, fy, cx, cy (the map's references do not share one "
-            "camera)"
+            "no camera intrinsics: pass fx, fy, cx, cy (no camera is shared by most of the map's "
+            "references that have one)"
         )
     k, (w, h) = shared
     width, height = image_size

@@ -70,6 +70,46 @@ def test_the_map_camera_is_used_and_scaled(small_even_map_dir: Path, scene: dict
     assert r.localized  # retrieval still answers
 
 
+def test_the_map_camera_is_the_one_most_references_share(
+    small_even_map_dir: Path, small_scene_dir: Path, scene: dict, tmp_path: Path
+) -> None:
+    """A reference added without a camera (or with another one) leaves the map its camera:
+    queries without intrinsics keep their pose. Two cameras in equal shares are none."""
+    import shutil
+
+    from app.maps.writer import MapWriter
+
+    shutil.copytree(small_even_map_dir, tmp_path / "map")
+    writer = MapWriter(tmp_path / "map")
+    before = shared_camera(writer.snapshot)
+    assert before is not None
+    writer.add(scene[7].path, scene[7].position, name="no-camera.png")
+    k_phone = np.array([250.0, 250.0, 160.0, 120.0])
+    writer.add(scene[9].path, scene[9].position, intrinsics=k_phone, name="phone.png")
+    grown = writer.snapshot
+    after = shared_camera(grown)
+    assert after is not None and after[1] == before[1]
+    np.testing.assert_array_equal(after[0], before[0])
+    im = scene[21]
+    r = localize(grown, _gray(im))  # no intrinsics: the map's camera still
+    assert r.pose is not None, r.pose_reason
+    assert (
+        np.linalg.norm(r.pose.position - camera_of(im.intrinsics, im.orientation, im.position).C)
+        < 0.4
+    )
+
+    src = load_source(small_scene_dir).images[:4]
+    k_other = np.asarray(src[0].intrinsics) * [1.5, 1.5, 1, 1]
+    halves = tuple(
+        replace(im, orientation=None, intrinsics=k_other if n % 2 else im.intrinsics)
+        for n, im in enumerate(src)
+    )
+    m = build_map(MapSource(images=halves, name="halves"), tmp_path / "halves", workers=1)
+    assert shared_camera(m) is None  # no camera is most references'
+    k, reason = query_camera(m, (320, 240), None, shared_camera(m))
+    assert k is None and "no camera is shared by most" in (reason or "")
+
+
 def test_refusals_and_maps_without_points(small_scene_dir: Path, tmp_path: Path) -> None:
     src = load_source(small_scene_dir)
     plain = tuple(replace(im, orientation=None, intrinsics=None) for im in src.images[:8])
