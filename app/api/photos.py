@@ -47,6 +47,7 @@ from app.features import to_gray
 # load(), never a partially grey picture; the tests check that it stays so.
 
 FORMATS = {"JPEG", "MPO", "PNG", "BMP", "TIFF", "WEBP", "PPM", "GIF"}
+READABLE = "JPEG, PNG, WebP, TIFF, BMP, GIF or PPM"  # FORMATS as a client reads them
 DCT_FORMATS = {"JPEG", "MPO"}  # decoded reduced (1/8 .. 1) by libjpeg-turbo
 # A progressive JPEG is decoded once per scan: camera files have 1 (baseline) to ~10 per
 # picture, and a crafted one thousands, each a pass over the whole coefficient buffer.
@@ -109,7 +110,7 @@ def _open(data: bytes, max_pixels: int) -> tuple[Image.Image, ImageHeader]:
         ) from exc
     except Exception as exc:
         raise InvalidImage(
-            f"not a readable image ({len(data)} bytes); send a JPEG or PNG file"
+            f"not a readable image ({len(data)} bytes); send a {READABLE} file"
         ) from exc
     width, height = img.size
     if width * height > max_pixels:
@@ -118,9 +119,7 @@ def _open(data: bytes, max_pixels: int) -> tuple[Image.Image, ImageHeader]:
             f"{max_pixels} (VPR_MAX_PIXELS); send a smaller image"
         )
     if img.format not in FORMATS:
-        raise InvalidImage(
-            f"unsupported image format {img.format}; send JPEG, PNG, WebP, TIFF or BMP"
-        )
+        raise InvalidImage(f"unsupported image format {img.format}; send a {READABLE} file")
     if width == 0 or height == 0:
         raise InvalidImage(f"image has no pixels ({width}x{height})")
     if img.format in DCT_FORMATS:
@@ -170,6 +169,16 @@ def work_cost(header: ImageHeader, max_side: int | None, max_pixels: int, ref_ma
     return decode_cost(header, max_side, ww)
 
 
+def damaged(fmt: str, exc: Exception) -> InvalidImage:
+    """The error of a photo whose decoder failed, said once: cut short (the decoders'
+    "truncated", "premature end") or else corrupt, with the decoder's own words."""
+    said = str(exc).removeprefix("Corrupt JPEG data: ")
+    if "truncated" in said.lower() or "premature end of jpeg file" in said.lower():
+        return InvalidImage(f"{fmt} image is truncated: the file ends before its picture does; "
+                            "send the whole file")  # fmt: skip
+    return InvalidImage(f"{fmt} image is corrupt ({said}); send an undamaged file")
+
+
 def _decode_jpeg(data: bytes, tw: int, th: int) -> np.ndarray:
     """(h, w) uint8 grey of a JPEG at the smallest DCT scale of at least (tw, th); strict:
     a truncated file, or data short of the rows its header declares, is an error."""
@@ -178,7 +187,7 @@ def _decode_jpeg(data: bytes, tw: int, th: int) -> np.ndarray:
             data, colorspace="GRAY", min_width=tw, min_height=th, strict=True
         )
     except ValueError as exc:
-        raise InvalidImage(f"JPEG image is truncated or corrupt ({exc})") from exc
+        raise damaged("JPEG", exc) from exc
     return np.ascontiguousarray(out.reshape(out.shape[0], out.shape[1]))
 
 
@@ -186,7 +195,7 @@ def _decode_whole(img: Image.Image, fmt: str) -> np.ndarray:
     try:
         img.load()  # the first frame of a multi-frame file
     except Exception as exc:
-        raise InvalidImage(f"{fmt} image is truncated or corrupt ({exc})") from exc
+        raise damaged(fmt, exc) from exc
     gray: np.ndarray
     if img.mode in _PIL_GREY_MODES:
         gray = np.asarray(img if img.mode == "L" else img.convert("L"), dtype=np.uint8)

@@ -156,10 +156,18 @@ def test_jpeg_declaring_more_rows_than_its_data_is_refused(live: Any) -> None:
     good = live.jpeg(live.held_out[0])
     r = _post(live.url, good, "image/jpeg")
     assert r.status_code == 200
-    for bad in (_taller_than_its_data(good, 480), good[: len(good) // 2]):
+    said = {
+        "JPEG image is corrupt (premature end of data segment); send an undamaged file": (
+            _taller_than_its_data(good, 480)
+        ),
+        "JPEG image is truncated: the file ends before its picture does; send the whole file": (
+            good[: len(good) // 2]
+        ),
+    }
+    for detail, bad in said.items():
         r = _post(live.url, bad, "image/jpeg")
         assert r.status_code == 400, r.text
-        assert "truncated or corrupt" in r.json()["detail"]
+        assert r.json()["detail"] == detail
     r = httpx.post(
         f"{live.url}/admin/references",
         headers={"Authorization": f"Bearer {TOKEN}"},
@@ -167,4 +175,4 @@ def test_jpeg_declaring_more_rows_than_its_data_is_refused(live: Any) -> None:
         data={"x": "0", "y": "0", "z": "0"},
         timeout=60,
     )
-    assert r.status_code == 400 and "truncated or corrupt" in r.json()["detail"], r.text
+    assert r.status_code == 400 and "JPEG image is corrupt" in r.json()["detail"], r.text

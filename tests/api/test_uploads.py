@@ -104,3 +104,29 @@ def test_jpeg_with_thousands_of_scans_is_refused_before_decoding() -> None:
     crafted = data + b"\xff\xda\x00\x08\x01\x01\x00\x00\x3f\x00" * 2000  # scan headers
     with pytest.raises(InvalidImage, match="JPEG has 2001 scans"):
         read_header(crafted, 10**8)
+
+
+@pytest.mark.parametrize("fmt", ["JPEG", "PNG", "TIFF", "BMP", "GIF"])
+def test_a_truncated_photo_is_said_to_be_so_once(fmt: str) -> None:
+    buf = io.BytesIO()
+    Image.open(GRAF).save(buf, fmt)
+    data = buf.getvalue()
+    with pytest.raises(InvalidImage) as err:
+        decode_photo(data[: len(data) * 2 // 3], 10**8)
+    assert str(err.value) == (
+        f"{fmt} image is truncated: the file ends before its picture does; send the whole file"
+    )
+
+
+def test_what_is_no_photo_is_told_the_formats_that_work() -> None:
+    for data in (b"hello, this is text" * 20, b"RIFF\x00\x00\x00\x00WEBPVP8 "):
+        with pytest.raises(InvalidImage, match=r"send a JPEG, PNG, WebP, TIFF, BMP, GIF or PPM"):
+            decode_photo(data, 10**8)
+    # those formats do decode, to the same grey levels
+    img = cv2.imread(str(GRAF))
+    grey = decode_photo(_encode(img, ".png"), 10**8).gray
+    for ext in (".webp", ".tiff", ".bmp", ".ppm"):
+        params = [cv2.IMWRITE_WEBP_QUALITY, 101] if ext == ".webp" else []
+        ok, buf = cv2.imencode(ext, img, params)
+        assert ok
+        np.testing.assert_array_equal(decode_photo(buf.tobytes(), 10**8).gray, grey)
