@@ -18,6 +18,7 @@ from app.api.photos import (  # noqa: F401 - re-exported: the routes import them
     DCT_FORMATS,
     FORMATS,
     MAX_JPEG_SCANS,
+    READABLE,
     ImageHeader,
     Photo,
     decode_cost,
@@ -30,16 +31,18 @@ from app.api.photos import (  # noqa: F401 - re-exported: the routes import them
 from app.errors import InvalidImage
 
 IMAGE_TYPES = ("image/jpeg", "image/png", "image/bmp", "image/tiff", "image/webp")
+ACCEPTED = (
+    f"send the photo ({READABLE}) as a multipart/form-data field 'image', or as a raw body "
+    "with an image/* content type such as image/jpeg or image/webp (any image/* will do: the "
+    "format is read from the bytes)"
+)
 
 
 def check_image_content_type(content_type: str | None) -> None:
     """Raise UnsupportedMediaType (415) unless the type is image/*."""
     main = (content_type or "").split(";")[0].strip().lower()
     if not main.startswith("image/"):
-        raise UnsupportedMediaType(
-            f"content type {main or '(none)'!r} is not accepted; send the image as a multipart "
-            "field 'image' or as a raw body with an image/* content type"
-        )
+        raise UnsupportedMediaType(f"content type {main or '(none)'!r} is not accepted; {ACCEPTED}")
 
 
 EARLY_BYTES = 64 * 1024  # enough of a raw body for the image header (JPEG: after its EXIF)
@@ -65,10 +68,7 @@ async def read_image_bytes(
             raise InvalidImage("multipart field 'image' must be a file, not a text value")
         return await field.read()
     if not content_type:
-        raise UnsupportedMediaType(
-            "no content type; send the image as a multipart field 'image' or as a raw body "
-            "with an image/* content type"
-        )
+        raise UnsupportedMediaType(f"no content type; {ACCEPTED}")
     check_image_content_type(content_type)
     chunks: list[bytes] = []
     size = 0

@@ -18,19 +18,22 @@ from typing import Any
 import httpx
 import numpy as np
 
+from app.client.image_types import READ, SNIFF_BYTES, SUFFIXES, image_type
+
 DEFAULT_URL = "http://127.0.0.1:8000"
-IMAGE_SUFFIXES = {
-    ".jpg": "image/jpeg",
-    ".jpeg": "image/jpeg",
-    ".png": "image/png",
-    ".bmp": "image/bmp",
-    ".tif": "image/tiff",
-    ".tiff": "image/tiff",
-}
+IMAGE_SUFFIXES = SUFFIXES  # the frames ``replay`` plays
 
 
-def content_type(path: Path) -> str:
-    return IMAGE_SUFFIXES.get(path.suffix.lower(), "application/octet-stream")
+def content_type(path: Path, data: bytes | None = None) -> str:
+    """The content type a photo is sent with: what its bytes show (``image_type``), else
+    application/octet-stream (which the server refuses, saying what it accepts)."""
+    head = data if data is not None else _head(path)
+    return image_type(head, path.name) or "application/octet-stream"
+
+
+def _head(path: Path) -> bytes:
+    with open(path, "rb") as f:
+        return f.read(SNIFF_BYTES)
 
 
 def post_frame(
@@ -44,11 +47,12 @@ def post_frame(
     params: dict[str, Any] = {"k": k, "backend": backend}
     if session is not None:
         params["session"] = session
+    data = path.read_bytes()
     resp = client.post(
         "/localize",
         params=params,
-        content=path.read_bytes(),
-        headers={"content-type": content_type(path)},
+        content=data,
+        headers={"content-type": content_type(path, data)},
     )
     try:
         body = resp.json()
@@ -65,7 +69,9 @@ def percentiles(ms: list[float]) -> dict[str, float]:
 
 
 def add_localize_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("image", type=Path, help="photo to localize (JPEG or PNG)")
+    parser.add_argument(
+        "image", type=Path, help=f"photo to localize ({READ}; told by its bytes, not its name)"
+    )
     parser.add_argument("--url", default=DEFAULT_URL, help=f"server (default {DEFAULT_URL})")
     parser.add_argument("-k", type=int, default=4, help="best references to return (1..20)")
     parser.add_argument("--backend", default="surf", help="surf, icp_bp or emd")
@@ -74,6 +80,10 @@ def add_localize_arguments(parser: argparse.ArgumentParser) -> None:
 def cmd_localize(args: argparse.Namespace) -> int:
     if not args.image.is_file():
         print(f"no such image: {args.image}", file=sys.stderr)
+        return 2
+    if image_type(_head(args.image), args.image.name) is None:
+        print(f"{args.image}: not a photo the server reads ({READ}: told by the file's "
+              "first bytes, or its extension)", file=sys.stderr)  # fmt: skip
         return 2
     try:
         with httpx.Client(base_url=args.url, timeout=60.0) as client:
@@ -136,7 +146,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
     if args.limit:
         frames = frames[: args.limit]
     if not frames:
-        print(f"no JPEG/PNG frames in {args.folder}", file=sys.stderr)
+        print(f"no frames in {args.folder} (files named {', '.join(SUFFIXES)})", file=sys.stderr)
         return 2
     if args.hz <= 0:
         print("--hz must be > 0", file=sys.stderr)

@@ -8,9 +8,11 @@ import shutil
 from pathlib import Path
 from typing import Any
 
+import cv2
+import httpx
 import pytest
 
-from app.client import cmd_localize, cmd_replay
+from app.client import cmd_localize, cmd_replay, content_type
 
 
 def test_client_localize_prints_the_answer(live: Any, capsys: pytest.CaptureFixture) -> None:
@@ -18,6 +20,52 @@ def test_client_localize_prints_the_answer(live: Any, capsys: pytest.CaptureFixt
     assert cmd_localize(args) == 0
     body = json.loads(capsys.readouterr().out)
     assert body["localized"] and body["matches"][0]["name"] == "0009.png"
+
+
+def _encoded(photo: Path, ext: str) -> bytes:
+    ok, buf = cv2.imencode(ext, cv2.imread(str(photo)))
+    assert ok
+    return buf.tobytes()
+
+
+# (encoding, the file's name): the name misleads or says nothing; the bytes tell
+NAMED = [(".webp", "frame.webp"), (".webp", "frame"), (".jpg", "frame.png"), (".png", "frame"),
+         (".tiff", "frame.bin"), (".bmp", "frame"), (".ppm", "frame")]  # fmt: skip
+
+
+@pytest.mark.parametrize(("ext", "name"), NAMED)
+def test_client_localize_sends_the_type_its_bytes_show(
+    live: Any, tmp_path: Path, capsys: pytest.CaptureFixture, ext: str, name: str
+) -> None:
+    path = tmp_path / name
+    path.write_bytes(_encoded(live.photo(9), ext))
+    args = argparse.Namespace(image=path, url=live.url, k=2, backend="surf")
+    assert cmd_localize(args) == 0, capsys.readouterr()
+    body = json.loads(capsys.readouterr().out)
+    assert body["matches"][0]["name"] == "0009.png"
+    assert content_type(path) == {".webp": "image/webp", ".jpg": "image/jpeg", ".png": "image/png",
+                                  ".tiff": "image/tiff", ".bmp": "image/bmp",
+                                  ".ppm": "image/x-portable-anymap"}[ext]  # fmt: skip
+
+
+def test_client_localize_refuses_what_is_no_photo(
+    live: Any, tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
+    path = tmp_path / "notes"
+    path.write_text("not a photo at all")
+    args = argparse.Namespace(image=path, url=live.url, k=2, backend="surf")
+    assert cmd_localize(args) == 2
+    assert "not a photo the server reads (JPEG, PNG, WebP, TIFF" in capsys.readouterr().err
+
+
+def test_the_servers_415_says_what_it_accepts(live: Any) -> None:
+    r = httpx.post(f"{live.url}/localize", content=_encoded(live.photo(9), ".webp"),
+                   headers={"content-type": "application/octet-stream"}, timeout=60)  # fmt: skip
+    assert r.status_code == 415
+    detail = r.json()["detail"]
+    assert "'application/octet-stream' is not accepted" in detail
+    assert "JPEG, PNG, WebP, TIFF, BMP, GIF or PPM" in detail and "image/webp" in detail
+    assert "multipart/form-data field 'image'" in detail
 
 
 def test_client_replay_keeps_pace_and_summarises(
