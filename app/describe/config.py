@@ -170,16 +170,46 @@ def resolve_working_width(
     """``config`` with an ``AUTO_WIDTH`` working width chosen for a map of photos ``widths``
     of which ``full_cameras`` have intrinsics and orientation.
 
-    A map whose photos have full cameras is built for the 6-DoF pose, whose error grows with
-    the pixel size (PnP's reprojection residuals are in pixels): it keeps its photos' own
-    (median) width. Otherwise the map serves place recognition, described at
-    ``RECOGNITION_WIDTH`` (640 px, VGA: the scale of the place-recognition benchmarks' photos,
-    and the width at which a 640-pixel night frame and a 960-pixel day photo of the same
-    place agree; photos narrower than that are not enlarged). Queries are then resized to
-    the map's width, so both sides see the scene at one scale.
+    The floor is ``RECOGNITION_WIDTH`` (640 px, VGA: the scale of the place-recognition
+    benchmarks' photos, and the width at which a 640-pixel night frame and a 960-pixel day
+    photo of the same place agree), or the widest photo when every photo is narrower (photos
+    are not all enlarged past what any of them has). The floor is set by the widest photo, not
+    by the typical one: a map's photos come from several cameras, and thumbnails among them,
+    however many, must not shrink the others (a median set by a majority of 64-pixel
+    thumbnails once described a whole map at 64 px and it recognised nothing). A map whose
+    photos have full cameras is built for the 6-DoF pose, whose error grows with the pixel
+    size (PnP's residuals are in pixels): it keeps its photos' own (median) width when that
+    is above the floor. Queries are resized to the map's width, so both sides see the scene
+    at one scale; ``narrow_photos_warning`` says when photos lie far below it.
     """
     if config.working_width != AUTO_WIDTH:
         return config
-    native = int(np.median(np.asarray(widths, np.int64))) if len(widths) else RECOGNITION_WIDTH
-    width = native if full_cameras >= 2 else min(native, RECOGNITION_WIDTH)
+    w = np.asarray(widths, np.int64)
+    if not len(w):
+        return dataclasses.replace(config, working_width=RECOGNITION_WIDTH)
+    width = min(int(w.max()), RECOGNITION_WIDTH)
+    if full_cameras >= 2:
+        width = max(width, int(np.median(w)))
     return dataclasses.replace(config, working_width=max(32, width))
+
+
+# A photo this many times narrower than the map's working width is enlarged so much that its
+# features say little (blur, no fine texture): the map's builder is told.
+NARROW_FACTOR = 2.0
+
+
+def narrow_photos_warning(widths: Sequence[int], working_width: int | None) -> str | None:
+    """A warning naming how many photos are more than ``NARROW_FACTOR`` times narrower than
+    the working width (enlarged that much before description), or None."""
+    w = np.asarray(widths, np.int64)
+    if not working_width or not len(w):
+        return None
+    narrow = w[w * NARROW_FACTOR < working_width]
+    if not len(narrow):
+        return None
+    return (
+        f"{len(narrow)} of {len(w)} photos are narrower than {working_width / NARROW_FACTOR:g} "
+        f"px (the narrowest {int(narrow.min())} px): they are enlarged to the map's working "
+        f"width {working_width} px and give few, blurred features; use larger originals, or "
+        "build them into a map of their own (--working-width)"
+    )

@@ -6,13 +6,14 @@ and renamed into place, so a crash never leaves a half-built map under the targe
 
 from __future__ import annotations
 
+import logging
 import os
 import shutil
 from pathlib import Path
 
 import numpy as np
 
-from app.describe.config import ExtractConfig, resolve_working_width
+from app.describe.config import ExtractConfig, narrow_photos_warning, resolve_working_width
 from app.describe.pool import extract_all
 from app.errors import InvalidSource, MapError
 from app.maps import db
@@ -26,6 +27,8 @@ from app.maps.records import feature_bytes, gen_name, make_row, new_manifest
 from app.maps.snapshot import Map
 from app.maps.store import open_map
 from app.progress import ProgressFn, Stage
+
+log = logging.getLogger(__name__)
 
 
 def _place_image(src: Path, dst: Path) -> None:
@@ -116,7 +119,11 @@ def build_map(
     if out.exists() and not (out / "manifest.json").exists() and any(out.iterdir()):
         raise MapError(f"{out} exists and is not empty; choose another --out")
     fx.choose_spec(0, index_kind)  # validates the name before the long part
-    config = resolve_working_width(config, photo_widths(source), full_cameras(source))
+    widths = photo_widths(source)
+    config = resolve_working_width(config, widths, full_cameras(source))
+    warning = narrow_photos_warning(widths, config.working_width)
+    if warning:
+        log.warning("%s: %s", source.name, warning)
     feats = extract_all([im.path for im in source.images], config, workers, progress, bar)
     tmp = out.parent / f".{out.name}.building-{os.getpid()}"
     shutil.rmtree(tmp, ignore_errors=True)

@@ -51,3 +51,31 @@ def test_xfeat_keypoints_are_in_pixels_of_the_photo(surf_reference: Path) -> Non
     np.testing.assert_allclose(f.xy, (own.xy + 0.5) * scale - 0.5, atol=1e-3)
     np.testing.assert_allclose(f.descriptors, own.descriptors, atol=1e-6)
     assert f.size[0] == pytest.approx(own.size[0] * scale[0])
+
+
+def test_thumbnails_however_many_do_not_shrink_the_working_width() -> None:
+    from app.describe.config import RECOGNITION_WIDTH, preset_config, resolve_working_width
+
+    robust = preset_config("robust")
+    # a majority of 64-pixel thumbnails (the median) beside real photos: still 640
+    widths = [64] * 70 + [960] * 30
+    assert resolve_working_width(robust, widths, 0).working_width == RECOGNITION_WIDTH
+    # a minority of small photos among large ones: 640 too
+    assert resolve_working_width(robust, [320] * 3 + [960] * 97, 0).working_width == 640
+    # every photo narrower than 640: the widest, never enlarged past what any photo has
+    assert resolve_working_width(robust, [64] * 9 + [320], 0).working_width == 320
+    # a pose map keeps its photos' own width above the floor, and thumbnails do not lower it
+    assert resolve_working_width(robust, [1536] * 10, 10).working_width == 1536
+    assert resolve_working_width(robust, [64] * 60 + [1536] * 40, 40).working_width == 640
+    # an explicit width is kept as it is
+    fixed = dataclasses.replace(robust, working_width=800)
+    assert resolve_working_width(fixed, [64] * 10, 0).working_width == 800
+
+
+def test_photos_far_below_the_working_width_are_named_in_a_warning() -> None:
+    from app.describe.config import narrow_photos_warning
+
+    assert narrow_photos_warning([640, 960, 500], 640) is None
+    assert narrow_photos_warning([64], None) is None
+    text = narrow_photos_warning([64] * 70 + [960] * 30, 640)
+    assert text is not None and "70 of 100 photos" in text and "64 px" in text
