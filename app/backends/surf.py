@@ -145,6 +145,8 @@ class SurfScorer:
         self.ref_map = ref_map
         self.config = config or SurfMatchConfig()
         all_ids = np.asarray(ref_map.image_ids, dtype=np.int64)
+        if reference_ids is not None and np.array_equal(np.sort(reference_ids), np.sort(all_ids)):
+            reference_ids = None  # every reference: the map's own index serves
         if reference_ids is None:
             self.reference_ids = all_ids
             self._index: faiss.Index | None = None  # the map's own index

@@ -45,10 +45,11 @@ def add_extract_flags(p: argparse.ArgumentParser, defaults: bool) -> None:
     )
     p.add_argument(
         "--index",
-        choices=["auto", "flat", "hnsw", "ivf"],
+        choices=["auto", "flat", "hnsw", "ivf", "two-stage"],
         default="auto",
-        help="FAISS index: exact (flat), HNSW, IVF, or by size (auto: flat below 2k "
-        "descriptors, then HNSW)",
+        help="FAISS index: exact (flat), HNSW, IVF, two-stage (a whole-image code per "
+        "photo searched first, the local features of its shortlist read from disk), or by "
+        "size (auto: flat below 2k descriptors, HNSW below 1M, then two-stage)",
     )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 

@@ -9,11 +9,13 @@ from __future__ import annotations
 import logging
 import os
 import shutil
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 
 from app.describe.config import ExtractConfig, narrow_photos_warning, resolve_working_width
+from app.describe.extract import ImageFeatures
 from app.describe.pool import extract_all
 from app.errors import InvalidSource, MapError
 from app.maps import db
@@ -103,12 +105,17 @@ def build_map(
     name: str | None = None,
     index_progress: ProgressFn | None = None,
     pose_progress: ProgressFn | None = None,
+    features: Sequence[ImageFeatures] | None = None,
+    seed: int = 0,
 ) -> Map:
     """Extract every photo of ``source`` and write a map at ``out``; returns its snapshot.
 
     ``progress`` / ``index_progress`` / ``pose_progress`` (done, total) report photos
     extracted, descriptors indexed and photo pairs matched for the pose points; ``bar`` draws
-    a bar for each stage (unless its callback is given).
+    a bar for each stage (unless its callback is given). ``features``: the photos' features
+    already extracted with ``config`` (resolved), one per photo in order (a benchmark's copies
+    of one photo need it only once); None extracts them. ``seed``: of every training the
+    index and the whole-image descriptors need (the same photos and seed give the same map).
     Storage only: the localizer's calibrations are made by ``app.localize.prepare.prepare_map``.
     """
     out = Path(out)
@@ -124,7 +131,13 @@ def build_map(
     warning = narrow_photos_warning(widths, config.working_width)
     if warning:
         log.warning("%s: %s", source.name, warning)
-    feats = extract_all([im.path for im in source.images], config, workers, progress, bar)
+    if features is not None and len(features) != len(source.images):
+        raise ValueError(f"{len(features)} features for {len(source.images)} photos")
+    feats = (
+        list(features)
+        if features is not None
+        else extract_all([im.path for im in source.images], config, workers, progress, bar)
+    )
     tmp = out.parent / f".{out.name}.building-{os.getpid()}"
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir(parents=True)
@@ -155,7 +168,7 @@ def build_map(
         if any(f.descriptors.shape[1] != dim for f in feats if len(f.xy)):
             raise MapError("images gave descriptors of different lengths; check SURF settings")
         pdesc = point_descriptors(len(points[0]), dim, dict(entries), *points[1:4])
-        spec = fx.choose_spec(sum(len(f.xy) for f in feats), index_kind)
+        spec = fx.choose_spec(sum(len(f.xy) for f in feats), index_kind, seed)
         if bar:  # a bar for each stage whose callback is not given
             index_progress = index_progress or Stage("index", "descriptor", bar=True)
             pose_progress = pose_progress or Stage("triangulate", "pair", bar=True)

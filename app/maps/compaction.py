@@ -47,7 +47,9 @@ def write_base(
     generation = snap.generation + 1
     dim = entries[0][1].descriptors.shape[1] if entries else snap.dim
     n = sum(len(f.xy) for _, f in entries)
-    spec = fx.choose_spec(n, index_kind)
+    if index_kind == "auto" and snap.two_stage:
+        index_kind = fx.TWO_STAGE  # a map that went two-stage stays so (removals shrink it)
+    spec = fx.choose_spec(n, index_kind, snap.index_spec.seed)
     base_ids = [int(i) for i in snap._base.arrays["image_ids"]]
     same = (
         config == snap.extract_config

@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 
 from app.errors import MapError
-from app.maps.index import VECTOR_KINDS
+from app.maps.index import TWO_STAGE, VECTOR_KINDS
 
 FORMAT = "vpr-map"
 # 2: the generation also holds the pose points (app.maps.pose_points);
@@ -65,6 +65,13 @@ GLOBAL_ARRAYS = (
     "vlad_words",  # (K, D) float32 VLAD vocabulary (K = 0: too few descriptors to learn it)
     "global_vlad",  # (M, K * D) float32 unit rows
 )
+# Arrays of a two-stage generation (index kind "two-stage", app.maps.global_index): its
+# faiss.index searches these codes, one per reference; descriptors.npy is float16 there.
+CODE_ARRAYS = (
+    "global_mean",  # (G,) float32, G = K * D + 3780: the mean joined VLAD + HOG
+    "global_axes",  # (G, d) float32 PCA axes
+    "global_codes",  # (M, d) float16 unit rows, row i = image_ids[i]
+)
 
 
 def stored_arrays(version: int, index_kind: str) -> tuple[str, ...]:
@@ -73,7 +80,13 @@ def stored_arrays(version: int, index_kind: str) -> tuple[str, ...]:
     as they are), then POSE_ARRAYS from version 2, then GLOBAL_ARRAYS from version 4."""
     in_index = version >= 3 and index_kind in VECTOR_KINDS
     names = tuple(a for a in GEN_ARRAYS if not (in_index and a == IN_INDEX))
-    return names + (POSE_ARRAYS if version >= 2 else ()) + (GLOBAL_ARRAYS if version >= 4 else ())
+    codes = CODE_ARRAYS if index_kind == TWO_STAGE else ()
+    return (
+        names
+        + (POSE_ARRAYS if version >= 2 else ())
+        + (GLOBAL_ARRAYS if version >= 4 else ())
+        + codes
+    )
 
 
 def file_digest(path: Path) -> str:
@@ -125,8 +138,11 @@ def describe_files(map_dir: Path, rel_paths: list[str]) -> dict[str, dict[str, A
     return out
 
 
-def verify_files(map_dir: Path, files: dict[str, dict[str, Any]]) -> None:
-    """Raise MapError naming the first missing, truncated or altered file."""
+def verify_files(
+    map_dir: Path, files: dict[str, dict[str, Any]], skip_crc: tuple[str, ...] = ()
+) -> None:
+    """Raise MapError naming the first missing, truncated or altered file (the files of
+    ``skip_crc`` are checked by size only)."""
     for rel, want in files.items():
         p = map_dir / rel
         if not p.is_file():
@@ -137,6 +153,8 @@ def verify_files(map_dir: Path, files: dict[str, dict[str, Any]]) -> None:
                 f"{p}: size {size} bytes, manifest expects {want['size']} (truncated or "
                 "replaced); restore it or rebuild the map"
             )
+        if rel in skip_crc:
+            continue
         found = file_digest(p)
         if found != want["crc32"]:
             raise MapError(

@@ -18,11 +18,13 @@ import numpy as np
 
 from app.errors import MapError
 from app.maps.generation import (
+    CODE_ARRAYS,
     GEN_ARRAYS,
     GLOBAL_ARRAYS,
     INDEX_FILE,
     MANIFEST,
     POSE_ARRAYS,
+    TWO_STAGE,
     stored_arrays,
 )
 
@@ -67,6 +69,15 @@ GLOBAL_LAYOUT: dict[str, tuple[tuple[Any, ...], str, str]] = {
     "global_vlad": (("V",), "float32", "M"),
 }
 assert set(GLOBAL_LAYOUT) == set(GLOBAL_ARRAYS)
+
+# The first stage of a two-stage generation (app.maps.global_index): "G" = V + H, "C" the
+# code length.
+CODE_LAYOUT: dict[str, tuple[tuple[Any, ...], str, str]] = {
+    "global_mean": ((), "float32", "G"),
+    "global_axes": (("C",), "float32", "G"),
+    "global_codes": (("C",), "float16", "M"),
+}
+assert set(CODE_LAYOUT) == set(CODE_ARRAYS)
 
 
 def generation_arrays(manifest: dict[str, Any]) -> tuple[str, ...]:
@@ -154,6 +165,12 @@ def check_generation(
         layout.update(GLOBAL_LAYOUT)
         sizes["K"] = len(arrays["vlad_words"])
         dims |= {"H": HOG_DIM, "V": sizes["K"] * dim}
+    two_stage = manifest["index"].get("kind") == TWO_STAGE
+    if two_stage:  # its descriptors stay on disk, in float16
+        layout["descriptors"] = (("D",), "float16", "N")
+        layout.update(CODE_LAYOUT)
+        sizes["G"] = int(dims.get("V", 0)) + int(dims.get("H", 0))
+        dims["C"] = int(arrays["global_axes"].shape[1]) if arrays["global_axes"].ndim == 2 else -1
     for name, (tail, dtype, length) in layout.items():
         a = arrays[name]
         shape = (sizes[length], *(dims.get(t, t) if isinstance(t, str) else t for t in tail))
@@ -184,7 +201,14 @@ def check_generation(
             f"{folder / 'pose_obs_point.npy'}: names a point outside the {sizes['P2']} of "
             "pose_points3d.npy; rebuild the map"
         )
-    if int(index.d) != dim or int(index.ntotal) != sizes["N"]:
+    if two_stage:
+        if int(index.d) != dims["C"] or int(index.ntotal) != n_images:
+            raise MapError(
+                f"{folder / INDEX_FILE}: FAISS index of {index.ntotal} x {index.d}-D codes, "
+                f"the generation has {n_images} references of {dims['C']}-D codes; rebuild "
+                "the map"
+            )
+    elif int(index.d) != dim or int(index.ntotal) != sizes["N"]:
         raise MapError(
             f"{folder / INDEX_FILE}: FAISS index of {index.ntotal} x {index.d}-D vectors, "
             f"the generation has {sizes['N']} x {dim}-D descriptors; rebuild the map"

@@ -97,7 +97,7 @@ def stage_generation(
     reports the descriptors indexed."""
     folder = f"{BUILDING_PREFIX}{uuid.uuid4().hex[:12]}"
     dim = entries[0][1].descriptors.shape[1] if entries else snap.dim
-    spec = fx.choose_spec(sum(len(f.xy) for _, f in entries), index_kind)
+    spec = fx.choose_spec(sum(len(f.xy) for _, f in entries), index_kind, snap.index_spec.seed)
     a = snap._base.arrays
     pts, obs_point, obs_image, obs_xy = (
         np.asarray(a[k]) for k in ("points3d", "obs_point", "obs_image", "obs_xy")

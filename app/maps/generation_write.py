@@ -12,10 +12,12 @@ from scipy.spatial import cKDTree
 
 from app.describe.extract import ImageFeatures
 from app.describe.global_desc import HOG_DIM, train_vocabulary, vlad_many
+from app.maps import global_index as gx
 from app.maps import index as fx
 from app.maps.generation import (
     GEN_ARRAYS,
     INDEX_FILE,
+    TWO_STAGE,
     VERSION,
     describe_files,
     fsync_dir,
@@ -107,17 +109,24 @@ def write_generation(
         "obs_xy": np.asarray(points[3], np.float32).reshape(-1, 2),
     }
     assert set(arrays) == set(GEN_ARRAYS)
-    arrays |= global_arrays(entries, desc)
+    arrays |= global_arrays(entries, desc, spec.seed)
+    if spec.kind == TWO_STAGE:  # the local descriptors stay on disk: float16 halves them
+        arrays["descriptors"] = desc.astype(np.float16)
+        arrays |= code_arrays(arrays["global_vlad"], arrays["global_hog"], spec)
     # this version's layout: the descriptors once, in faiss.index when it keeps them as they
     # are (the pose arrays are written beside, by app.maps.pose_build)
     stored = [k for k in stored_arrays(VERSION, spec.kind) if k in arrays]
     for key in stored:
         save_array(out / f"{key}.npy", arrays[key])
     ids = np.arange(len(desc), dtype=np.int64)
-    if reuse is not None and reuse[1] <= len(desc):
+    if spec.kind == TWO_STAGE:
+        index = gx.build_code_index(arrays["global_codes"].astype(np.float32), spec.seed)
+        if progress is not None:
+            progress(len(desc), len(desc))
+    elif reuse is not None and reuse[1] <= len(desc):
         index = fx.extend_index(reuse[0], desc[reuse[1] :], ids[reuse[1] :])
     else:
-        index = fx.build_index(desc, ids, spec, progress=progress)
+        index = fx.build_index(desc, ids, spec, seed=spec.seed, progress=progress)
     fx.write_index(index, out / INDEX_FILE)
     with open(out / INDEX_FILE, "rb+") as f:
         os.fsync(f.fileno())
@@ -127,7 +136,7 @@ def write_generation(
 
 
 def global_arrays(
-    entries: list[tuple[int, ImageFeatures]], descriptors: np.ndarray
+    entries: list[tuple[int, ImageFeatures]], descriptors: np.ndarray, seed: int = 0
 ) -> dict[str, np.ndarray]:
     """The whole-image descriptors of a generation (``app.describe.global_desc``): each image's
     HOG (a zero row where its stored features predate HOG), a VLAD vocabulary learnt from all
@@ -136,9 +145,22 @@ def global_arrays(
     for n, (_, f) in enumerate(entries):
         if f.hog is not None and np.asarray(f.hog).shape == (HOG_DIM,):
             hog[n] = f.hog
-    words = train_vocabulary(descriptors)
+    words = train_vocabulary(descriptors, seed=seed)
     return {
         "global_hog": hog,
         "vlad_words": words,
         "global_vlad": vlad_many([f.descriptors for _, f in entries], words),
+    }
+
+
+def code_arrays(vlad: np.ndarray, hog: np.ndarray, spec: fx.IndexSpec) -> dict[str, np.ndarray]:
+    """The first stage of a two-stage generation (``app.maps.global_index``): the projection
+    learnt from the references' joined VLAD and HOG, and each reference's float16 code."""
+    x = gx.joined(vlad, hog)
+    proj = gx.train_projection(x, spec.dims or gx.GLOBAL_DIMS)
+    codes = np.concatenate([proj.encode(x[i : i + 4096]) for i in range(0, len(x), 4096)])
+    return {
+        "global_mean": proj.mean,
+        "global_axes": proj.axes,
+        "global_codes": codes.reshape(len(x), -1).astype(np.float16),
     }

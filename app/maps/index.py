@@ -47,6 +47,8 @@ class IndexSpec:
     nprobe: int = 0  # ivf: lists visited per query
     m: int = 0  # hnsw: links per node
     ef_search: int = 0  # hnsw: candidate list size per query
+    dims: int = 0  # two-stage: length of a reference's code (app.maps.global_index)
+    seed: int = 0  # of every training the build does (k-means of VLAD and IVF, PQ)
 
     def to_json(self) -> dict[str, Any]:
         return {
@@ -55,6 +57,8 @@ class IndexSpec:
             "nprobe": self.nprobe,
             "m": self.m,
             "ef_search": self.ef_search,
+            "dims": self.dims,
+            "seed": self.seed,
         }
 
     @staticmethod
@@ -65,28 +69,42 @@ class IndexSpec:
             int(d.get("nprobe", 0)),
             int(d.get("m", 0)),
             int(d.get("ef_search", 0)),
+            int(d.get("dims", 0)),
+            int(d.get("seed", 0)),
         )
 
 
-KINDS = ("auto", "flat", "hnsw", "ivf")
+TWO_STAGE = "two-stage"
+KINDS = ("auto", "flat", "hnsw", "ivf", TWO_STAGE)
+# Descriptors from which ``auto`` builds a two-stage map: a whole-image code per reference
+# searched first, then the local features of its shortlist read from storage
+# (app.maps.global_index). Below, one k-NN over every local descriptor (HNSW, ~260 bytes a
+# descriptor in memory) pays: it votes over every reference. 1M descriptors (about 1,000
+# photos) hold ~260 MB in that graph (docs/scale.md).
+TWO_STAGE_FROM = 1_000_000
 # Kinds that store every vector as it is, in id order (``stored_vectors`` reads them back);
 # IVF groups them by list.
 VECTOR_KINDS = ("flat", "hnsw")
 
 
-def choose_spec(n: int, kind: str = "auto") -> IndexSpec:
-    """Exact below ``ANN_THRESHOLD`` descriptors, else HNSW (auto) or IVF as asked.
+def choose_spec(n: int, kind: str = "auto", seed: int = 0) -> IndexSpec:
+    """Exact below ``ANN_THRESHOLD`` descriptors, two-stage from ``TWO_STAGE_FROM``, else
+    HNSW (auto); or the kind asked.
 
     IVF uses nlist ~ 2 sqrt(n) rounded to a power of 2.
     """
     if kind not in KINDS:
         raise ValueError(f"unknown index kind {kind!r}; valid kinds: {', '.join(KINDS)}")
+    if kind == TWO_STAGE or (kind == "auto" and n >= TWO_STAGE_FROM):
+        from app.maps.global_index import GLOBAL_DIMS
+
+        return IndexSpec(TWO_STAGE, dims=GLOBAL_DIMS, seed=seed)
     if kind == "flat" or (kind == "auto" and n < ANN_THRESHOLD):
-        return IndexSpec("flat")
+        return IndexSpec("flat", seed=seed)
     if kind in ("auto", "hnsw"):
-        return IndexSpec("hnsw", m=HNSW_M, ef_search=HNSW_EF_SEARCH)
+        return IndexSpec("hnsw", m=HNSW_M, ef_search=HNSW_EF_SEARCH, seed=seed)
     nlist = 2 ** max(4, round(math.log2(max(2.0 * math.sqrt(max(n, 1)), 16))))
-    return IndexSpec("ivf", nlist=int(nlist), nprobe=DEFAULT_NPROBE)
+    return IndexSpec("ivf", nlist=int(nlist), nprobe=DEFAULT_NPROBE, seed=seed)
 
 
 def build_index(

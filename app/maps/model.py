@@ -153,6 +153,19 @@ class ReferenceMap(Protocol):
         """(n,) int64 indices into points3d of the points this photo observes."""
         ...
 
+    def image_of(self, ids: np.ndarray) -> np.ndarray:
+        """Image id owning each global descriptor id (ids >= 0, any shape)."""
+        ...
+
+    def keypoint_of(self, ids: np.ndarray) -> np.ndarray:
+        """(n,) int64 keypoint index within its image of each global descriptor id."""
+        ...
+
+    def descriptor_block(self, image_ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(descriptors (n, D) float32, global ids (n,) int64) of the given images' local
+        features, read from storage, in the order given."""
+        ...
+
     def search(
         self, descriptors: np.ndarray, k: int, ef_search: int | None = None
     ) -> tuple[np.ndarray, np.ndarray]:

@@ -8,6 +8,7 @@ descriptors in order. Snapshots are made by ``app.maps.store.open_map`` (loading
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 from typing import Any
 
@@ -18,12 +19,19 @@ from app.describe.extract import KEYPOINT_FIELDS, ImageFeatures
 from app.describe.global_desc import vlad
 from app.errors import MapError, NotFound
 from app.maps import db
+from app.maps import first_stage as fs
 from app.maps import index as fx
 from app.maps import pose_points as pose
 from app.maps.delta_index import DeltaIndex, delta_index
 from app.maps.descriptor_buffer import DescriptorBuffer, grow_descriptors
+from app.maps.generation import TWO_STAGE
+from app.maps.global_index import Projection, joined
 from app.maps.model import ImageRecord
 from app.maps.records import record_of
+
+# References the first stage hands a bare k-NN search (``Map.search`` on a two-stage map,
+# for callers that have descriptors alone: the paper's SURF voting, the calibration).
+SEARCH_SHORTLIST = 32
 
 
 @dataclass(frozen=True)
@@ -86,12 +94,7 @@ class Map:
         self.positions = np.array([[r.x, r.y, r.z] for r in order], np.float64).reshape(-1, 3)
         self._row_index = {int(i): n for n, i in enumerate(self.image_ids)}
         hist_of = {int(i): r for r, i in enumerate(base_ids)}
-        self.histograms = np.zeros((len(order), 256), np.float32)
-        delta_hist = {i: f.histogram for i, f in delta}
-        for n, r in enumerate(order):
-            self.histograms[n] = (
-                delta_hist[r.id] if r.id in delta_hist else ba["histograms"][hist_of[r.id]]
-            )
+        self.two_stage = self.index_spec.kind == TWO_STAGE
         gone = [i for i in ranges if i not in present]
         self.removed_ids = np.array(sorted(gone), np.int64)
         self._excluded = (
@@ -99,29 +102,25 @@ class Map:
             if gone
             else np.zeros(0, np.int64)
         )
-        # per-descriptor arrays: image id and keypoint index of each global id
-        counts = np.diff(offsets)
-        di = [np.repeat(base_ids, counts)] + [np.full(len(f.xy), i, np.int64) for i, f in delta]
-        dk = [np.arange(nb, dtype=np.int64) - np.repeat(offsets[:-1], counts)]
-        dk += [np.arange(len(f.xy), dtype=np.int64) for _, f in delta]
-        self.desc_image = np.concatenate(di).astype(np.int64)
-        self.desc_keypoint = np.concatenate(dk).astype(np.int32)
-        dl = [np.asarray(ba["desc_laplacian"])] + [f.laplacian for _, f in delta]
-        self.desc_laplacian = np.concatenate(dl).astype(np.int8)
-        self._delta_index: DeltaIndex | None = delta_index(
-            delta, nb, self.dim, self.index_spec,
-            parent._delta_index if parent is not None and parent._base is base else None,
-        )  # fmt: skip
+        # who owns each global descriptor id: the image ids of the descriptor ranges in id
+        # order and their starts (the per-descriptor arrays below are made from them on
+        # demand: a two-stage map's search never needs them)
+        owners = [*base_ids.tolist(), *(i for i, _ in delta)]
+        starts = [*offsets[:-1].tolist(), *(ranges[i][0] for i, _ in delta)]
+        self.descriptor_owners = np.array(owners, np.int64)
+        self.descriptor_starts = np.array([*starts, start], np.int64)
         self.config = self.extract_config.surf_config()
-        last = None
-        if parent is not None:
-            last = (parent._grow, [i for i, _ in parent._delta], parent.n_descriptors)
-        self._grow: DescriptorBuffer | None = grow_descriptors(
-            ba["descriptors"], nb, delta, self.dim, last
-        )
-        self.descriptors: np.ndarray = (
-            ba["descriptors"] if self._grow is None else self._grow.buffer[: self.n_descriptors]
-        )
+        self._delta_index: DeltaIndex | None = None
+        self._grow: DescriptorBuffer | None = None
+        if not self.two_stage:
+            self._delta_index = delta_index(
+                delta, nb, self.dim, self.index_spec,
+                parent._delta_index if parent is not None and parent._base is base else None,
+            )  # fmt: skip
+            last = None
+            if parent is not None:
+                last = (parent._grow, [i for i, _ in parent._delta], parent.n_descriptors)
+            self._grow = grow_descriptors(ba["descriptors"], nb, delta, self.dim, last)
         pts = np.asarray(ba["points3d"])
         obs_point, obs_image, obs_xy = ba["obs_point"], ba["obs_image"], ba["obs_xy"]
         self.points3d: np.ndarray | None = pts if len(pts) else None
@@ -139,9 +138,10 @@ class Map:
         the map lacks it (generations before version 4; HOG also when a photo's stored
         features predate it: then no photo's HOG is used)."""
         ba = self._base.arrays
-        self.global_hog: np.ndarray | None = None
-        self.global_vlad: np.ndarray | None = None
+        self.global_hog: np.ndarray | fs.Rows | None = None
+        self.global_vlad: np.ndarray | fs.Rows | None = None
         self.vlad_words: np.ndarray | None = None
+        self.first_stage: fs.FirstStage | None = None
         self._base_row = base_row
         self._delta_vlad: dict[int, np.ndarray] = {}
         if "global_hog" not in ba:
@@ -149,6 +149,9 @@ class Map:
         words = np.asarray(ba["vlad_words"], np.float32)
         delta = dict(self._delta)
         known = parent._delta_vlad if parent is not None else {}
+        if self.two_stage:
+            self._init_first_stage(order, words, known)
+            return
         hog = np.zeros((len(order), ba["global_hog"].shape[1]), np.float32)
         vl = np.zeros((len(order), ba["global_vlad"].shape[1]), np.float32)
         for n, r in enumerate(order):
@@ -168,6 +171,43 @@ class Map:
         if len(words):
             self.vlad_words, self.global_vlad = words, vl
 
+    def _init_first_stage(
+        self, order: list[db.ImageRow], words: np.ndarray, known: dict[int, np.ndarray]
+    ) -> None:
+        """A two-stage map's whole-image descriptors, read by row from storage, and its first
+        stage (``app.maps.first_stage``)."""
+        ba = self._base.arrays
+        delta = dict(self._delta)
+        base_row_of = np.full(len(order), -1, np.int64)
+        row_of_base = np.full(len(ba["image_ids"]), -1, np.int64)
+        vl, hog, rows = {}, {}, []
+        for n, r in enumerate(order):
+            f = delta.get(r.id)
+            if f is None:
+                base_row_of[n] = self._base_row[r.id]
+                row_of_base[base_row_of[n]] = n
+                continue
+            if r.id not in known:
+                known = {**known, r.id: vlad(f.descriptors, words)}
+            vl[n] = self._delta_vlad.setdefault(r.id, known[r.id])
+            if f.hog is not None:
+                hog[n] = np.asarray(f.hog, np.float32)
+            rows.append(n)
+        self.vlad_words = words
+        self.global_vlad = fs.Rows(ba["global_vlad"], base_row_of, vl)
+        self.global_hog = fs.Rows(ba["global_hog"], base_row_of, hog)
+        proj = Projection(np.asarray(ba["global_mean"]), np.asarray(ba["global_axes"]))
+        d = int(proj.axes.shape[1])
+        added = np.zeros((len(rows), d), np.float32)
+        if rows:
+            hogs = np.stack([hog.get(n, np.zeros(self.global_hog.shape[1], np.float32))
+                             for n in rows])  # fmt: skip
+            added = proj.encode(joined(np.stack([vl[n] for n in rows]), hogs))
+        self.first_stage = fs.FirstStage(
+            self._base.index, proj, ba["global_codes"], words, row_of_base,
+            added, np.array(rows, np.int64),
+        )  # fmt: skip
+
     def _init_pose_points(self, parent: Map | None) -> None:
         """``pose_points``: the base generation's, then those of each image added since."""
         base = pose.from_arrays(self._base.arrays, self.dim)
@@ -179,6 +219,78 @@ class Map:
         self.pose_base_count = len(base)
         parts = [p for p in self._pose_parts.values() if p is not None]
         self.pose_points: pose.PosePoints = pose.assemble(base, parts)
+
+    # -- what is made on demand (a two-stage map's answers never need it) ----------------
+    @cached_property
+    def histograms(self) -> np.ndarray:
+        """(M, 256) float32 by row."""
+        out = np.zeros((len(self.image_ids), 256), np.float32)
+        for n, i in enumerate(self.image_ids):
+            out[n] = self._histogram(int(i))
+        return out
+
+    def _histogram(self, image_id: int) -> np.ndarray:
+        for i, f in self._delta:
+            if i == image_id:
+                return np.asarray(f.histogram, np.float32)
+        return np.asarray(self._base.arrays["histograms"][self._base_row[image_id]], np.float32)
+
+    @cached_property
+    def desc_image(self) -> np.ndarray:
+        """(N,) int64 image id of each global descriptor id."""
+        return np.repeat(self.descriptor_owners, np.diff(self.descriptor_starts))
+
+    @cached_property
+    def desc_keypoint(self) -> np.ndarray:
+        """(N,) int32 keypoint index of each global descriptor id within its image."""
+        ids = np.arange(self.n_descriptors, dtype=np.int64)
+        return self.keypoint_of(ids).astype(np.int32)
+
+    @cached_property
+    def desc_laplacian(self) -> np.ndarray:
+        """(N,) int8 sign of the Laplacian of each global descriptor."""
+        dl = [np.asarray(self._base.arrays["desc_laplacian"])] + [
+            f.laplacian for _, f in self._delta
+        ]
+        return np.concatenate(dl).astype(np.int8)
+
+    @cached_property
+    def descriptors(self) -> np.ndarray:
+        """(N, D) every descriptor (float16 memory-mapped on a two-stage map's base)."""
+        base = self._base.arrays["descriptors"]
+        if self._grow is not None:
+            return self._grow.buffer[: self.n_descriptors]
+        if not self._delta:
+            return base
+        return np.concatenate(
+            [np.asarray(base, np.float32)] + [f.descriptors for _, f in self._delta]
+        )
+
+    def image_of(self, ids: np.ndarray) -> np.ndarray:
+        """Image id owning each global descriptor id (any shape of ids >= 0)."""
+        r = np.searchsorted(self.descriptor_starts, ids, side="right") - 1
+        return self.descriptor_owners[np.clip(r, 0, len(self.descriptor_owners) - 1)]
+
+    def keypoint_of(self, ids: np.ndarray) -> np.ndarray:
+        """Keypoint index within its image of each global descriptor id (ids >= 0)."""
+        r = np.searchsorted(self.descriptor_starts, ids, side="right") - 1
+        return np.asarray(ids, np.int64) - self.descriptor_starts[np.maximum(r, 0)]
+
+    def descriptor_block(self, image_ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(descriptors (n, D) float32, global ids (n,) int64) of the given images, read from
+        storage (a base image's rows of the memory-mapped generation; an added one's from
+        memory), in the order given."""
+        parts, ids = [], []
+        base = self._base.arrays["descriptors"]
+        delta = dict(self._delta)
+        for i in np.asarray(image_ids, np.int64):
+            s, e = self._span(int(i))
+            f = delta.get(int(i))
+            parts.append(f.descriptors if f is not None else np.asarray(base[s:e], np.float32))
+            ids.append(np.arange(s, e, dtype=np.int64))
+        if not parts:
+            return np.zeros((0, self.dim), np.float32), np.zeros(0, np.int64)
+        return np.ascontiguousarray(np.concatenate(parts), np.float32), np.concatenate(ids)
 
     # -- ReferenceMap ---------------------------------------------------------------------
     def _span(self, image_id: int) -> tuple[int, int]:
@@ -219,8 +331,8 @@ class Map:
             response=np.asarray(a["kp_response"][s:e]),
             octave=np.asarray(a["kp_octave"][s:e]),
             laplacian=np.asarray(a["desc_laplacian"][s:e]),
-            descriptors=np.asarray(a["descriptors"][s:e]),
-            histogram=self.histograms[self._row_index[int(image_id)]],
+            descriptors=np.asarray(a["descriptors"][s:e], np.float32),
+            histogram=self._histogram(int(image_id)),
             width=row.width,
             height=row.height,
             hog=self._base_hog(int(image_id)),
@@ -255,11 +367,29 @@ class Map:
         self, descriptors: np.ndarray, k: int, ef_search: int | None = None
     ) -> tuple[np.ndarray, np.ndarray]:
         q = np.ascontiguousarray(descriptors, np.float32).reshape(-1, self.dim)
+        if self.first_stage is not None:
+            return self._two_stage_search(q, k)
         res = fx.search(self._base.index, q, k, self._excluded, ef_search)
         if self._delta_index is not None:
             got = self._delta_index.search(q, k, self._excluded, ef_search)
             res = fx.merge_knn(res, got, k)
         return res
+
+    def _two_stage_search(self, q: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+        """A two-stage map's k-NN of descriptors ``q`` of one photo: the references the
+        first stage finds for their VLAD alone (``SEARCH_SHORTLIST``), searched exactly."""
+        import faiss
+
+        assert self.first_stage is not None
+        _, rows = self.first_stage.search(self.first_stage.encode(q, None), SEARCH_SHORTLIST)
+        xb, gids = self.descriptor_block(self.image_ids[rows[rows >= 0]])
+        dist = np.full((len(q), k), np.finfo(np.float32).max, np.float32)
+        out = np.full((len(q), k), -1, np.int64)
+        kk = min(k, len(gids))
+        if kk and len(q):
+            d, i = faiss.knn(q, xb, kk)
+            dist[:, :kk], out[:, :kk] = d, np.where(i >= 0, gids[np.maximum(i, 0)], -1)
+        return dist, out
 
     def info(self) -> dict[str, Any]:
         """Counts and settings (what ``map info`` prints)."""
@@ -279,7 +409,22 @@ class Map:
             "dim": self.dim,
             "extract": self.extract_config.to_json(),
             "index": self.index_spec.to_json(),
+            "search": "two-stage" if self.two_stage else "k-NN over all local descriptors",
             "meta_keys": sorted(self.meta),
+        } | ({"first_stage": self._first_stage_info()} if self.first_stage is not None else {})
+
+    def _first_stage_info(self) -> dict[str, Any]:
+        """What a two-stage map keeps in memory and reads per query (``map info``)."""
+        assert self.first_stage is not None
+        n = max(len(self.image_ids), 1)
+        mem = self.first_stage.memory_bytes()
+        per_desc = self.dim * 2 + 25  # float16 descriptor + keypoint fields on disk
+        return {
+            "codes": int(self.first_stage.projection.axes.shape[1]),
+            "code_index": type(self.first_stage.index).__name__,
+            "memory_bytes": mem,
+            "memory_bytes_per_reference": round(mem / n, 1),
+            "local_bytes_per_reference_on_disk": round(self.n_descriptors * per_desc / n, 1),
         }
 
     def with_changes(

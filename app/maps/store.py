@@ -54,12 +54,14 @@ def load_feature_file(map_dir: Path, image_id: int, expected_hash: str) -> Image
     )
 
 
-def load_base(map_dir: Path, manifest: dict[str, Any], verify: bool = True) -> Base:
+def load_base(map_dir: Path, manifest: dict[str, Any], verify: bool | str = True) -> Base:
     """The base generation, its checksums verified (unless ``verify`` is False: a writer
-    that has just written it) and its shapes and counts checked against the manifest."""
+    that has just written it; ``SIZE_ONLY`` arrays of a two-stage map by size unless it is
+    "deep") and its shapes and counts checked against the manifest."""
     check_file_table(map_dir, manifest)
     if verify:
-        verify_files(map_dir, manifest["files"])
+        skip = () if verify == "deep" else size_only(manifest)
+        verify_files(map_dir, manifest["files"], skip)
     name = manifest["base"]
     arrays = load_arrays(map_dir, name, generation_arrays(manifest))
     index = fx.read_index(map_dir / name / INDEX_FILE, fx.IndexSpec.from_json(manifest["index"]))
@@ -73,6 +75,21 @@ def load_base(map_dir: Path, manifest: dict[str, Any], verify: bool = True) -> B
         arrays[IN_INDEX] = vectors
     check_generation(map_dir, manifest, arrays, index)
     return Base(name, arrays, index)
+
+
+# A two-stage generation's per-keypoint arrays are most of a big map's bytes (~150 per
+# descriptor, gigabytes past 10^4 photos) and are read a few references at a time: opening the
+# map checks their sizes, not their checksums (reading every byte would make opening as slow
+# as the disk; ``open_map(..., verify="deep")`` reads them all).
+SIZE_ONLY = ("descriptors", "kp_xy", "kp_size", "kp_angle", "kp_response", "kp_octave",
+             "desc_laplacian")  # fmt: skip
+
+
+def size_only(manifest: dict[str, Any]) -> tuple[str, ...]:
+    """The files of the manifest's base generation whose checksums opening it skips."""
+    if manifest["index"].get("kind") != fx.TWO_STAGE:
+        return ()
+    return tuple(f"{manifest['base']}/{name}.npy" for name in SIZE_ONLY)
 
 
 def read_only_reason(map_dir: Path | str, forced: bool = False) -> str | None:
@@ -120,7 +137,7 @@ def read_database(
     return rows, fingerprint
 
 
-def open_map(path: Path | str, verify: bool = True, read_only: bool | None = None) -> Map:
+def open_map(path: Path | str, verify: bool | str = True, read_only: bool | None = None) -> Map:
     """Load and validate a map directory; raises MapError saying what is wrong.
 
     ``read_only``: open SQLite read-only and immutable (None: when ``read_only_reason`` finds

@@ -30,7 +30,7 @@ def _build(source: MapSource, out: Path, workers: int, threads: int, kind: str) 
     return {rel: entry["crc32"] for rel, entry in snap.manifest["files"].items()}
 
 
-@pytest.mark.parametrize("kind", ["hnsw"])
+@pytest.mark.parametrize("kind", ["hnsw", "two-stage"])
 def test_same_photos_give_the_same_map_whatever_the_workers_and_threads(
     small_scene_dir: Path, tmp_path: Path, kind: str
 ) -> None:

@@ -21,12 +21,18 @@ recognition"):
 
 Everything the decision saw is kept in ``app.localize.evidence.Evidence``, over all
 references: a caller that follows a robot over many frames can weigh it itself.
+
+On a two-stage map (``app.localize.place.shortlist``) the first stage's references are the
+candidates (the pool): the k-NN search runs over their local descriptors alone, read from
+storage, the cues are z-scored among them, and the answer names one of them; in the evidence
+the others carry no votes and the candidates' lowest appearance.
 """
 
 from __future__ import annotations
 
 import time
 from dataclasses import dataclass, replace
+from typing import overload
 
 import numpy as np
 
@@ -43,6 +49,7 @@ from app.localize.place.decision import (
 from app.localize.place.fusion import fuse, shortlist
 from app.localize.place.references import References, references
 from app.localize.place.settings import RecognitionConfig, recognition_config
+from app.localize.place.shortlist import candidate_rows, pool_knn
 from app.localize.place.zoom import along_route, log_spread_zoom, log_zoom
 from app.localize.verify import (
     MIN_MATCHES,
@@ -86,14 +93,20 @@ def recognize(
     n = len(refs.image_ids)
     t0 = time.perf_counter()
     desc = np.ascontiguousarray(query.descriptors[: cfg.query_descriptors], np.float32)
-    rows, cand_of, dids, d1, votes, knn_ms = _search(ref_map, refs, desc, cfg)
+    pool = candidate_rows(ref_map, query, desc, cfg)  # None: every reference is a candidate
+    rows, cand_of, dids, d1, votes, knn_ms = _search(ref_map, refs, desc, cfg, pool)
+    sub = slice(None) if pool is None else pool
     vlad_sim = hog_sim = None
     if cfg.use_vlad and refs.vlad is not None and refs.words is not None and len(desc):
-        vlad_sim = refs.vlad @ vlad(desc, refs.words).astype(np.float64)
+        vlad_sim = refs.vlad[sub] @ vlad(desc, refs.words).astype(np.float64)
     if cfg.use_hog and refs.hog is not None and query.hog is not None:
-        hog_sim = refs.hog @ np.asarray(query.hog, np.float64)
-    fused = fuse([votes, vlad_sim, hog_sim])
-    cand = shortlist(fused, refs.conditions, cfg.shortlist)
+        hog_sim = refs.hog[sub] @ np.asarray(query.hog, np.float64)
+    fused = fuse([votes[sub], vlad_sim, hog_sim])
+    cand = shortlist(fused, refs.conditions[sub], cfg.shortlist)
+    if pool is not None:  # back to all references: the others carry the lowest appearance
+        cand = pool[cand]
+        fused = _spread(fused, pool, n)
+        vlad_sim, hog_sim = _spread(vlad_sim, pool, n), _spread(hog_sim, pool, n)
     t1 = time.perf_counter()
     inliers, zoom, zoom_se = _verify(
         ref_map, refs, query, desc, cand, rows, cand_of, dids, d1, cfg
@@ -115,26 +128,48 @@ def recognize(
         float(rule.null_inliers), float(rule.trusted_inliers or rule.min_inliers), winner,
         decision.second, radius, votes, vlad_sim, hog_sim, zoom, zoom_se,
     )  # fmt: skip
-    order, conf = _answer_order(fused, cand, inliers, decision, refs.positions, radius, cfg, n)
+    order, conf = _answer_order(
+        fused, cand, inliers, decision, refs.positions, radius, cfg, n, pool
+    )  # fmt: skip
     return Recognition(
         evidence, decision, order, conf, (t1 - t0) * 1e3, (t2 - t1) * 1e3, knn_ms
     )  # fmt: skip
 
 
+@overload
+def _spread(cue: np.ndarray, pool: np.ndarray, n: int) -> np.ndarray: ...
+@overload
+def _spread(cue: None, pool: np.ndarray, n: int) -> None: ...
+def _spread(cue: np.ndarray | None, pool: np.ndarray, n: int) -> np.ndarray | None:
+    """(R,) a cue of the ``pool`` rows over all references, the others at its lowest."""
+    if cue is None:
+        return None
+    out = np.full(n, float(cue.min()) if len(cue) else 0.0)
+    out[pool] = cue
+    return out
+
+
 def _search(
-    ref_map: ReferenceMap, refs: References, desc: np.ndarray, cfg: RecognitionConfig
+    ref_map: ReferenceMap,
+    refs: References,
+    desc: np.ndarray,
+    cfg: RecognitionConfig,
+    pool: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, float]:
     """(query rows, reference indices, descriptor ids, squared distances) of the putative
-    matches, sorted by reference, the votes (R,) float64, from one k-NN search, and the
-    milliseconds of that search."""
+    matches, sorted by reference, the votes (R,) float64, from one k-NN search (over the
+    ``pool`` rows' descriptors only, when given), and the milliseconds of that search."""
     n = len(refs.image_ids)
     if len(desc) == 0 or n == 0:
         e = np.zeros(0, np.int64)
         return e, e, e, np.zeros(0), np.zeros(n), 0.0
     t0 = time.perf_counter()
-    dist, ids = ref_map.search(desc, cfg.knn, cfg.ef_search)
+    if pool is None:
+        dist, ids = ref_map.search(desc, cfg.knn, cfg.ef_search)
+    else:
+        dist, ids = pool_knn(ref_map, refs, desc, cfg, pool)
     knn_ms = (time.perf_counter() - t0) * 1e3
-    image = np.where(ids >= 0, np.asarray(ref_map.desc_image)[np.maximum(ids, 0)], -1)
+    image = np.where(ids >= 0, ref_map.image_of(np.maximum(ids, 0)), -1)
     owner = np.where(image >= 0, refs.row_of_image[np.maximum(image, 0)], -1)
     rows, cand_of, dids, d1 = knn_putatives(dist, ids, owner, cfg.match_ratio)
     voted = cand_of if cfg.vote_ratio == cfg.match_ratio else None
@@ -161,7 +196,6 @@ def _verify(
     exhaustively), and (S,) float64 the zoom of those inliers and its standard error."""
     width = refs.working_width or int(query.width)
     px = cfg.ransac_threshold * width
-    keypoint = np.asarray(ref_map.desc_keypoint)
     lo = np.searchsorted(cand_of, cand, side="left")
     hi = np.searchsorted(cand_of, cand, side="right")
     out = np.zeros(len(cand), np.int64)
@@ -176,7 +210,7 @@ def _verify(
         else:
             sl = slice(lo[j], hi[j])
             keep = one_to_one(rows[sl], dids[sl], d1[sl])
-            qi, ri = rows[sl][keep], keypoint[dids[sl][keep]]
+            qi, ri = rows[sl][keep], ref_map.keypoint_of(dids[sl][keep])
         xa = to_working_pixels(np.asarray(query.xy)[qi], int(query.width), width)
         xb = to_working_pixels(np.asarray(ref.xy)[ri], int(refs.widths[c]), width)
         mask = fundamental_mask(xa, xb, px)
@@ -202,8 +236,10 @@ def _answer_order(
     radius: float,
     cfg: RecognitionConfig,
     n: int,
+    pool: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """(order (R,), confidences (R,)): see ``Recognition``."""
+    """(order, confidences (R,)): see ``Recognition``; with a ``pool``, the order holds its
+    rows alone."""
     conf = np.full(n, np.nan)
     pos = positions[cand]
     for j, c in enumerate(cand):
@@ -218,4 +254,6 @@ def _answer_order(
         verified = [first] + [c for c in verified if c != first]
     rest = np.argsort(-fused, kind="stable")
     rest = rest[~np.isin(rest, cand)]
+    if pool is not None:
+        rest = rest[np.isin(rest, pool)]
     return np.concatenate([np.array(verified, np.int64), rest]).astype(np.int64), conf

@@ -53,7 +53,9 @@ def references(ref_map: ReferenceMap) -> References:
         return refs
     ids = np.asarray(ref_map.image_ids, np.int64)
     records = [ref_map.image(int(i)) for i in ids]
-    top = int(max(ids.max(initial=0), np.asarray(ref_map.desc_image).max(initial=0)))
+    owners = getattr(ref_map, "descriptor_owners", None)  # cheaper than every descriptor's
+    owners = np.asarray(ref_map.desc_image if owners is None else owners)
+    top = int(max(ids.max(initial=0), owners.max(initial=0)))
     row_of = np.full(top + 2, -1, np.int64)
     row_of[ids] = np.arange(len(ids))
     positions = np.asarray(ref_map.positions, np.float64).reshape(-1, 3)

@@ -32,7 +32,9 @@ class RecognitionConfig:
     shortlisted reference exhaustively instead (mutual nearest neighbours passing that ratio
     within the pair, ``app.localize.verify.mutual_matches``); zoom_cue: ``size`` (the
     inliers' keypoint sizes) or ``spread`` (their distances to their centre, for features
-    without a scale). ``recognition_config`` gives each detector's values.
+    without a scale). first_stage: on a two-stage map, the references its whole-image codes
+    shortlist for the local search (``app.localize.place.shortlist``).
+    ``recognition_config`` gives each detector's values.
     """
 
     query_descriptors: int = 1000
@@ -48,6 +50,7 @@ class RecognitionConfig:
     decision: DecisionConfig = field(default_factory=DecisionConfig)
     pair_ratio: float | None = None
     zoom_cue: str = "size"
+    first_stage: int = 30
 
     def __post_init__(self) -> None:
         if self.pair_ratio is not None and not 0.0 < self.pair_ratio <= 1.0:
@@ -56,6 +59,8 @@ class RecognitionConfig:
             raise ValueError(f"zoom_cue must be 'size' or 'spread', got {self.zoom_cue!r}")
         if self.query_descriptors < 1 or self.knn < 2 or self.shortlist < 1:
             raise ValueError("query_descriptors and shortlist must be >= 1, knn >= 2")
+        if self.first_stage < self.shortlist:
+            raise ValueError(f"first_stage must be >= shortlist ({self.shortlist})")
         for name in ("vote_ratio", "match_ratio"):
             if not 0.0 < getattr(self, name) < 1.0:
                 raise ValueError(f"{name} must be in (0, 1), got {getattr(self, name)}")

@@ -1,0 +1,108 @@
+"""A loaded two-stage map's first stage: its references' compact codes, searched, and the
+whole-image descriptors of any few references read from storage.
+
+What stays in memory per reference is the code index (``app.maps.global_index``: 512 bytes in
+fp16 up to 50k references, ``PQ_BYTES`` + 8 past that) and the row tables below; the full
+VLAD and HOG rows, the float16 codes and every local feature stay in the generation's
+memory-mapped arrays, read for the shortlist only (``app.maps.feature_store``). Images added
+since the base get their codes from the base's vocabulary and projection, searched exactly
+beside it; removed ones are skipped.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from app.describe.global_desc import vlad
+from app.maps.global_index import Projection, joined, search_codes
+
+
+class Rows:
+    """Rows of a whole-image descriptor by map row, read on demand: base rows from the
+    generation's (memory-mapped) array, added images' from memory. ``self[rows]`` is an
+    (len(rows), W) float32 array; ``shape`` is (M, W)."""
+
+    def __init__(
+        self, base: np.ndarray, base_row: np.ndarray, delta: dict[int, np.ndarray]
+    ) -> None:
+        self._base, self._base_row, self._delta = base, base_row, delta
+        self.shape = (len(base_row), int(base.shape[1]))
+
+    def __len__(self) -> int:
+        return self.shape[0]
+
+    def __getitem__(self, rows: Any) -> np.ndarray:
+        idx = np.arange(self.shape[0])[rows]
+        out = np.zeros((len(idx), self.shape[1]), np.float32)
+        b = self._base_row[idx]
+        inb = b >= 0
+        if inb.any():
+            order = np.argsort(b[inb], kind="stable")  # ascending reads of the file
+            got = np.asarray(self._base[b[inb][order]], np.float32)
+            out[np.flatnonzero(inb)[order]] = got
+        for j in np.flatnonzero(~inb):
+            v = self._delta.get(int(idx[j]))
+            if v is not None and v.shape == (self.shape[1],):
+                out[j] = v
+        return out
+
+
+class FirstStage:
+    """The first stage of a two-stage map (module docstring).
+
+    index: the code index over the base generation's references (its rows: storage order);
+    codes: (Mb, d) float16 memory-mapped; row_of_base: (Mb,) map row of each base reference
+    (-1: removed); delta_codes (A, d) float32 and delta_rows (A,) of the images added since.
+    """
+
+    def __init__(
+        self,
+        index: Any,
+        projection: Projection,
+        codes: np.ndarray,
+        words: np.ndarray,
+        row_of_base: np.ndarray,
+        delta_codes: np.ndarray,
+        delta_rows: np.ndarray,
+    ) -> None:
+        self.index, self.projection, self.codes, self.words = index, projection, codes, words
+        self.row_of_base = row_of_base
+        self.delta_codes, self.delta_rows = delta_codes, delta_rows
+        self._removed = np.flatnonzero(row_of_base < 0).astype(np.int64)
+
+    def encode(self, descriptors: np.ndarray, hog: np.ndarray | None) -> np.ndarray:
+        """(1, d) code of one photo's local descriptors (strongest first) and HOG (None: a
+        zero HOG, for callers that have descriptors alone)."""
+        v = vlad(descriptors, self.words)
+        g = joined(v[None], None if hog is None else np.asarray(hog, np.float32)[None])
+        if hog is None:  # the HOG half left empty: the VLAD half weighs as in the map's codes
+            g = np.concatenate([g / np.sqrt(2.0), np.zeros((1, self._hog_width()))], axis=1)
+        return self.projection.encode(g)
+
+    def _hog_width(self) -> int:
+        return int(self.projection.mean.shape[0] - self.words.size)
+
+    def search(self, code: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+        """(scores (k,), map rows (k,) int64) of the k best references for a (1, d) code,
+        best first; rows -1 past the end."""
+        s, r = search_codes(self.index, self.codes, code, k, self._removed)
+        s, r = s[0], r[0]
+        rows = np.where(r >= 0, self.row_of_base[np.maximum(r, 0)], -1)
+        if len(self.delta_rows):
+            s = np.concatenate([s, (self.delta_codes @ code[0]).astype(np.float32)])
+            rows = np.concatenate([rows, self.delta_rows])
+        s = np.where(rows >= 0, s, -np.inf)
+        order = np.argsort(-s, kind="stable")[:k]
+        return s[order], np.where(np.isfinite(s[order]), rows[order], -1)
+
+    def memory_bytes(self) -> int:
+        """Bytes this first stage keeps in memory (the code index, its row tables, the
+        projection and the added images' codes)."""
+        import faiss
+
+        index = int(faiss.serialize_index(self.index).nbytes)
+        arrays = (self.row_of_base, self.delta_codes, self.delta_rows, self.words)
+        proj = self.projection.mean.nbytes + self.projection.axes.nbytes
+        return index + proj + sum(int(a.nbytes) for a in arrays)
