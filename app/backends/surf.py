@@ -161,7 +161,9 @@ class SurfScorer:
             self._index = _subset_index(desc) if desc.shape[0] else None
             local_images = np.asarray(ref_map.desc_image, dtype=np.int64)[keep]
         # Lookup from image id to reference index (-1 = not a reference).
-        top = int(max(all_ids.max(initial=0), np.asarray(ref_map.desc_image).max(initial=0)))
+        owners = getattr(ref_map, "descriptor_owners", None)  # cheaper than every descriptor's
+        owners = np.asarray(ref_map.desc_image if owners is None else owners)
+        top = int(max(all_ids.max(initial=0), owners.max(initial=0)))
         self._ref_index = np.full(top + 2, -1, dtype=np.int64)
         self._ref_index[self.reference_ids] = np.arange(self.reference_ids.size)
         if reference_ids is not None:
@@ -172,7 +174,7 @@ class SurfScorer:
         k = self.config.knn
         if self._local_owner is None:
             dist, ids = self.ref_map.search(desc, k)
-            img = np.where(ids >= 0, np.asarray(self.ref_map.desc_image)[np.maximum(ids, 0)], -1)
+            img = np.where(ids >= 0, self.ref_map.image_of(np.maximum(ids, 0)), -1)
             owner = np.where(img >= 0, self._ref_index[np.maximum(img, 0)], -1)
             return dist, owner
         if self._index is None:

@@ -11,6 +11,7 @@ import os
 import shutil
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -74,6 +75,22 @@ def full_cameras(source: MapSource) -> int:
     return sum(im.intrinsics is not None and im.orientation is not None for im in source.images)
 
 
+class _Entries(Sequence[tuple[int, ImageFeatures]]):
+    """(image id, features) pairs over a sequence of features, made as they are read (a
+    benchmark's features may be made on demand, too many to hold)."""
+
+    def __init__(self, ids: list[int], feats: Sequence[ImageFeatures]) -> None:
+        self._ids, self._feats = ids, feats
+
+    def __len__(self) -> int:
+        return len(self._ids)
+
+    def __getitem__(self, n: Any) -> Any:
+        if isinstance(n, slice):
+            return [self[i] for i in range(*n.indices(len(self)))]
+        return self._ids[n], self._feats[n]
+
+
 def _points(
     source: MapSource, ids: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -134,7 +151,7 @@ def build_map(
     if features is not None and len(features) != len(source.images):
         raise ValueError(f"{len(features)} features for {len(source.images)} photos")
     feats = (
-        list(features)
+        features
         if features is not None
         else extract_all([im.path for im in source.images], config, workers, progress, bar)
     )
@@ -143,7 +160,10 @@ def build_map(
     tmp.mkdir(parents=True)
     try:
         conn = db.connect(tmp, create=True)
-        entries = []
+        ids: list[int] = []
+        dims: set[int] = set()
+        n_desc = 0
+        streamed = index_kind == fx.TWO_STAGE  # rows need no feature file's checksum
         conn.execute("BEGIN")
         for im, f in zip(source.images, feats, strict=True):
             row = make_row(
@@ -155,27 +175,31 @@ def build_map(
                 im.sequence,
                 im.round,
                 (f.height, f.width),
-                feature_bytes(f),
+                b"" if streamed else feature_bytes(f),
             )
             row = db.insert_image(conn, row)
             _place_image(Path(im.path), tmp / row.image_file)
-            entries.append((row.id, f))
-        points = _points(source, np.array([i for i, _ in entries], np.int64))
+            ids.append(row.id)
+            n_desc += len(f.xy)
+            if len(f.xy):
+                dims.add(int(f.descriptors.shape[1]))
+        entries = _Entries(ids, feats)
+        points = _points(source, np.array(ids, np.int64))
         db.write_points(conn, *points)
         conn.execute("COMMIT")
         conn.close()
-        dim = feats[0].descriptors.shape[1] if feats else 64
-        if any(f.descriptors.shape[1] != dim for f in feats if len(f.xy)):
+        if len(dims) > 1:
             raise MapError("images gave descriptors of different lengths; check SURF settings")
-        pdesc = point_descriptors(len(points[0]), dim, dict(entries), *points[1:4])
-        spec = fx.choose_spec(sum(len(f.xy) for f in feats), index_kind, seed)
+        dim = dims.pop() if dims else 64
+        seen = dict(entries) if len(points[0]) else {}
+        pdesc = point_descriptors(len(points[0]), dim, seen, *points[1:4])
+        spec = fx.choose_spec(n_desc, index_kind, seed)
         if bar:  # a bar for each stage whose callback is not given
             index_progress = index_progress or Stage("index", "descriptor", bar=True)
             pose_progress = pose_progress or Stage("triangulate", "pair", bar=True)
         files = write_generation(
             tmp, gen_name(1), entries, dim, spec, pdesc, points, progress=index_progress
         )
-        ids = [i for i, _ in entries]
         cams = source_cameras(source)
         pose = build_pose_points(ids, feats, cams, dim, progress=pose_progress)
         files |= write_pose_arrays(tmp, gen_name(1), pose)

@@ -66,7 +66,8 @@ def write_base(
         np.asarray(a["obs_image"]),
         np.asarray(a["obs_xy"]),
     )
-    pdesc = point_descriptors(len(points[0]), dim, dict(entries), *points[1:4])
+    seen = dict(entries) if len(points[0]) else {}
+    pdesc = point_descriptors(len(points[0]), dim, seen, *points[1:4])
     name = gen_name(generation)
     files = write_generation(path, name, entries, dim, spec, pdesc, points, reuse)
     files |= base_pose_points(path, name, snap, entries, dim, keep_pose_points)

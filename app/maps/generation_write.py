@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import shutil
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -12,7 +13,6 @@ from scipy.spatial import cKDTree
 
 from app.describe.extract import ImageFeatures
 from app.describe.global_desc import HOG_DIM, train_vocabulary, vlad_many
-from app.maps import global_index as gx
 from app.maps import index as fx
 from app.maps.generation import (
     GEN_ARRAYS,
@@ -65,7 +65,7 @@ def point_descriptors(
 def write_generation(
     map_dir: Path,
     name: str,
-    entries: list[tuple[int, ImageFeatures]],
+    entries: Sequence[tuple[int, ImageFeatures]],
     dim: int,
     spec: fx.IndexSpec,
     point_desc: np.ndarray,
@@ -83,6 +83,9 @@ def write_generation(
     if out.exists():
         shutil.rmtree(out)
     out.mkdir(parents=True)
+    if spec.kind == TWO_STAGE:
+        return _write_two_stage(Path(map_dir), name, entries, dim, spec, point_desc, points,
+                                progress)  # fmt: skip
     counts = np.array([len(f.xy) for _, f in entries], np.int64)
     offsets = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
 
@@ -110,20 +113,13 @@ def write_generation(
     }
     assert set(arrays) == set(GEN_ARRAYS)
     arrays |= global_arrays(entries, desc, spec.seed)
-    if spec.kind == TWO_STAGE:  # the local descriptors stay on disk: float16 halves them
-        arrays["descriptors"] = desc.astype(np.float16)
-        arrays |= code_arrays(arrays["global_vlad"], arrays["global_hog"], spec)
     # this version's layout: the descriptors once, in faiss.index when it keeps them as they
     # are (the pose arrays are written beside, by app.maps.pose_build)
     stored = [k for k in stored_arrays(VERSION, spec.kind) if k in arrays]
     for key in stored:
         save_array(out / f"{key}.npy", arrays[key])
     ids = np.arange(len(desc), dtype=np.int64)
-    if spec.kind == TWO_STAGE:
-        index = gx.build_code_index(arrays["global_codes"].astype(np.float32), spec.seed)
-        if progress is not None:
-            progress(len(desc), len(desc))
-    elif reuse is not None and reuse[1] <= len(desc):
+    if reuse is not None and reuse[1] <= len(desc):
         index = fx.extend_index(reuse[0], desc[reuse[1] :], ids[reuse[1] :])
     else:
         index = fx.build_index(desc, ids, spec, seed=spec.seed, progress=progress)
@@ -135,8 +131,43 @@ def write_generation(
     return describe_files(Path(map_dir), rels)
 
 
+def _write_two_stage(
+    map_dir: Path,
+    name: str,
+    entries: Sequence[tuple[int, ImageFeatures]],
+    dim: int,
+    spec: fx.IndexSpec,
+    point_desc: np.ndarray,
+    points: tuple[np.ndarray, ...],
+    progress: ProgressFn | None,
+) -> dict[str, dict[str, Any]]:
+    """``write_generation`` of a two-stage map: the photos' arrays streamed to disk
+    (``app.maps.feature_store``), never all in memory."""
+    from app.maps.feature_store import write_two_stage
+
+    out = map_dir / name
+    got, index = write_two_stage(out, entries, dim, spec, progress, len(entries))
+    small = {
+        **got,
+        "point_descriptors": np.asarray(point_desc, np.float32).reshape(-1, dim),
+        "points3d": np.asarray(points[0], np.float64).reshape(-1, 3),
+        "obs_point": np.asarray(points[1], np.int64),
+        "obs_image": np.asarray(points[2], np.int64),
+        "obs_xy": np.asarray(points[3], np.float32).reshape(-1, 2),
+    }
+    for key, a in small.items():
+        save_array(out / f"{key}.npy", a)
+    fx.write_index(index, out / INDEX_FILE)
+    with open(out / INDEX_FILE, "rb+") as f:
+        os.fsync(f.fileno())
+    fsync_dir(out)
+    stored = [k for k in stored_arrays(VERSION, spec.kind) if not k.startswith("pose_")]
+    rels = [f"{name}/{k}.npy" for k in stored] + [f"{name}/{INDEX_FILE}"]
+    return describe_files(map_dir, rels)
+
+
 def global_arrays(
-    entries: list[tuple[int, ImageFeatures]], descriptors: np.ndarray, seed: int = 0
+    entries: Sequence[tuple[int, ImageFeatures]], descriptors: np.ndarray, seed: int = 0
 ) -> dict[str, np.ndarray]:
     """The whole-image descriptors of a generation (``app.describe.global_desc``): each image's
     HOG (a zero row where its stored features predate HOG), a VLAD vocabulary learnt from all
@@ -150,17 +181,4 @@ def global_arrays(
         "global_hog": hog,
         "vlad_words": words,
         "global_vlad": vlad_many([f.descriptors for _, f in entries], words),
-    }
-
-
-def code_arrays(vlad: np.ndarray, hog: np.ndarray, spec: fx.IndexSpec) -> dict[str, np.ndarray]:
-    """The first stage of a two-stage generation (``app.maps.global_index``): the projection
-    learnt from the references' joined VLAD and HOG, and each reference's float16 code."""
-    x = gx.joined(vlad, hog)
-    proj = gx.train_projection(x, spec.dims or gx.GLOBAL_DIMS)
-    codes = np.concatenate([proj.encode(x[i : i + 4096]) for i in range(0, len(x), 4096)])
-    return {
-        "global_mean": proj.mean,
-        "global_axes": proj.axes,
-        "global_codes": codes.reshape(len(x), -1).astype(np.float16),
     }

@@ -29,7 +29,7 @@ FLAT_MAX = 50_000  # references searched exhaustively (fp16 codes: 512 bytes eac
 PQ_BYTES = 32  # bytes of a product code (8 dimensions per sub-quantizer)
 NPROBE = 32
 REFINE = 8  # product-code candidates per wanted result, rescored with the exact codes
-PCA_SAMPLE = 20_000  # references the PCA is learnt from (evenly spread)
+PCA_SAMPLE = 3_000  # references the PCA is learnt from (evenly spread; one thread: below)
 TRAIN_SAMPLE = 65_536  # references the inverted file and product codes are trained on
 
 
@@ -59,10 +59,17 @@ class Projection:
         return np.ascontiguousarray(y, np.float32)
 
 
-def train_projection(x: np.ndarray, dims: int = GLOBAL_DIMS, seed: int = 0) -> Projection:
+def train_projection(x: np.ndarray, dims: int = GLOBAL_DIMS) -> Projection:
     """The PCA of (M, G) joined vectors (at most ``PCA_SAMPLE`` of them, evenly spread), onto
-    min(dims, M - 1, G) axes, each axis's sign fixed (its largest component positive)."""
-    x = np.asarray(x, np.float32)
+    min(dims, M - 1, G) axes, each axis's sign fixed (its largest component positive). On one
+    BLAS thread: LAPACK's eigensolvers may round differently with another thread count."""
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(1):
+        return _pca(np.asarray(x, np.float32), dims)
+
+
+def _pca(x: np.ndarray, dims: int) -> Projection:
     m, g = x.shape
     pick = np.linspace(0, m - 1, min(m, PCA_SAMPLE)).astype(np.int64)
     sample = x[pick].astype(np.float64)
@@ -84,7 +91,6 @@ def train_projection(x: np.ndarray, dims: int = GLOBAL_DIMS, seed: int = 0) -> P
     axes = axes * np.where(sign == 0, 1.0, sign)
     var = np.maximum(val / max(len(pick) - 1, 1), 1e-12)
     axes = axes / var**0.25
-    del seed  # the PCA itself is deterministic; the seed is for the index's training
     return Projection(mean.astype(np.float32), axes.astype(np.float32))
 
 

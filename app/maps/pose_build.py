@@ -158,7 +158,9 @@ def base_pose_points(
     each point's descriptor is the mean over all its observations, those of photos added since
     the last base generation included."""
     ids = [int(i) for i, _ in entries]
-    if keep:
+    if keep and not len(snapshot.pose_points):
+        pp = snapshot.pose_points  # none to carry (a big map's features stay on disk)
+    elif keep:
         pp = with_mean_descriptors(
             without_images(snapshot.pose_points, np.array(ids, np.int64)), dict(entries)
         )

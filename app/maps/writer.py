@@ -46,6 +46,25 @@ from app.progress import ProgressFn, Stage
 MIN_KEYPOINTS = 10
 
 
+class _Stored(list):
+    """(image id, features) of a snapshot's images, read from storage as they are used (a
+    two-stage map's features are too many to hold at once)."""
+
+    def __init__(self, snap: Map, ids: list[int]) -> None:
+        super().__init__(ids)
+        self._snap = snap
+
+    def __getitem__(self, n: Any) -> Any:
+        if isinstance(n, slice):
+            return [self[i] for i in range(*n.indices(len(self)))]
+        i = int(super().__getitem__(n))
+        return i, self._snap.image_features(i)
+
+    def __iter__(self) -> Iterator[Any]:
+        for n in range(len(self)):
+            yield self[n]
+
+
 class MapWriter:
     """Serialised writer of one map directory; every operation returns the new snapshot."""
 
@@ -223,7 +242,7 @@ class MapWriter:
                 order = [int(i) for i in snap._base.arrays["image_ids"]] + [
                     i for i, _ in snap._delta
                 ]
-                entries = [(i, snap.image_features(i)) for i in order if i in snap._rows]
+                entries = _Stored(snap, [i for i in order if i in snap._rows])
             keep_pose = given is None  # same features: the pose points carry over
             config = config or snap.extract_config
             self._snap = write_base(
