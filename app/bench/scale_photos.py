@@ -23,9 +23,10 @@ FULL_WIDTH = 960
 NINE_TILES_FROM = 2000  # Strecha's 3072-pixel photos: nine tiles of ~1000 px each
 THUMB_WIDTH = 96
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
-# Distractors stand far from the walk (x = frame index 0..99) and from each other: none is
-# ever within a place's tolerance of a query's truth.
-FAR = 1.0e6
+# Distractors stand along a line of their own, one map unit apart as the walk's frames are
+# (x = frame index 0..99), from x = FIRST_X on: none is ever within a place's tolerance of a
+# query's truth, and the map's reference spacing stays the walk's.
+FIRST_X = 10_000.0
 
 
 def _resized(img: np.ndarray, width: int) -> np.ndarray:
@@ -77,7 +78,7 @@ def write_distractors(folders: Sequence[Path], out: Path, count: int) -> MapSour
     ordered = [p for v in range(max(map(len, per_photo), default=0)) for ps in per_photo
                if v < len(ps) for p in [ps[v]]]  # fmt: skip
     images = tuple(
-        SourceImage(p.name, p, np.array([FAR * (i + 1), FAR, 0.0]), label="distractor")
+        SourceImage(p.name, p, np.array([FIRST_X + i, 0.0, 0.0]), label="distractor")
         for i, p in enumerate(ordered[:count])
     )
     return MapSource(images=images, name="distractors")

@@ -55,6 +55,10 @@ COMMANDS: dict[tuple[str | None, str], tuple[str, str]] = {
         "cost and localization quality of big photos per VPR_MAX_SIDE",
     ),
     ("bench", "pose"): ("app.bench.pose", "what the pose adds to POST /localize, side by side"),
+    ("bench", "scale"): (
+        "app.bench.scale",
+        "maps of N references: RSS, disk, build, first-stage recall, HTTP p50, R@1",
+    ),
     ("bench", "sessions"): (
         "app.bench.sessions",
         "what a robot session adds to a frame: filter, in-memory and SQLite steps, memory",

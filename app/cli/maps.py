@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import functools
 import json
+import os
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -37,6 +38,13 @@ def add_build_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--format", choices=list(FORMATS), default=None, help="default: detected")
     p.add_argument("--name", default=None, help="map name (default: the source folder's)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing map at --out")
+    p.add_argument(
+        "--ray",
+        default=os.environ.get("VPR_RAY_ADDRESS") or None,
+        metavar="ADDRESS",
+        help="describe the photos on this Ray cluster (host:port; pip install '.[cluster]'); "
+        "default VPR_RAY_ADDRESS, else locally: the same map either way",
+    )
     add_extract_flags(p, defaults=True)
 
 
@@ -61,6 +69,7 @@ def cmd_build(args: argparse.Namespace) -> int:
         index_kind=args.index,
         overwrite=args.overwrite,
         name=args.name,
+        ray_address=args.ray,
     )
     _print({**snap.info(), "seconds": round(time.perf_counter() - t0, 2)})
     return 0

@@ -51,8 +51,15 @@ def extract_all(
     workers: int | None = None,
     progress: ProgressFn | None = None,
     bar: bool = False,
+    ray_address: str | None = None,
 ) -> list[ImageFeatures]:
-    """Features of every path, in order; ``workers`` defaults to the number of cores."""
+    """Features of every path, in order; ``workers`` defaults to the number of cores. With
+    ``ray_address``, described on that Ray cluster instead (``app.describe.ray_pool``: the
+    same features)."""
+    if ray_address:
+        from app.describe.ray_pool import extract_on_ray
+
+        return extract_on_ray(paths, config, ray_address, progress, bar)
     total = len(paths)
     workers = max(1, min(workers or os.cpu_count() or 1, total or 1))
     out: list[ImageFeatures | None] = [None] * total

@@ -124,6 +124,7 @@ def build_map(
     pose_progress: ProgressFn | None = None,
     features: Sequence[ImageFeatures] | None = None,
     seed: int = 0,
+    ray_address: str | None = None,
 ) -> Map:
     """Extract every photo of ``source`` and write a map at ``out``; returns its snapshot.
 
@@ -133,6 +134,7 @@ def build_map(
     already extracted with ``config`` (resolved), one per photo in order (a benchmark's copies
     of one photo need it only once); None extracts them. ``seed``: of every training the
     index and the whole-image descriptors need (the same photos and seed give the same map).
+    ``ray_address``: extract on that Ray cluster (``app.describe.ray_pool``), the same map.
     Storage only: the localizer's calibrations are made by ``app.localize.prepare.prepare_map``.
     """
     out = Path(out)
@@ -153,7 +155,9 @@ def build_map(
     feats = (
         features
         if features is not None
-        else extract_all([im.path for im in source.images], config, workers, progress, bar)
+        else extract_all(
+            [im.path for im in source.images], config, workers, progress, bar, ray_address
+        )
     )
     tmp = out.parent / f".{out.name}.building-{os.getpid()}"
     shutil.rmtree(tmp, ignore_errors=True)

@@ -72,10 +72,13 @@ class FirstStage:
         self.delta_codes, self.delta_rows = delta_codes, delta_rows
         self._removed = np.flatnonzero(row_of_base < 0).astype(np.int64)
 
-    def encode(self, descriptors: np.ndarray, hog: np.ndarray | None) -> np.ndarray:
+    def encode(
+        self, descriptors: np.ndarray, hog: np.ndarray | None, vlad_of: np.ndarray | None = None
+    ) -> np.ndarray:
         """(1, d) code of one photo's local descriptors (strongest first) and HOG (None: a
-        zero HOG, for callers that have descriptors alone)."""
-        v = vlad(descriptors, self.words)
+        zero HOG, for callers that have descriptors alone); ``vlad_of``: their VLAD over the
+        map's words when the caller has it already."""
+        v = vlad(descriptors, self.words) if vlad_of is None else vlad_of
         g = joined(v[None], None if hog is None else np.asarray(hog, np.float32)[None])
         if hog is None:  # the HOG half left empty: the VLAD half weighs as in the map's codes
             g = np.concatenate([g / np.sqrt(2.0), np.zeros((1, self._hog_width()))], axis=1)

@@ -93,12 +93,14 @@ def recognize(
     n = len(refs.image_ids)
     t0 = time.perf_counter()
     desc = np.ascontiguousarray(query.descriptors[: cfg.query_descriptors], np.float32)
-    pool = candidate_rows(ref_map, query, desc, cfg)  # None: every reference is a candidate
+    wants = cfg.use_vlad or getattr(ref_map, "first_stage", None) is not None
+    qv = vlad(desc, refs.words) if wants and refs.words is not None and len(refs.words) else None
+    pool = candidate_rows(ref_map, query, desc, cfg, qv)  # None: every reference a candidate
     rows, cand_of, dids, d1, votes, knn_ms = _search(ref_map, refs, desc, cfg, pool)
     sub = slice(None) if pool is None else pool
     vlad_sim = hog_sim = None
-    if cfg.use_vlad and refs.vlad is not None and refs.words is not None and len(desc):
-        vlad_sim = refs.vlad[sub] @ vlad(desc, refs.words).astype(np.float64)
+    if cfg.use_vlad and refs.vlad is not None and qv is not None and len(desc):
+        vlad_sim = refs.vlad[sub] @ qv.astype(np.float64)
     if cfg.use_hog and refs.hog is not None and query.hog is not None:
         hog_sim = refs.hog[sub] @ np.asarray(query.hog, np.float64)
     fused = fuse([votes[sub], vlad_sim, hog_sim])

@@ -50,7 +50,7 @@ class RecognitionConfig:
     decision: DecisionConfig = field(default_factory=DecisionConfig)
     pair_ratio: float | None = None
     zoom_cue: str = "size"
-    first_stage: int = 30
+    first_stage: int = 12
 
     def __post_init__(self) -> None:
         if self.pair_ratio is not None and not 0.0 < self.pair_ratio <= 1.0:

@@ -22,14 +22,19 @@ from app.maps.model import ReferenceMap
 
 
 def candidate_rows(
-    ref_map: ReferenceMap, query: ImageFeatures, desc: np.ndarray, cfg: RecognitionConfig
+    ref_map: ReferenceMap,
+    query: ImageFeatures,
+    desc: np.ndarray,
+    cfg: RecognitionConfig,
+    query_vlad: np.ndarray | None = None,
 ) -> np.ndarray | None:
     """(K,) int64 map rows the first stage finds for a query (best first), or None on a map
-    without one (every reference is a candidate)."""
+    without one (every reference is a candidate). ``query_vlad``: the VLAD of ``desc`` over
+    the map's words, when the caller has it."""
     stage = getattr(ref_map, "first_stage", None)
     if stage is None:
         return None
-    code = stage.encode(desc, query.hog)
+    code = stage.encode(desc, query.hog, query_vlad)
     _, rows = stage.search(code, cfg.first_stage)
     return rows[rows >= 0].astype(np.int64)
 

@@ -1,0 +1,113 @@
+"""Features of many map photos on a Ray cluster (``map build ... --ray ADDRESS``).
+
+The same extraction as ``app.describe.pool``, one task per photo spread over every worker of
+the cluster: the photo's bytes travel with its task (a worker need not see the builder's
+files), each worker describes with one SURF and one OpenCV thread as a local pool process does
+(``pool._init_worker``), so a photo's features are the same bytes wherever it is described,
+and the map written from them is the map a local build writes. ``progress(done, total)``
+counts the photos done over the whole cluster, in the order they finish. A task whose worker
+dies (a lost node, a killed process) is run again elsewhere, up to ``MAX_RETRIES`` times;
+only a photo that fails every time fails the build, naming it.
+
+Ray is an optional extra: ``pip install '.[cluster]'``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from app.describe.config import ExtractConfig
+from app.describe.extract import ImageFeatures
+from app.progress import ProgressFn
+
+MAX_RETRIES = 4  # runs of a task whose worker died, beyond the first
+IN_FLIGHT = 64  # tasks submitted ahead of those done: bounds the photos held by the cluster
+
+
+def _ray() -> Any:
+    try:
+        import ray
+    except ImportError as exc:  # the optional extra
+        raise RuntimeError(
+            "a build on a Ray cluster needs Ray: pip install -c constraints.txt '.[cluster]'"
+        ) from exc
+    return ray
+
+
+def describe_bytes(data: bytes, name: str, config: ExtractConfig) -> ImageFeatures:
+    """One photo's features from its file's bytes, as ``describe_file`` gives them."""
+    import cv2
+    import numpy as np
+
+    from app.describe.extract import describe_gray
+    from app.describe.pool import _init_worker
+    from app.errors import InvalidSource
+    from app.features import to_gray
+
+    _init_worker()
+    image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+    if image is None:
+        raise InvalidSource(f"image {name!r} cannot be read as an image")
+    return describe_gray(np.ascontiguousarray(to_gray(image)), config)
+
+
+def _result(ray: Any, ref: Any, path: Path) -> ImageFeatures:
+    """A task's features; its own error as it was raised (an unreadable photo), or one naming
+    the photo when its worker died more than ``MAX_RETRIES`` times."""
+    try:
+        return ray.get(ref)
+    except ray.exceptions.RayTaskError as exc:
+        cause = getattr(exc, "cause", None)
+        raise (cause if isinstance(cause, Exception) else exc) from None
+    except ray.exceptions.RayError as exc:
+        raise RuntimeError(
+            f"photo {path.name}: its worker was lost {MAX_RETRIES + 1} times ({exc}); "
+            "check the cluster and build again"
+        ) from exc
+
+
+def extract_on_ray(
+    paths: Sequence[Path],
+    config: ExtractConfig,
+    address: str,
+    progress: ProgressFn | None = None,
+    bar: bool = False,
+) -> list[ImageFeatures]:
+    """Features of every path, in order, described on the Ray cluster at ``address``."""
+    ray = _ray()
+    started = not ray.is_initialized()
+    if started:
+        ray.init(address=address, logging_level="ERROR", log_to_driver=False)
+    task = ray.remote(num_cpus=1, max_retries=MAX_RETRIES, retry_exceptions=False)(describe_bytes)
+    total = len(paths)
+    out: list[ImageFeatures | None] = [None] * total
+    tq = None
+    if bar:
+        from tqdm import tqdm
+
+        tq = tqdm(total=total, desc="extract (ray)", unit="img")
+    try:
+        pending: dict[Any, int] = {}
+        nxt = done = 0
+        while done < total:
+            while nxt < total and len(pending) < IN_FLIGHT:
+                p = Path(paths[nxt])
+                pending[task.remote(p.read_bytes(), p.name, config)] = nxt
+                nxt += 1
+            ready, _ = ray.wait(list(pending), num_returns=1)
+            for ref in ready:
+                n = pending.pop(ref)
+                out[n] = _result(ray, ref, Path(paths[n]))
+                done += 1
+                if tq is not None:
+                    tq.update(1)
+                if progress is not None:
+                    progress(done, total)
+    finally:
+        if tq is not None:
+            tq.close()
+        if started:
+            ray.shutdown()
+    return [f for f in out if f is not None]
