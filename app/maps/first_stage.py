@@ -100,12 +100,13 @@ class FirstStage:
         order = np.argsort(-s, kind="stable")[:k]
         return s[order], np.where(np.isfinite(s[order]), rows[order], -1)
 
-    def memory_bytes(self) -> int:
-        """Bytes this first stage keeps in memory (the code index, its row tables, the
-        projection and the added images' codes)."""
+    def memory_bytes(self) -> tuple[int, int]:
+        """(bytes this first stage keeps in memory whatever the map's size: the projection
+        and the vocabulary; bytes that grow with the references: the code index, its row
+        tables and the added images' codes)."""
         import faiss
 
         index = int(faiss.serialize_index(self.index).nbytes)
-        arrays = (self.row_of_base, self.delta_codes, self.delta_rows, self.words)
-        proj = self.projection.mean.nbytes + self.projection.axes.nbytes
-        return index + proj + sum(int(a.nbytes) for a in arrays)
+        rows = (self.row_of_base, self.delta_codes, self.delta_rows)
+        fixed = self.projection.mean.nbytes + self.projection.axes.nbytes + self.words.nbytes
+        return int(fixed), index + sum(int(a.nbytes) for a in rows)

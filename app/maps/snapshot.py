@@ -417,13 +417,13 @@ class Map:
         """What a two-stage map keeps in memory and reads per query (``map info``)."""
         assert self.first_stage is not None
         n = max(len(self.image_ids), 1)
-        mem = self.first_stage.memory_bytes()
+        fixed, grows = self.first_stage.memory_bytes()
         per_desc = self.dim * 2 + 25  # float16 descriptor + keypoint fields on disk
         return {
             "codes": int(self.first_stage.projection.axes.shape[1]),
             "code_index": type(self.first_stage.index).__name__,
-            "memory_bytes": mem,
-            "memory_bytes_per_reference": round(mem / n, 1),
+            "memory_bytes_fixed": fixed,
+            "memory_bytes_per_reference": round(grows / n, 1),
             "local_bytes_per_reference_on_disk": round(self.n_descriptors * per_desc / n, 1),
         }
 

@@ -33,7 +33,9 @@ class RecognitionConfig:
     within the pair, ``app.localize.verify.mutual_matches``); zoom_cue: ``size`` (the
     inliers' keypoint sizes) or ``spread`` (their distances to their centre, for features
     without a scale). first_stage: on a two-stage map, the references its whole-image codes
-    shortlist for the local search (``app.localize.place.shortlist``).
+    shortlist for the local search (``app.localize.place.shortlist``): 12 holds the right
+    place by day and, mostly, by night, and each more costs its exact search
+    (docs/scale.md).
     ``recognition_config`` gives each detector's values.
     """
 
