@@ -135,3 +135,14 @@ def describe_upload(
 
 def describe_file(path: Path, config: ExtractConfig) -> ImageFeatures:
     return describe_gray(read_gray(path), config)
+
+
+def single_threaded() -> None:
+    """One SURF thread in this process (a pool's worker, a cluster's): the pool already has
+    one process per core, and numba's parallel kernels in every worker would run cores x
+    workers threads on the cores, spinning against each other (docs/design-figures.md,
+    "Threads"); OpenCV's (the XFeat network, resizes) likewise."""
+    from app.features._jit import set_threads
+
+    set_threads(1)
+    cv2.setNumThreads(1)

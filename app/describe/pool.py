@@ -11,22 +11,9 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
 
-import cv2
-
 from app.describe.config import ExtractConfig
-from app.describe.extract import ImageFeatures, describe_file
+from app.describe.extract import ImageFeatures, describe_file, single_threaded
 from app.progress import ProgressFn
-
-
-def _init_worker() -> None:
-    """One SURF thread per worker process: the pool already has one process per core, and
-    numba's parallel kernels in every worker would run cores x workers threads on the cores,
-    spinning against each other (docs/design-figures.md, "Threads"); OpenCV's (the XFeat
-    network, resizes) likewise."""
-    from app.features._jit import set_threads
-
-    set_threads(1)
-    cv2.setNumThreads(1)
 
 
 def _worker(args: tuple[int, str, ExtractConfig]) -> tuple[int, ImageFeatures]:
@@ -51,8 +38,15 @@ def extract_all(
     workers: int | None = None,
     progress: ProgressFn | None = None,
     bar: bool = False,
+    ray_address: str | None = None,
 ) -> list[ImageFeatures]:
-    """Features of every path, in order; ``workers`` defaults to the number of cores."""
+    """Features of every path, in order; ``workers`` defaults to the number of cores. With
+    ``ray_address``, described on that Ray cluster instead (``app.describe.ray_pool``: the
+    same features)."""
+    if ray_address:
+        from app.describe.ray_pool import extract_on_ray
+
+        return extract_on_ray(paths, config, ray_address, progress, bar)
     total = len(paths)
     workers = max(1, min(workers or os.cpu_count() or 1, total or 1))
     out: list[ImageFeatures | None] = [None] * total
@@ -77,7 +71,7 @@ def extract_all(
                 done(n)
         else:
             ctx = _pool_context()
-            with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_init_worker) as pool:
+            with ProcessPoolExecutor(workers, mp_context=ctx, initializer=single_threaded) as pool:
                 for n, (i, feats) in enumerate(pool.map(_worker, jobs, chunksize=1), 1):
                     out[i] = feats
                     done(n)

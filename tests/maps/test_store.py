@@ -85,7 +85,7 @@ def test_add_then_remove_survive_reload(map_copy: Path, small_scene: Path) -> No
     reloaded = open_map(map_copy)
     _same_map(snap, reloaded)
     np.testing.assert_array_equal(reloaded.image(new_id).position, [1.0, 2.0, 3.0])
-    with pytest.raises(InvalidSource, match="already in map"):
+    with pytest.raises(InvalidSource, match="already exists in map"):
         writer.add(photo, (0, 0, 0), name="extra.png")
 
     victim = int(before.image_ids[3])

@@ -51,7 +51,9 @@ def place_extent(
         ids = ids[np.linspace(0, len(ids) - 1, max_queries).astype(np.int64)]
     # the photo itself, its neighbours within a spacing, or its whole place are dropped:
     # verify enough more references that others remain to answer
-    loo = replace(cfg, shortlist=cfg.shortlist + 6)
+    loo = replace(
+        cfg, shortlist=cfg.shortlist + 6, first_stage=max(cfg.first_stage, cfg.shortlist + 6)
+    )
     dec = cfg.decision
     asked = []
     widths = []

@@ -29,6 +29,12 @@ them, and the answer never names another reference; in the evidence the others c
 votes and the candidates' lowest appearance. A prior that does not ``compare`` (a robot
 session's own) leaves the search and the cues as without it and narrows the verified
 shortlist, and the answer, to its references.
+
+On a two-stage map (``app.localize.place.shortlist``) the first stage's references are the
+candidates (the pool; with a comparing prior, those of them within it): the k-NN search runs
+over their local descriptors alone, read from storage, the cues are z-scored among them, and
+the answer names one of them; in the evidence the others carry no votes and the candidates'
+lowest appearance.
 """
 
 from __future__ import annotations
@@ -54,6 +60,7 @@ from app.localize.place.fusion import fuse, shortlist
 from app.localize.place.prior import Prior, descriptor_rows
 from app.localize.place.references import References, references
 from app.localize.place.settings import RecognitionConfig, recognition_config
+from app.localize.place.shortlist import candidate_rows, pool_knn
 from app.localize.place.zoom import along_route, log_spread_zoom, log_zoom
 from app.localize.verify import (
     MIN_MATCHES,
@@ -71,6 +78,7 @@ SPREAD_MIN_RADIUS = 0.02
 # A prior's candidates are searched exactly up to this many descriptors (a few ms); beyond,
 # the map's own index is searched and the other references' matches are dropped.
 PRIOR_EXACT_LIMIT = 300_000
+PRIOR_BESIDE_LIMIT = 200  # a session prior's references compared beside a first stage's
 
 
 @dataclass(frozen=True)
@@ -103,30 +111,35 @@ def recognize(
     refs = references(ref_map)
     radius = place_radius(ref_map.meta, refs.spacing, cfg.decision.radius_spacings)
     n = len(refs.image_ids)
-    pool = None if prior is None else np.flatnonzero(prior.contains(refs.positions))
-    if pool is not None and not len(pool):
+    answerable = None if prior is None else np.flatnonzero(prior.contains(refs.positions))
+    if answerable is not None and not len(answerable):
         raise ValueError(f"no reference of the map lies {prior.describe() if prior else ''}")
-    answerable = pool  # the references that may be verified and answer
-    if prior is not None and not prior.compare:
-        pool = None  # compared with every reference; only the answer is narrowed
     t0 = time.perf_counter()
     desc = np.ascontiguousarray(query.descriptors[: cfg.query_descriptors], np.float32)
-    rows, cand_of, dids, d1, votes, knn_ms = _search(ref_map, refs, desc, cfg, pool)
+    wants = cfg.use_vlad or getattr(ref_map, "first_stage", None) is not None
+    qv = vlad(desc, refs.words) if wants and refs.words is not None and len(refs.words) else None
+    first = candidate_rows(ref_map, query, desc, cfg, qv)  # None: every reference a candidate
+    pool = _candidates(first, answerable, prior, cfg)
+    rows, cand_of, dids, d1, votes, knn_ms = _search(
+        ref_map, refs, desc, cfg, pool, two_stage=first is not None
+    )  # fmt: skip
     sub = slice(None) if pool is None else pool
     vlad_sim = hog_sim = None
-    if cfg.use_vlad and refs.vlad is not None and refs.words is not None and len(desc):
-        vlad_sim = refs.vlad[sub] @ vlad(desc, refs.words).astype(np.float64)
+    if cfg.use_vlad and refs.vlad is not None and qv is not None and len(desc):
+        vlad_sim = refs.vlad[sub] @ qv.astype(np.float64)
     if cfg.use_hog and refs.hog is not None and query.hog is not None:
         hog_sim = refs.hog[sub] @ np.asarray(query.hog, np.float64)
     fused = fuse([votes[sub], vlad_sim, hog_sim])
     cand = shortlist(fused, refs.conditions[sub], cfg.shortlist)
-    if pool is None and answerable is not None:  # the prior's best places beside the map's
-        near = answerable[shortlist(fused[answerable], refs.conditions[answerable], cfg.shortlist)]
-        cand = np.concatenate([near, cand[~np.isin(cand, near)]])
     if pool is not None:  # back to all references: the others carry the lowest appearance
         cand = pool[cand]
         fused = _spread(fused, pool, n)
         vlad_sim, hog_sim = _spread(vlad_sim, pool, n), _spread(hog_sim, pool, n)
+    if prior is not None and answerable is not None and not prior.compare:
+        # the prior's best places verified beside the map's
+        seen = answerable if pool is None else answerable[np.isin(answerable, pool)]
+        near = seen[shortlist(fused[seen], refs.conditions[seen], cfg.shortlist)]
+        cand = np.concatenate([near, cand[~np.isin(cand, near)]])
     t1 = time.perf_counter()
     inliers, zoom, zoom_se = _verify(
         ref_map, refs, query, desc, cand, rows, cand_of, dids, d1, cfg
@@ -135,7 +148,7 @@ def recognize(
     cand_pos = refs.positions[cand]
     table = ConfidenceTable.from_json(MapCalibration.of(ref_map.meta).confidence_table)
     decision = decide(inliers, np.arange(len(cand)), cand_pos, radius, cfg.decision, table)
-    if answerable is not None and pool is None:
+    if prior is not None and answerable is not None and not prior.compare:
         decision = _within_prior(decision, inliers, cand, answerable, cand_pos, radius, cfg, table)
     if cfg.use_zoom:
         there = along_route(
@@ -152,11 +165,43 @@ def recognize(
         decision.second, radius, votes, vlad_sim, hog_sim, zoom, zoom_se,
     )  # fmt: skip
     order, conf = _answer_order(
-        fused, cand, inliers, decision, refs.positions, radius, cfg, n, answerable, table
+        fused, cand, inliers, decision, refs.positions, radius, cfg, n,
+        _answerable(pool, answerable), table,
     )  # fmt: skip
     return Recognition(
         evidence, decision, order, conf, (t1 - t0) * 1e3, (t2 - t1) * 1e3, knn_ms
     )  # fmt: skip
+
+
+def _candidates(
+    first: np.ndarray | None,
+    answerable: np.ndarray | None,
+    prior: Prior | None,
+    cfg: RecognitionConfig,
+) -> np.ndarray | None:
+    """The reference rows the photo is compared with (None: every reference): the first
+    stage's on a two-stage map (``first``), those of a comparing prior (``answerable``; on a
+    two-stage map the first stage's within it, or all of the prior's when none is), and
+    beside the first stage's those of a prior that only verifies, when they are few."""
+    if prior is None or answerable is None:
+        return first
+    if prior.compare:
+        if first is None:
+            return answerable
+        within = first[np.isin(first, answerable)]
+        return within if len(within) else answerable
+    if first is None or len(answerable) > PRIOR_BESIDE_LIMIT:
+        return first
+    return np.concatenate([first, answerable[~np.isin(answerable, first)]])
+
+
+def _answerable(pool: np.ndarray | None, answerable: np.ndarray | None) -> np.ndarray | None:
+    """The rows an answer may name: the prior's among those compared."""
+    if answerable is None:
+        return pool
+    if pool is None:
+        return answerable
+    return answerable[np.isin(answerable, pool)]
 
 
 def _within_prior(
@@ -237,19 +282,25 @@ def _search(
     desc: np.ndarray,
     cfg: RecognitionConfig,
     pool: np.ndarray | None = None,
+    two_stage: bool = False,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, float]:
     """(query rows, reference indices, descriptor ids, squared distances) of the putative
     matches, sorted by reference, the votes (R,) float64, from one k-NN search (over the
-    ``pool`` rows only, when given), and the milliseconds of that search."""
+    ``pool`` rows' descriptors only, when given: read from storage on a ``two_stage`` map),
+    and the milliseconds of that search."""
     n = len(refs.image_ids)
     if len(desc) == 0 or n == 0:
         e = np.zeros(0, np.int64)
         return e, e, e, np.zeros(0), np.zeros(n), 0.0
     t0 = time.perf_counter()
-    got = None if pool is None else _pool_search(ref_map, refs, desc, cfg, pool)
+    got = None
+    if pool is not None and two_stage:
+        got = pool_knn(ref_map, refs, desc, cfg, pool)
+    elif pool is not None:
+        got = _pool_search(ref_map, refs, desc, cfg, pool)
     dist, ids = got if got is not None else ref_map.search(desc, cfg.knn, cfg.ef_search)
     knn_ms = (time.perf_counter() - t0) * 1e3
-    image = np.where(ids >= 0, np.asarray(ref_map.desc_image)[np.maximum(ids, 0)], -1)
+    image = np.where(ids >= 0, ref_map.image_of(np.maximum(ids, 0)), -1)
     owner = np.where(image >= 0, refs.row_of_image[np.maximum(image, 0)], -1)
     if pool is not None and got is None:  # the whole index was searched: keep the pool's
         inside = np.zeros(n + 1, bool)
@@ -280,7 +331,6 @@ def _verify(
     exhaustively), and (S,) float64 the zoom of those inliers and its standard error."""
     width = refs.working_width or int(query.width)
     px = cfg.ransac_threshold * width
-    keypoint = np.asarray(ref_map.desc_keypoint)
     lo = np.searchsorted(cand_of, cand, side="left")
     hi = np.searchsorted(cand_of, cand, side="right")
     out = np.zeros(len(cand), np.int64)
@@ -295,7 +345,7 @@ def _verify(
         else:
             sl = slice(lo[j], hi[j])
             keep = one_to_one(rows[sl], dids[sl], d1[sl])
-            qi, ri = rows[sl][keep], keypoint[dids[sl][keep]]
+            qi, ri = rows[sl][keep], ref_map.keypoint_of(dids[sl][keep])
         xa = to_working_pixels(np.asarray(query.xy)[qi], int(query.width), width)
         xb = to_working_pixels(np.asarray(ref.xy)[ri], int(refs.widths[c]), width)
         mask = fundamental_mask(xa, xb, px)
