@@ -49,6 +49,7 @@ from app.describe.extract import ImageFeatures
 from app.describe.global_desc import vlad
 from app.describe.photo_prep import to_working_pixels
 from app.localize.evidence import Evidence
+from app.localize.place.candidates import answerable_rows, compared_rows, pool_search, within_prior
 from app.localize.place.confidence import ConfidenceTable
 from app.localize.place.decision import (
     Decision,
@@ -57,7 +58,7 @@ from app.localize.place.decision import (
     place_radius,
 )
 from app.localize.place.fusion import fuse, shortlist
-from app.localize.place.prior import Prior, descriptor_rows
+from app.localize.place.prior import Prior
 from app.localize.place.references import References, references
 from app.localize.place.settings import RecognitionConfig, recognition_config
 from app.localize.place.shortlist import candidate_rows, pool_knn
@@ -75,10 +76,6 @@ from app.maps.model import ReferenceMap
 # Inliers nearer their centre than this share of the working width are left out of the
 # spread zoom (2 % of 640: 13 px, where 1 px of noise is under 8 % of the ratio).
 SPREAD_MIN_RADIUS = 0.02
-# A prior's candidates are searched exactly up to this many descriptors (a few ms); beyond,
-# the map's own index is searched and the other references' matches are dropped.
-PRIOR_EXACT_LIMIT = 300_000
-PRIOR_BESIDE_LIMIT = 200  # a session prior's references compared beside a first stage's
 
 
 @dataclass(frozen=True)
@@ -119,7 +116,7 @@ def recognize(
     wants = cfg.use_vlad or getattr(ref_map, "first_stage", None) is not None
     qv = vlad(desc, refs.words) if wants and refs.words is not None and len(refs.words) else None
     first = candidate_rows(ref_map, query, desc, cfg, qv)  # None: every reference a candidate
-    pool = _candidates(first, answerable, prior, cfg)
+    pool = compared_rows(first, answerable, prior, cfg)
     rows, cand_of, dids, d1, votes, knn_ms = _search(
         ref_map, refs, desc, cfg, pool, two_stage=first is not None
     )  # fmt: skip
@@ -149,7 +146,7 @@ def recognize(
     table = ConfidenceTable.from_json(MapCalibration.of(ref_map.meta).confidence_table)
     decision = decide(inliers, np.arange(len(cand)), cand_pos, radius, cfg.decision, table)
     if prior is not None and answerable is not None and not prior.compare:
-        decision = _within_prior(decision, inliers, cand, answerable, cand_pos, radius, cfg, table)
+        decision = within_prior(decision, inliers, cand, answerable, cand_pos, radius, cfg, table)
     if cfg.use_zoom:
         there = along_route(
             decision.winner, inliers, zoom, zoom_se, cand_pos, 2.0 * radius,
@@ -166,77 +163,11 @@ def recognize(
     )  # fmt: skip
     order, conf = _answer_order(
         fused, cand, inliers, decision, refs.positions, radius, cfg, n,
-        _answerable(pool, answerable), table,
+        answerable_rows(pool, answerable), table,
     )  # fmt: skip
     return Recognition(
         evidence, decision, order, conf, (t1 - t0) * 1e3, (t2 - t1) * 1e3, knn_ms
     )  # fmt: skip
-
-
-def _candidates(
-    first: np.ndarray | None,
-    answerable: np.ndarray | None,
-    prior: Prior | None,
-    cfg: RecognitionConfig,
-) -> np.ndarray | None:
-    """The reference rows the photo is compared with (None: every reference): the first
-    stage's on a two-stage map (``first``), those of a comparing prior (``answerable``; on a
-    two-stage map the first stage's within it, or all of the prior's when none is), and
-    beside the first stage's those of a prior that only verifies, when they are few."""
-    if prior is None or answerable is None:
-        return first
-    if prior.compare:
-        if first is None:
-            return answerable
-        within = first[np.isin(first, answerable)]
-        return within if len(within) else answerable
-    if first is None or len(answerable) > PRIOR_BESIDE_LIMIT:
-        return first
-    return np.concatenate([first, answerable[~np.isin(answerable, first)]])
-
-
-def _answerable(pool: np.ndarray | None, answerable: np.ndarray | None) -> np.ndarray | None:
-    """The rows an answer may name: the prior's among those compared."""
-    if answerable is None:
-        return pool
-    if pool is None:
-        return answerable
-    return answerable[np.isin(answerable, pool)]
-
-
-def _within_prior(
-    overall: Decision,
-    inliers: np.ndarray,
-    cand: np.ndarray,
-    answerable: np.ndarray,
-    cand_pos: np.ndarray,
-    radius: float,
-    cfg: RecognitionConfig,
-    table: ConfidenceTable | None,
-) -> Decision:
-    """The decision of a prior that only verifies: among the candidates within it, a
-    look-alike outside it no ambiguity; but when a place outside it verifies with more
-    inliers than any within, the photo is not where the prior says (a robot kidnapped, a
-    track gone wrong): not localized, and the winner stays that outside place for the
-    evidence."""
-    inside = np.isin(cand, answerable)
-    if not inside.any():
-        return replace(overall, localized=False, reason="no reference of the prior verified")
-    idx = np.flatnonzero(inside)
-    d = decide(inliers[idx], np.arange(len(idx)), cand_pos[idx], radius, cfg.decision, table)
-    d = replace(d, winner=int(idx[d.winner]) if d.winner >= 0 else -1)
-    outside = int(inliers[~inside].max()) if (~inside).any() else 0
-    if outside > d.inliers:
-        return replace(
-            overall,
-            localized=False,
-            confidence=min(overall.confidence, d.confidence),
-            reason=(
-                f"the photo verifies better outside the prior ({outside} inliers) than within "
-                f"it ({d.inliers}): it is not where the prior says"
-            ),
-        )
-    return d
 
 
 @overload
@@ -250,30 +181,6 @@ def _spread(cue: np.ndarray | None, pool: np.ndarray, n: int) -> np.ndarray | No
     out = np.full(n, float(cue.min()) if len(cue) else 0.0)
     out[pool] = cue
     return out
-
-
-def _pool_search(
-    ref_map: ReferenceMap,
-    refs: References,
-    desc: np.ndarray,
-    cfg: RecognitionConfig,
-    pool: np.ndarray,
-) -> tuple[np.ndarray, np.ndarray] | None:
-    """(dist, ids) (Q, knn) of an exact search over the ``pool`` rows' descriptors alone
-    (None when they are more than ``PRIOR_EXACT_LIMIT``)."""
-    import faiss
-
-    ids = descriptor_rows(ref_map, refs.row_of_image, len(refs.image_ids)).of(pool)
-    if len(ids) > PRIOR_EXACT_LIMIT:
-        return None
-    dist = np.full((len(desc), cfg.knn), np.inf, np.float32)
-    out = np.full((len(desc), cfg.knn), -1, np.int64)
-    k = min(cfg.knn, len(ids))
-    if k:
-        xb = np.ascontiguousarray(np.asarray(ref_map.descriptors)[ids], np.float32)
-        d, i = faiss.knn(desc, xb, k)
-        dist[:, :k], out[:, :k] = d, np.where(i >= 0, ids[np.maximum(i, 0)], -1)
-    return dist, out
 
 
 def _search(
@@ -297,7 +204,7 @@ def _search(
     if pool is not None and two_stage:
         got = pool_knn(ref_map, refs, desc, cfg, pool)
     elif pool is not None:
-        got = _pool_search(ref_map, refs, desc, cfg, pool)
+        got = pool_search(ref_map, refs, desc, cfg, pool)
     dist, ids = got if got is not None else ref_map.search(desc, cfg.knn, cfg.ef_search)
     knn_ms = (time.perf_counter() - t0) * 1e3
     image = np.where(ids >= 0, ref_map.image_of(np.maximum(ids, 0)), -1)

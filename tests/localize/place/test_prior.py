@@ -12,7 +12,7 @@ import pytest
 
 from app.geo import GeoOrigin
 from app.localize import localize
-from app.localize.place import recognize as recognize_module
+from app.localize.place import candidates as candidates_module
 from app.localize.place.prior import Prior, prior_of, prior_radius, session_prior
 from app.maps.store import open_map
 
@@ -64,7 +64,7 @@ def test_many_candidates_search_the_whole_index(
     gray = _photo(small_map_dir, rec.name)
     prior = Prior(rec.position, 10.0)
     exact = localize(ref_map, gray, k=10, prior=prior)
-    monkeypatch.setattr(recognize_module, "PRIOR_EXACT_LIMIT", 0)  # the other path
+    monkeypatch.setattr(candidates_module, "PRIOR_EXACT_LIMIT", 0)  # the other path
     indexed = localize(ref_map, gray, k=10, prior=prior)
     assert indexed.matches[0].image_id == exact.matches[0].image_id == rec.id
     assert (_distances(indexed, rec.position) <= 10.0).all()
