@@ -76,8 +76,11 @@ def test_replayed_answers_are_the_http_answers(
             msg = poses[t]
             assert msg.pose.pose.position.x == pytest.approx(src["position"]["x"], abs=1e-12)
             var = msg.pose.covariance[0]
-            sigma = POSE_SIGMA_M if body["pose"] else PLACE_SIGMA_M
-            assert math.sqrt(var) == pytest.approx(sigma)  # no covariance in the answer
+            if src.get("covariance") is not None:  # the answer's own, x first in 3x3 and 6x6
+                assert var == pytest.approx(float(src["covariance"][0]))
+            else:  # none in the answer: the stated fallback
+                sigma = POSE_SIGMA_M if body["pose"] else PLACE_SIGMA_M
+                assert math.sqrt(var) == pytest.approx(sigma)
 
 
 def test_covariance_from_the_answer_wins() -> None:
