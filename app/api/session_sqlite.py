@@ -30,7 +30,7 @@ from typing import Any
 
 from app.api.session_store import Change, SessionRecord
 from app.errors import StorageUnavailable
-from app.localize.tracking.filter import decode_state, encode_state
+from app.localize.tracking.state_bytes import decode_state, encode_state
 
 log = logging.getLogger("app.api")
 

@@ -108,8 +108,9 @@ def main(args: argparse.Namespace) -> int:
     from app.bench.harness import bench_map
     from app.describe.extract import read_gray
     from app.localize import localize
-    from app.localize.tracking.filter import TrackConfig, encode_state, update
+    from app.localize.tracking.filter import TrackConfig, update
     from app.localize.tracking.motion import route_of
+    from app.localize.tracking.state_bytes import encode_state
     from app.maps.store import open_map
 
     map_dir = bench_map(args.map)

@@ -15,14 +15,13 @@ from app.localize.evidence import Evidence
 from app.localize.tracking.filter import (
     TrackConfig,
     TrackState,
-    decode_state,
-    encode_state,
     estimate,
     initial_state,
     update,
 )
 from app.localize.tracking.likelihood import EvidenceConfig, frame_likelihood
 from app.localize.tracking.motion import build_route
+from app.localize.tracking.state_bytes import decode_state, encode_state
 
 R = 80
 HUB = 57
