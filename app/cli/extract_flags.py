@@ -17,7 +17,7 @@ def add_extract_flags(p: argparse.ArgumentParser, defaults: bool) -> None:
         "--preset",
         choices=list(PRESETS),
         default=None,
-        help="extraction preset (README.md, 'Extraction presets'); default "
+        help="extraction preset (README.md, 'Presets'); default "
         + (f"{DEFAULT_PRESET}" if defaults else "the map's own settings")
         + "; the flags below override single values",
     )

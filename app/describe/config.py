@@ -131,7 +131,7 @@ class ExtractConfig:
 
 
 # Named presets. "paper": the seed paper's SURF on each photo at its own size. "robust": what
-# held on real photos by day and by night (README.md "Place recognition"): a common working
+# held on real photos by day and by night (docs/place-recognition.md): a common working
 # width (night and day photos then show the scene at one scale), CLAHE (clip 2), upright SURF
 # at Hessian 100 (more of a dark photo described; the orientation is unstable on noisy night
 # photos, and a robot's camera does not roll), the strongest 1000 per photo. "xfeat": the

@@ -18,8 +18,8 @@ normalised again. Sampling addresses the 1/8 maps as the network was trained to 
 pixel x of a W-wide image at u = x * (W/8) / (W - 1) - 0.5.
 
 XFeat learned its descriptors from internet photos of landmarks under every light (MegaDepth)
-and synthetic warps: what SURF's fixed gradient sums lack at night (README.md, "Place
-recognition"). The features have no
+and synthetic warps: what SURF's fixed gradient sums lack at night (docs/place-recognition.md, "At
+night"). The features have no
 scale or orientation of their own: ``size`` is the 8-pixel cell the descriptor describes (in the
 caller's pixels), ``angle`` 0, ``octave`` 0 and ``laplacian`` +1.
 

@@ -1,7 +1,6 @@
 """Place recognition of one query photo: which reference shows the same place, verified.
 
-The pipeline (measured on the GardensPoint dev half by day and by night, README.md "Place
-recognition"):
+The pipeline (measured on the GardensPoint dev half by day and by night, docs/place-recognition.md):
 
 1. The query is prepared and described as the map's photos were (``app.describe.extract``); its
    strongest ``query_descriptors`` are searched once over all reference descriptors (k-NN,

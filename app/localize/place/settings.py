@@ -80,7 +80,8 @@ class RecognitionConfig:
 # day-to-day match has ~70. A session's track takes one frame as certain only there: XFeat's
 # wrong answers between day and night verify with up to ~23 inliers (58 on a repeated
 # facade), and a track that trusted 24 followed them at night, where trusting 48-70 did not
-# (README.md, "At night: the xfeat preset"; SURF's track is the same at its 15 and at 40).
+# (docs/place-recognition.md, "At night: the xfeat preset"; SURF's track is the same at its 15
+# and at 40).
 XFEAT_RECOGNITION = RecognitionConfig(
     pair_ratio=0.9,
     zoom_cue="spread",

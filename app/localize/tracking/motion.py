@@ -54,8 +54,8 @@ class MotionConfig:
     route; odometry_sigma: error of a sent odometry step, in spacings.
 
     The speed and diffusion values were chosen on the tuning split of the development walks
-    (frames 0-49, README.md "Robot sessions"); the figures quoted there are of the other
-    half.
+    (frames 0-49, docs/place-recognition.md, "As a robot session"); the figures quoted there
+    are of the other half.
     """
 
     velocities: tuple[float, ...] = (-1.0, -0.5, 0.0, 0.25, 0.5, 0.75, 1.0, 1.25, 1.5, 2.0)
