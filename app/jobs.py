@@ -1,6 +1,7 @@
 """A small in-process job runner: each job runs in its own thread and reports progress.
 
-A job's function receives a progress callback (0..1) and its own files directory, and returns
+A job's function receives a progress callback ``progress(fraction, stage=None)`` (0..1 over
+the whole job, and the name of the stage at work) and its own files directory, and returns
 a JSON-able result; an exception becomes the job's error (its message, for a domain error
 the message it was raised with). State goes queued -> running -> succeeded | failed.
 """
@@ -19,7 +20,7 @@ from typing import Any
 
 from app.errors import Conflict, NotFound, VprError
 
-JobFn = Callable[[Callable[[float], None], Path], Any]
+JobFn = Callable[[Callable[..., None], Path], Any]
 
 
 @dataclass(frozen=True)
@@ -29,7 +30,8 @@ class Job:
     id: str
     kind: str
     state: str  # queued | running | succeeded | failed
-    progress: float  # 0..1
+    progress: float  # 0..1 over the whole job
+    stage: str | None  # the stage at work, when the job names its stages
     created: float  # Unix time
     finished: float | None
     result: Any
@@ -59,7 +61,7 @@ class JobRunner:
         that kind has not finished."""
         job_id = uuid.uuid4().hex[:16]
         files = self.root / job_id
-        job = Job(job_id, kind, "queued", 0.0, time.time(), None, None, None, files)
+        job = Job(job_id, kind, "queued", 0.0, None, time.time(), None, None, None, files)
         with self._lock:
             running = [j for j in self._jobs.values() if j.kind == kind and j.finished is None]
             if kind in self._single and running:
@@ -102,8 +104,11 @@ class JobRunner:
     def _run(self, job_id: str, fn: JobFn) -> None:
         self._update(job_id, state="running")
 
-        def progress(fraction: float) -> None:
-            self._update(job_id, progress=float(min(1.0, max(0.0, fraction))))
+        def progress(fraction: float, stage: str | None = None) -> None:
+            changes: dict[str, Any] = {"progress": float(min(1.0, max(0.0, fraction)))}
+            if stage is not None:
+                changes["stage"] = stage
+            self._update(job_id, **changes)
 
         try:
             result = fn(progress, self.get(job_id).files_dir)

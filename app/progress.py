@@ -5,7 +5,9 @@ A ``Stage`` is a progress callback ``stage(done, total)`` for one named stage of
 in a server it logs a line at the first report, then every ``every_fraction`` of the work or
 every ``every_s`` seconds, whichever comes first, with the counts, the rate and an estimate of
 the time left, and a last line when the stage is done. ``Reporter`` makes the stages of one
-piece of work alike.
+piece of work alike, and may also hand every report to a ``watch`` callback (a server's
+``/ready`` shows the stage at work). ``Plan`` turns the stages of one job into one fraction
+of the whole job.
 """
 
 from __future__ import annotations
@@ -17,10 +19,13 @@ from dataclasses import dataclass
 from typing import Any
 
 ProgressFn = Callable[[int, int], None]
+# watch(stage, fraction of that stage done or None, the stage's line as it would be logged)
+WatchFn = Callable[[str, float | None, str], None]
 
 EVERY_FRACTION = 0.1
 EVERY_S = 5.0
-MIN_RATE_S = 1.0  # a rate over less time than this is measured from the stage's start
+MIN_RATE_S = 1.0  # no rate is told over less time than this
+MIN_TIMED = 3  # ... nor over fewer items than this: one slow first item is no rate
 
 
 def duration(seconds: float) -> str:
@@ -38,8 +43,10 @@ class Stage:
 
     The clock starts at ``start()`` or else at the first report, so a stage may be made
     before its work starts; the rate and the time left are measured from the first report on
-    (what comes before it, such as starting worker processes, is not a rate), or from the
-    start while less than ``MIN_RATE_S`` has passed since that report.
+    (what comes before it, such as starting worker processes, is not a rate), and told only
+    once ``MIN_TIMED`` items and ``MIN_RATE_S`` seconds have passed since that report: before
+    that, the first item's time (or a burst of items at once) is no estimate of the rest.
+    ``watch``, when given, receives every report (``WatchFn``).
     """
 
     def __init__(
@@ -52,8 +59,10 @@ class Stage:
         every_fraction: float = EVERY_FRACTION,
         every_s: float = EVERY_S,
         clock: Callable[[], float] = time.monotonic,
+        watch: WatchFn | None = None,
     ) -> None:
         self.name, self.unit, self.label = name, unit, label
+        self.watch = watch
         self.clock = clock
         self.bar, self.log = bar, log
         self.every_fraction, self.every_s = every_fraction, every_s
@@ -82,6 +91,10 @@ class Stage:
                 self._t0 = now
         if self.bar:
             self._draw(done, total)
+        if self.watch is not None:
+            self.watch(
+                self.name, min(1.0, done / total) if total else None, self.line(done, total, now)
+            )
         if self.log is not None:
             step = max(1, int(self.every_fraction * total))
             end = done >= total
@@ -110,11 +123,10 @@ class Stage:
             return f"{head} {total} {self.unit}s done in {duration(elapsed)}"
         pct = 100 * done // max(total, 1)
         text = f"{head} {done}/{total} {self.unit}s ({pct} %)"
-        since, base = now - (self._t_first if self._t_first is not None else now), self._done0
-        if since < MIN_RATE_S:  # results may come in bursts: measure from the start instead
-            since, base = now - (self._t0 if self._t0 is not None else now), 0
-        rate = (done - base) / since if since > 0 else 0.0
-        if rate > 0:
+        since = now - (self._t_first if self._t_first is not None else now)
+        timed = done - self._done0
+        if timed >= MIN_TIMED and since >= MIN_RATE_S:  # results may come in bursts
+            rate = timed / since
             left = (total - done) / rate
             text += f", {rate:.1f} {self.unit}s/s, about {duration(left)} left"
         return text
@@ -127,15 +139,19 @@ class Reporter:
     bar: bool = False
     log: logging.Logger | None = None
     label: str = ""
+    watch: WatchFn | None = None
 
     def stage(self, name: str, unit: str) -> Stage | None:
         """A stage reporting as this reporter does; None when it reports nowhere."""
-        if not self.bar and self.log is None:
+        if not self.bar and self.log is None and self.watch is None:
             return None
-        return Stage(name, unit, self.bar, self.log, self.label)
+        return Stage(name, unit, self.bar, self.log, self.label, watch=self.watch)
 
-    def note(self, text: str) -> None:
-        """One line about a step without counts (on stderr with bars, else in the log)."""
+    def note(self, text: str, stage: str | None = None) -> None:
+        """One line about a step without counts (on stderr with bars, else in the log); with
+        ``stage``, that stage is the one at work now (told to ``watch``)."""
+        if self.watch is not None and stage is not None:
+            self.watch(stage, None, text)
         if self.log is not None:
             self.log.info("%s%s", self.label, text)
         elif self.bar:
@@ -155,3 +171,48 @@ def both(*fns: ProgressFn | None) -> ProgressFn | None:
             f(done, total)
 
     return call
+
+
+class Plan:
+    """The stages of one job as one fraction of the whole job: ``report(fraction, stage)``.
+
+    ``shares`` names the stages in the order they run with the share of the job each takes
+    (normalised to sum to 1). ``plan.stage(name)`` is the ``ProgressFn`` of that stage: its
+    ``done / total`` fills the stage's share after those of the stages before it. The fraction
+    never goes back, and reaches 1 only at ``plan.done()``.
+    """
+
+    def __init__(self, shares: dict[str, float], report: Callable[[float, str], None]) -> None:
+        if not shares or min(shares.values()) <= 0:
+            raise ValueError(f"shares must be positive, one per stage; got {shares!r}")
+        whole = sum(shares.values())
+        self.report = report
+        self._start: dict[str, float] = {}
+        self._share: dict[str, float] = {}
+        at = 0.0
+        for name, share in shares.items():
+            self._start[name], self._share[name] = at, share / whole
+            at += share / whole
+        self._fraction = 0.0
+
+    def stage(self, name: str) -> ProgressFn:
+        """The progress callback of stage ``name`` (it reports from its first call on)."""
+        if name not in self._start:
+            raise ValueError(f"unknown stage {name!r}; the stages are {list(self._start)}")
+        start, share = self._start[name], self._share[name]
+
+        def call(done: int, total: int) -> None:
+            part = min(1.0, done / total) if total > 0 else 1.0
+            self._tell(start + share * part, name)
+
+        return call
+
+    def done(self) -> None:
+        """The whole job is done: 1.0."""
+        self._tell(1.0, "done")
+
+    def _tell(self, fraction: float, name: str) -> None:
+        # the last stage's end is 1 - rounding: only done() says the job is over
+        fraction = min(fraction, 1.0 if name == "done" else 0.999)
+        self._fraction = max(self._fraction, fraction)
+        self.report(self._fraction, name)

@@ -6,7 +6,7 @@ import logging
 
 import pytest
 
-from app.progress import Reporter, Stage, both, duration
+from app.progress import Plan, Reporter, Stage, both, duration
 
 
 class Clock:
@@ -84,7 +84,71 @@ def test_a_burst_right_after_the_first_report_is_not_taken_for_the_rate(
     with caplog.at_level(logging.INFO, logger="t"):
         stage(1, 60)
         clock.t += 0.01
-        stage(7, 60)
-    assert caplog.records[1].getMessage() == (
-        "extract: 7/60 photos (11 %), 1.7 photos/s, about 30 s left"  # 7 in 4.01 s
-    )
+        stage(7, 60)  # six more in 10 ms: no rate yet
+        clock.t += 2.0
+        stage(13, 60)
+    lines = [r.getMessage() for r in caplog.records]
+    assert lines[1] == "extract: 7/60 photos (11 %)"
+    assert lines[2] == "extract: 13/60 photos (21 %), 6.0 photos/s, about 8 s left"  # 12 in 2 s
+
+
+def test_no_time_left_is_told_from_the_first_item_alone(caplog: pytest.LogCaptureFixture) -> None:
+    """A stage whose first photo comes after a slow start (workers starting, kernels
+    loading) told "about 3 h 37 min left" for a stage that took 52 s: the time left waits
+    for a few photos timed after the first."""
+    clock = Clock()
+    stage = Stage("extract", "photo", log=logging.getLogger("t"), clock=clock,
+                  every_fraction=0.001).start()  # fmt: skip
+    clock.t += 27.0  # start-up
+    with caplog.at_level(logging.INFO, logger="t"):
+        for done in range(1, 479):
+            stage(done, 478)
+            clock.t += 0.05
+    lines = [r.getMessage() for r in caplog.records]
+    told = [line for line in lines if " left" in line]
+    assert "left" not in "".join(lines[:3])
+    assert told and all(" h " not in line for line in told)
+    assert told[0].endswith("20.0 photos/s, about 23 s left")  # 20 photos a second, as they came
+
+
+def test_a_watch_sees_every_report_and_every_note() -> None:
+    seen: list[tuple[str, float | None, str]] = []
+    report = Reporter(label="map: ", watch=lambda *a: seen.append(a))
+    stage = report.stage("extract", "photo")
+    assert stage is not None
+    stage(1, 4)
+    stage(4, 4)
+    report.note("calibrate: the map's own photos", "calibrate")
+    assert [(s, f) for s, f, _ in seen] == [
+        ("extract", 0.25),
+        ("extract", 1.0),
+        ("calibrate", None),
+    ]
+    assert seen[0][2] == "map: extract: 1/4 photos (25 %)" and seen[2][2].startswith("calibrate")
+
+
+def test_a_plan_reports_progress_over_the_whole_job() -> None:
+    told: list[tuple[float, str]] = []
+    plan = Plan({"extract": 1, "index": 1, "calibrate": 2}, lambda f, s: told.append((f, s)))
+    extract, index, calibrate = (plan.stage(s) for s in ("extract", "index", "calibrate"))
+    assert told == []  # a stage reports from its first call on
+    for done in range(11):
+        extract(done, 10)
+    assert told[-1] == (0.25, "extract")  # the extraction done is a quarter of the job
+    index(500, 1000)
+    assert told[-1] == (0.375, "index")
+    calibrate(5, 5)
+    assert told[-1] == (0.999, "calibrate")  # 1 only once the job says it is done
+    extract(3, 10)  # a late report of an earlier stage does not take the job back
+    assert told[-1][0] == 0.999
+    plan.done()
+    assert told[-1] == (1.0, "done")
+    fractions = [f for f, _ in told]
+    assert fractions == sorted(fractions)
+
+
+def test_a_plan_refuses_shares_that_are_not_positive_and_unknown_stages() -> None:
+    with pytest.raises(ValueError, match="positive"):
+        Plan({"extract": 1, "index": 0}, lambda f, s: None)
+    with pytest.raises(ValueError, match="the stages are"):
+        Plan({"extract": 1}, lambda f, s: None).stage("calibrate")

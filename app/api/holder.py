@@ -66,6 +66,8 @@ class MapHolder:
 
             self.read_only = read_only_reason(ref_map.path, read_only)
         self.warm_up_result: dict[str, Any] | None = None
+        # while loading: (stage, fraction of that stage done or None, what it is doing)
+        self.loading: tuple[str, float | None, str] | None = None
         self._lock = threading.Lock()  # the writer's creation, the rebuild claim
         self._writer: Any = None
         self._rebuild_job: str | None = None
@@ -104,21 +106,26 @@ class MapHolder:
             elif self.path is None:
                 from app.localize.prepare import ensure_default_map
 
-                self.path = Path(ensure_default_map(log=log))  # progress in the log
+                self.path = Path(ensure_default_map(log=log, watch=self._loading))  # logged too
+            self._loading("open", None, f"opening {self.path}")
             self.read_only = read_only_reason(self.path, self.forced_read_only)
             if self.read_only is None and (self.path / "manifest.json").is_file():
                 remove_orphans(self.path)
             ref_map = open_map(self.path, read_only=self.read_only is not None)
             from app.api.readiness import warm_up
 
+            self._loading("warm up", None, "loading the SURF kernels, localizing one photo")
             self.warm_up_result = warm_up(ref_map, self.max_side)
         except Exception as exc:
             self.state, self.error = "failed", str(exc)
             log.error("map could not be loaded: %s", exc)
             return
-        self._map, self.state = ref_map, "ready"
+        self._map, self.state, self.loading = ref_map, "ready", None
         log.info("map %s loaded (generation %s); warm-up %s", ref_map.name, ref_map.generation,
                  self.warm_up_result)  # fmt: skip
+
+    def _loading(self, stage: str, fraction: float | None, line: str) -> None:
+        self.loading = (stage, fraction, line)
 
     def stop(self) -> None:
         """Stop watching the map (the server is shutting down)."""

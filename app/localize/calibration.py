@@ -35,6 +35,7 @@ from app.localize.result import MAX_AVERAGE, rank
 from app.maps.calibration_meta import CALIBRATION_KEY, CALIBRATION_VERSION
 from app.maps.model import ReferenceMap
 from app.maps.writer import MapWriter
+from app.progress import ProgressFn
 
 log = logging.getLogger(__name__)
 
@@ -154,24 +155,40 @@ def calibrate_average_selection(ref_map: ReferenceMap, max_queries: int = 120) -
     return selection
 
 
-def calibrate_all(ref_map: ReferenceMap, quantile: float = DEFAULT_QUANTILE) -> dict[str, Any]:
+def calibrate_all(
+    ref_map: ReferenceMap,
+    quantile: float = DEFAULT_QUANTILE,
+    progress: ProgressFn | None = None,
+) -> dict[str, Any]:
     """``calibrate_backend`` of every registered backend: the meta's ``calibration`` value.
 
     A backend that cannot run on the map (no 3D points for ICP-BP) gets {"error": reason}.
+    ``progress(done, total)`` counts its steps: each backend, the place extent, the pose.
     """
+    names = backend_names()
+    steps = len(names) + 2
+
+    def step(done: int) -> None:
+        if progress is not None:
+            progress(done, steps)
+
+    step(0)
     backends: dict[str, Any] = {}
-    for name in backend_names():
+    for n, name in enumerate(names):
         try:
             backends[name] = calibrate_backend(ref_map, name, quantile=quantile)
         except BackendUnavailable as exc:
             backends[name] = {"error": str(exc)}
+        step(n + 1)
     out = {"version": CALIBRATION_VERSION, "quantile": quantile, "backends": backends}
     out["places"] = place_extent(ref_map)
+    step(steps - 1)
     out["pose"] = calibrate_pose(ref_map, PoseConfig())
+    step(steps)
     return out
 
 
-def calibrate_map(writer: MapWriter) -> None:
+def calibrate_map(writer: MapWriter, progress: ProgressFn | None = None) -> None:
     """Store ``calibrate_all`` of the writer's map in its meta (and SURF's selection under
     ``average_selection``).
 
@@ -179,7 +196,7 @@ def calibrate_map(writer: MapWriter) -> None:
     alone and refuses by its rules' floors only); the failure is logged, not raised.
     """
     try:
-        result = calibrate_all(writer.snapshot)
+        result = calibrate_all(writer.snapshot, progress=progress)
     except Exception as exc:  # noqa: BLE001 - calibration is optional, the map is still valid
         log.warning("map calibration failed: %s", exc)
         return

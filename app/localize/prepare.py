@@ -12,6 +12,7 @@ import logging
 import os
 import shutil
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -26,7 +27,7 @@ from app.maps.importers import load_source
 from app.maps.model import MapSource
 from app.maps.snapshot import Map
 from app.maps.writer import MapWriter
-from app.progress import ProgressFn, Reporter, both, duration
+from app.progress import Plan, ProgressFn, Reporter, WatchFn, both, duration
 from app.scene import render_scene
 
 
@@ -39,16 +40,36 @@ def prepare_map(
     writer = MapWriter(out)
     report = report or Reporter()
     t0 = time.monotonic()
-    report.note("calibrate: the average of the top 1..4 on the map's own photos (Table 6)")
+    report.note(
+        "calibrate: the average of the top 1..4 on the map's own photos (Table 6)", "calibrate"
+    )
     calibrate_map(writer)
     report.note(f"calibrate: done in {duration(time.monotonic() - t0)}")
     return writer.snapshot
 
 
-def rebuild_map(writer: MapWriter, **rebuild_options: Any) -> Map:
-    """``writer.rebuild(**rebuild_options)``, then calibrated again on the new features."""
+# The stages of a rebuild and the share of its time each takes, roughly (the default map's
+# rebuild: extraction about a quarter of the whole, the calibration about half): a job's
+# progress over the whole rebuild, not over its extraction alone.
+REBUILD_STAGES = {"extract": 1.0, "index": 1.0, "calibrate": 2.0}
+
+
+def rebuild_map(
+    writer: MapWriter, report: Callable[[float, str], None] | None = None, **rebuild_options: Any
+) -> Map:
+    """``writer.rebuild(**rebuild_options)``, then calibrated again on the new features.
+
+    ``report(fraction, stage)``, when given, follows the whole rebuild: the stage at work
+    (``REBUILD_STAGES``, then "done") and the fraction of the rebuild done, 1 at the end.
+    """
+    plan = Plan(REBUILD_STAGES, report) if report is not None else None
+    if plan is not None:
+        rebuild_options["progress"] = both(rebuild_options.get("progress"), plan.stage("extract"))
+        rebuild_options["index_progress"] = plan.stage("index")
     writer.rebuild(**rebuild_options)
-    calibrate_map(writer)
+    calibrate_map(writer, progress=plan.stage("calibrate") if plan is not None else None)
+    if plan is not None:
+        plan.done()
     return writer.snapshot
 
 
@@ -63,6 +84,7 @@ def ensure_default_map(
     progress: ProgressFn | None = None,
     bar: bool = False,
     log: logging.Logger | None = None,
+    watch: WatchFn | None = None,
 ) -> Path:
     """Path of the default map, building it first when missing or built from another recipe.
 
@@ -72,7 +94,7 @@ def ensure_default_map(
     the second finds the finished map and reuses it. ``progress(done, total)`` reports photos
     extracted. Every stage (render, extract, index, triangulate, calibrate) reports its counts
     and the time left: as tqdm bars with ``bar``, as lines in ``log`` (every 10 % or 5 s)
-    otherwise.
+    otherwise; ``watch`` receives every report (``app.progress.WatchFn``).
     """
     index_dir = Path(index_dir) if index_dir is not None else INDEX_DIR
     recipe = read_recipe(index_dir)
@@ -89,7 +111,7 @@ def ensure_default_map(
             f"{index_dir} cannot be written; build it with `python -m app map default` where "
             "it can be, or serve another map (VPR_MAP)"
         )
-    report = Reporter(bar=bar, log=log, label="default map: ")
+    report = Reporter(bar=bar, log=log, label="default map: ", watch=watch)
     with open(index_dir / ".default.lock", "a+") as lock:
         fcntl.flock(lock.fileno(), fcntl.LOCK_EX)
         if is_current(out, digest):  # built by another process while we waited

@@ -48,7 +48,7 @@ from app.maps.records import (
 )
 from app.maps.snapshot import Map
 from app.maps.store import load_base, open_map, read_only_reason, reopen
-from app.progress import ProgressFn, Stage
+from app.progress import ProgressFn, Stage, both
 
 MIN_KEYPOINTS = 10
 log = logging.getLogger(__name__)
@@ -294,8 +294,12 @@ class MapWriter:
         progress: ProgressFn | None = None,
         bar: bool = False,
         index_kind: str = "auto",
+        index_progress: ProgressFn | None = None,
     ) -> Map:
         """Re-extract every image (e.g. with new SURF parameters) into a new generation.
+
+        ``progress(done, total)`` reports the photos extracted, ``index_progress`` the
+        descriptors of the new generation indexed.
 
         Extraction and the new generation's files are made without the write lock: adds and
         removes meanwhile apply to the live map and are carried into the new generation.
@@ -317,7 +321,9 @@ class MapWriter:
             feats = extract_all(paths, config, workers, progress, bar)
             entries = list(zip(ids, feats, strict=True))
             bar_of_index = Stage("index", "descriptor", bar=True) if bar else None
-            staged = stage_generation(self.path, snap, entries, config, index_kind, bar_of_index)
+            staged = stage_generation(
+                self.path, snap, entries, config, index_kind, both(bar_of_index, index_progress)
+            )
             try:
                 with self._locked() as live:
                     m, rows, delta = swap_in(self.path, live, staged, ids, self._next_manifest)

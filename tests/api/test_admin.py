@@ -166,13 +166,15 @@ def test_localize_keeps_answering_during_rebuild(
     url = r.json()["url"]
     statuses: list[int] = []
     during = [0]
+    seen: list[dict[str, Any]] = []  # the job as polled
     done = threading.Event()
 
     def poll() -> None:
         headers = {"Authorization": f"Bearer {live.token}"}
         with httpx.Client(base_url=live.url, timeout=60, headers=headers) as c:
             while not done.is_set():
-                state = c.get(url).json()["state"]
+                seen.append(c.get(url).json())
+                state = seen[-1]["state"]
                 resp = c.post("/localize", content=live.jpeg(31),
                               headers={"content-type": "image/jpeg"})  # fmt: skip
                 statuses.append(resp.status_code)
@@ -188,6 +190,15 @@ def test_localize_keeps_answering_during_rebuild(
     assert set(statuses) == {200} and during[0] >= 1
     assert job["result"]["generation"] > before
     assert admin.get("/ready").json()["generation"] == job["result"]["generation"]
+    # progress over the whole rebuild, with its stage: 1 only at the end, never going back
+    running = [j for j in seen if j["state"] == "running"]
+    assert all(j["progress"] < 1 for j in running)
+    assert [j["progress"] for j in seen] == sorted(j["progress"] for j in seen)
+    stages = [j["stage"] for j in running if j["stage"] is not None]
+    order = ["extract", "index", "calibrate"]
+    assert "calibrate" in stages and stages == sorted(stages, key=order.index)
+    assert min(j["progress"] for j in running if j["stage"] == "calibrate") >= 0.5
+    assert job["progress"] == 1.0 and job["stage"] == "done"
 
 
 def test_compare_unknown_backend(admin: httpx.Client) -> None:

@@ -185,9 +185,17 @@ def test_the_default_map_logs_every_stage_with_counts_and_time_left(
     recipe["scene"] = {"preset": "small", "seed": 0}
     recipe["extract"]["max_keypoints"] = 200
     (tmp_path / "default.json").write_text(json.dumps(recipe))
+    watched: list[tuple[str, float | None, str]] = []  # what /ready shows while it builds
     with caplog.at_level(logging.INFO, logger="vpr-test"):
-        ensure_default_map(tmp_path, log=logging.getLogger("vpr-test"))
+        ensure_default_map(
+            tmp_path, log=logging.getLogger("vpr-test"), watch=lambda *a: watched.append(a)
+        )
     lines = [r.getMessage() for r in caplog.records if r.name == "vpr-test"]
+    stages = list(dict.fromkeys(s for s, _, _ in watched))
+    assert stages == ["render", "extract", "index", "triangulate", "calibrate"]
+    assert all(line.startswith("default map: ") for _, f, line in watched if f is not None)
+    extract = [f for s, f, _ in watched if s == "extract"]
+    assert extract == sorted(extract) and extract[-1] == 1.0
     assert lines[0].startswith("default map: building ")
     for stage, unit, total in (("render", "photo", 60), ("extract", "photo", 60)):
         mine = [line for line in lines if line.startswith(f"default map: {stage}: ")]

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+from typing import Any
 
 from fastapi import APIRouter, Response
 from fastapi.responses import JSONResponse
@@ -33,7 +34,11 @@ def ready(holder: HolderDep) -> Ready | JSONResponse:
     try:
         ref_map = holder.get()
     except Exception:
-        body = {"status": holder.state, "detail": holder.error or "map is loading"}
+        body: dict[str, Any] = {"status": holder.state, "detail": holder.error}
+        if holder.error is None:
+            stage, fraction, line = holder.loading or (None, None, "")
+            body |= {"detail": f"map is loading: {line}" if line else "map is loading",
+                     "stage": stage, "progress": fraction}  # fmt: skip
         return JSONResponse(body, status_code=503, headers={"Retry-After": "5"})
     return Ready(
         status="ready",

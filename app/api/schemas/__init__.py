@@ -63,3 +63,14 @@ class Ready(BaseModel):
     read_only: bool | None = None
     pid: int | None = None
     warm_up: dict[str, Any] | None = None
+    detail: str | None = Field(
+        default=None, description="503: why it is not ready (what the loading is doing)"
+    )
+    stage: str | None = Field(
+        default=None,
+        description="503 while loading: the stage at work (render, extract, index, "
+        "triangulate, calibrate while the default map is built; open; warm up)",
+    )
+    progress: float | None = Field(
+        default=None, ge=0, le=1, description="503 while loading: that stage's share done"
+    )

@@ -100,6 +100,7 @@ class JobOut(BaseModel):
                 "kind": "rebuild",
                 "state": "running",
                 "progress": 0.4,
+                "stage": "index",
                 "result": None,
                 "error": None,
                 "files": [],
@@ -111,7 +112,14 @@ class JobOut(BaseModel):
     id: str
     kind: str
     state: str = Field(description="queued | running | succeeded | failed")
-    progress: float = Field(ge=0, le=1)
+    progress: float = Field(
+        ge=0, le=1, description="0..1 over the whole job; 1 once it has finished"
+    )
+    stage: str | None = Field(
+        default=None,
+        description="the stage at work (a rebuild: extract, index, calibrate; then done), "
+        "null for a job that names none",
+    )
     result: Any = None
     error: str | None = None
     files: list[str] = Field(default_factory=list, description="URLs of the job's files")

@@ -33,14 +33,11 @@ def rebuild_index(holder: HolderDep, jobs: JobsDep, ref_map: MapDep) -> JobAccep
     and adds and deletes meanwhile answer at once. 409 (with its ``job_id``) while one runs."""
 
     def run(progress: Any, files: Path) -> dict[str, Any]:
-        def on_progress(done: int, total: int) -> None:
-            progress(done / total if total else 1.0)
-
         # Background work: this job's thread, and the extraction processes it starts, yield
         # the cores to requests (the thread ends with the job, so it may stay niced).
         lower_priority()
         try:
-            new_map = holder.write(lambda writer: rebuild_map(writer, progress=on_progress))
+            new_map = holder.write(lambda writer: rebuild_map(writer, report=progress))
         finally:
             holder.end_rebuild()
         return {"generation": int(new_map.generation), "images": int(len(new_map.image_ids))}

@@ -26,6 +26,7 @@ def job_out(job: Job) -> JobOut:
         kind=job.kind,
         state=job.state,
         progress=job.progress,
+        stage=job.stage,
         result=job.result,
         error=job.error,
         files=urls,
