@@ -92,6 +92,8 @@ STATUS: tuple[tuple[type[Exception], int], ...] = (
     (ValueError, 422),
 )
 
+JSON_TYPE = "application/json"
+
 
 def status_of(exc: Exception) -> int | None:
     for cls, status in STATUS:
@@ -137,6 +139,16 @@ def install_error_handlers(app: FastAPI) -> None:
         for err in errors:
             where = ".".join(str(p) for p in err.get("loc", ()) if p != "body")
             parts.append(f"{where}: {err.get('msg', 'invalid')}")
+        sent = request.headers.get("content-type", "").split(";")[0].strip().lower()
+        if any(tuple(e.get("loc", ())) == ("body",) for e in errors) and sent != JSON_TYPE:
+            # a JSON body sent without its header is read as bytes, not as the object
+            said = f"Content-Type: {sent}" if sent else "no Content-Type"
+            return _json(
+                422,
+                f"the body must be a JSON object sent with the header Content-Type: {JSON_TYPE} "
+                f"(this request has {said})",
+                errors=[{"loc": ["header", "content-type"], "msg": "not JSON", "type": "json"}],
+            )
         clean = [
             {"loc": list(e.get("loc", ())), "msg": e.get("msg"), "type": e.get("type")}
             for e in errors

@@ -6,6 +6,7 @@ import argparse
 from pathlib import Path
 
 from app.scene import PRESETS, render_scene
+from app.scene.config import observations_note
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -55,9 +56,10 @@ def main(args: argparse.Namespace) -> int:
     except (ValueError, OSError) as exc:
         print(f"error: {exc}")
         return 2
+    note = observations_note(s.n_truncated, PRESETS[args.preset].max_observations)
     print(
         f"{s.n_images} photos, {s.n_points} 3D points, {s.n_observations} observations "
-        f"({s.n_truncated} points kept to 102 sightings) in {s.seconds:.1f} s -> {s.out}"
+        f"({note}) in {s.seconds:.1f} s -> {s.out}"
     )
     print(f"contact sheet: {s.contact_sheet}")
     return 0

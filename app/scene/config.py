@@ -127,6 +127,21 @@ class SceneSummary:
     contact_sheet: Path
 
 
+def observations_note(n_truncated: int, max_observations: int) -> str:
+    """What ``observations.mat`` keeps of the points seen in more photos than it has rows for
+    (the paper's 102), in words."""
+    if n_truncated == 0:
+        return (
+            f"no point was seen in more than {max_observations} photos: observations.mat "
+            "keeps every sighting"
+        )
+    points = "1 point was" if n_truncated == 1 else f"{n_truncated} points were"
+    return (
+        f"{points} seen in more than {max_observations} photos: observations.mat keeps "
+        f"{max_observations} sightings of each"
+    )
+
+
 def get_preset(preset: str) -> SceneConfig:
     """The named preset; ValueError listing the valid names otherwise."""
     if preset not in PRESETS:

@@ -29,7 +29,7 @@ import cv2
 import numpy as np
 import scipy.io
 
-from app.scene.config import SceneCamera, SceneConfig
+from app.scene.config import SceneCamera, SceneConfig, observations_note
 from app.scene.geometry import intrinsics
 
 if TYPE_CHECKING:
@@ -236,10 +236,7 @@ def write_scene_json(
         "images_per_round": [r.n_photos for r in config.rounds],
         "photometric": config.photometric,
         **stats,
-        "observations_note": (
-            f"{stats['n_truncated']} points were seen in more than {config.max_observations} "
-            f"photos; observations.mat keeps {config.max_observations} of their sightings"
-        ),
+        "observations_note": observations_note(stats["n_truncated"], config.max_observations),
         "observations_rule": TRUNCATION_RULE,
         "world": "metres, x east, y north, z up; ground plane z = 0",
         "camera": "pinhole, OpenCV axes (x right, y down, z forward), pixel centres at integers",

@@ -142,3 +142,18 @@ def test_without_matplotlib_everything_but_the_figures_is_written(
     assert code == 0
     assert sorted(p.name for p in out.iterdir()) == names
     assert "note: PNG figures left out" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("content_type", ["application/x-www-form-urlencoded", None])
+def test_a_json_body_without_its_header_is_told_which_header(
+    admin: httpx.Client, content_type: str | None
+) -> None:
+    """``curl -d '{...}'`` sends the form type: the answer names the header to send."""
+    headers = {"Content-Type": content_type} if content_type else {}
+    r = admin.post("/admin/compare", content=b'{"backends": ["surf"]}', headers=headers)
+    assert r.status_code == 422
+    detail = r.json()["detail"]
+    assert "Content-Type: application/json" in detail
+    assert (content_type or "no Content-Type") in detail
+    ok_but_wrong = admin.post("/admin/compare", json={"backends": "surf"})  # JSON, wrong shape
+    assert ok_but_wrong.status_code == 422 and "Content-Type" not in ok_but_wrong.json()["detail"]

@@ -324,3 +324,15 @@ def test_grey_photos_are_the_grey_surf_reads_from_the_colour_ones(
         np.testing.assert_array_equal(grey, to_gray(colour))
     size = sum(p.stat().st_size for p in (tmp_path / "images").iterdir())
     assert size < 0.5 * sum(p.stat().st_size for p in (small_scene_dir / "images").iterdir())
+
+
+def test_the_sightings_note_says_what_observations_mat_keeps(small: Path) -> None:
+    from app.scene.config import observations_note
+
+    assert observations_note(0, 102) == (
+        "no point was seen in more than 102 photos: observations.mat keeps every sighting"
+    )
+    assert observations_note(1, 102).startswith("1 point was seen in more than 102 photos")
+    assert observations_note(7, 102).endswith("observations.mat keeps 102 sightings of each")
+    meta = json.loads((small / "scene.json").read_text())
+    assert meta["observations_note"] == observations_note(meta["n_truncated"], 102)
