@@ -3,8 +3,12 @@
 Starts a real server (``python -m app serve``) in a subprocess on a free loopback port unless
 ``--url`` is given, sends 640x480 (``--keep-size``: their own size) JPEG frames from C
 concurrent keep-alive clients, and prints p50/p95/p99 latency, throughput and the error count,
-and times the same frames in process (SURF alone with the paper's settings, as OpenCV's SURF
-would run, and the search) so the HTTP and search overhead shows as a ratio.
+and times the same frames in process. Two ratios come of it, of two different things:
+``ratio_p50_to_localize`` is the HTTP answer against the same localization in process (the
+same photo at the same working size, the map's preset): what HTTP, decoding and the server
+add; ``ratio_p50_to_surf`` is the HTTP answer against the paper's SURF alone on the frame as
+sent (Hessian 400, with orientation, at the photo's own size, as OpenCV's SURF would run): a
+budget, the whole answer against the extraction the paper would pay, not an overhead.
 On a shared machine the load drifts within seconds, so the run is split into ``--rounds``
 rounds, each timing the frames in process and then sending its share of the requests: the
 ratio compares figures taken side by side. The server's own ``timing_ms`` (features,
@@ -110,9 +114,11 @@ class InProcess:
         # As the server does for a request that runs alone.
         faiss.omp_set_num_threads(Settings().search_threads or os.cpu_count() or 1)
         self.ref_map = open_map(map_dir)
-        self.grays = [decode_image(f, 10**9) for f in frames]
+        # decoded and reduced as the server does (VPR_MAX_SIDE)
+        self.grays = [decode_image(f, 10**9, Settings().max_side) for f in frames]
         localize(self.ref_map, self.grays[0])  # warm-up (index pages, numba compile)
         self.surf_ms: list[float] = []
+        self.localize_ms: list[float] = []
         self.search_ms: list[float] = []
         self.knn_ms: list[float] = []
 
@@ -127,7 +133,9 @@ class InProcess:
             t0 = time.perf_counter()
             detect_and_describe(g, paper)
             self.surf_ms.append((time.perf_counter() - t0) * 1e3)
+            t0 = time.perf_counter()
             timings = localize(self.ref_map, g).timings
+            self.localize_ms.append((time.perf_counter() - t0) * 1e3)
             self.search_ms.append(timings.search_ms)
             self.knn_ms.append(timings.knn_ms)
 
@@ -185,6 +193,7 @@ def main(args: argparse.Namespace) -> int:
             proc.wait(timeout=30)
     pct = percentiles_ms(lat)
     knn_ms = float(np.median(runner.knn_ms))
+    localize_ms = float(np.median(runner.localize_ms))
     fig = {
         "map": str(map_dir),
         "frames": len(frames),
@@ -195,13 +204,19 @@ def main(args: argparse.Namespace) -> int:
         "wall_s": wall,
         "throughput_per_s": len(lat) / wall if wall > 0 else None,
         "latency_ms": pct,
-        "in_process_ms": {"surf": surf_ms, "search": search_ms, "knn": knn_ms},
+        "in_process_ms": {
+            "surf": surf_ms,
+            "search": search_ms,
+            "knn": knn_ms,
+            "localize": localize_ms,
+        },
         "server_ms": (
             dict(zip(_TIMINGS, np.median(np.asarray(served), axis=0).tolist(), strict=True))
             if served
             else None
         ),
         "ratio_p50_to_surf": pct["p50"] / surf_ms if pct["p50"] is not None else None,
+        "ratio_p50_to_localize": pct["p50"] / localize_ms if pct["p50"] is not None else None,
     }
     _print(fig)
     write_figures(args.json, fig)
@@ -224,8 +239,9 @@ def _print(fig: dict) -> None:
         f"p99 {pct['p99'] or nan:.1f}"
     )
     print(
-        f"in-process  SURF {local['surf']:.1f} ms  search {local['search']:.1f} ms, of which "
-        f"k-NN {local['knn']:.1f} ms (medians)"
+        f"in-process  localize {local['localize']:.1f} ms  search {local['search']:.1f} ms, of "
+        f"which k-NN {local['knn']:.1f} ms; the paper's SURF alone {local['surf']:.1f} ms "
+        "(medians)"
     )
     if fig["server_ms"]:
         t = fig["server_ms"]
@@ -233,4 +249,11 @@ def _print(fig: dict) -> None:
             f"server      decode {t['decode']:.1f}  SURF {t['features']:.1f}  search "
             f"{t['search']:.1f}  total {t['total']:.1f} ms (medians of timing_ms)"
         )
-    print(f"ratio p50 / in-process SURF = {fig['ratio_p50_to_surf'] or nan:.2f}")
+    print(
+        f"ratio p50 / in-process localize = {fig['ratio_p50_to_localize'] or nan:.2f}  "
+        "(what HTTP and the server add to the same work)"
+    )
+    print(
+        f"ratio p50 / the paper's SURF alone = {fig['ratio_p50_to_surf'] or nan:.2f}  "
+        "(a budget: the whole answer against SURF at the photo's own size, Hessian 400)"
+    )

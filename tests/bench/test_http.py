@@ -20,6 +20,10 @@ def test_bench_http_counts_add_up(bench, small_map_dir: Path, small_scene_dir: P
     assert set(server) == {"decode", "features", "search", "total"}
     assert server["features"] + server["search"] <= server["total"] < fig["latency_ms"]["p99"]
     assert fig["ratio_p50_to_surf"] > 0
+    # the like-for-like ratio: the HTTP answer against the same localization in process
+    local = fig["in_process_ms"]
+    assert local["search"] < local["localize"] and fig["ratio_p50_to_localize"] > 0
+    assert abs(fig["ratio_p50_to_localize"] * local["localize"] - fig["latency_ms"]["p50"]) < 1e-6
     assert (
         abs(fig["ratio_p50_to_surf"] * fig["in_process_ms"]["surf"] - fig["latency_ms"]["p50"])
         < 1e-6

@@ -19,7 +19,10 @@ class MatchOut(BaseModel):
     image_id: int
     name: str
     label: str
-    score: float = Field(description="SURF: ratio-test votes of this reference (raw)")
+    score: float = Field(
+        description="surf: ratio-test votes of this reference (raw; higher is better); icp_bp "
+        "and emd: a distance (the alignment's error, the histograms' EMD; lower is better)"
+    )
     position: Position
     orientation: list[float] | None = Field(
         default=None, description="camera-to-world quaternion qw, qx, qy, qz, when known"
@@ -251,7 +254,10 @@ class LocalizeResponse(BaseModel):
     localized: bool
     reason: str | None = Field(default=None, description="why not localized (else null)")
     backend: str
-    n_features: int = Field(description="SURF features of the query (-1 if not extracted)")
+    n_features: int = Field(
+        description="SURF features of the query (-1 if not extracted: emd compares grey-level "
+        "histograms and extracts none)"
+    )
     matches: list[MatchOut]
     averages: list[AverageOut]
     estimate: EstimateOut | None
