@@ -125,6 +125,42 @@ def test_delete_reference(live: Any, admin: httpx.Client) -> None:
     assert again.status_code == 404 and str(new_id) in again.json()["detail"]
 
 
+def test_references_are_listed_by_sequence_then_id(live: Any, admin: httpx.Client) -> None:
+    """As the README says: acquisition order, so an add without ``sequence`` (0, unknown)
+    comes first, not last; one with a later sequence comes last."""
+    photo = live.photo(live.held_out[2]).read_bytes()
+    added = []
+    for name, extra in (("unsequenced.png", {}), ("late.png", {"sequence": "1000000"})):
+        r = admin.post("/admin/references", data={"x": "0", "y": "0", "z": "0", **extra},
+                       files={"image": (name, photo, "image/png")})  # fmt: skip
+        assert r.status_code == 201, r.text
+        added.append(r.json()["id"])
+    try:
+        items = admin.get("/admin/references", params={"limit": 1000}).json()["items"]
+        assert items[0]["id"] == added[0] and items[-1]["id"] == added[1]
+        keys = [(i["sequence"], i["id"]) for i in items]
+        assert keys == sorted(keys)
+    finally:
+        for image_id in added:
+            assert admin.delete(f"/admin/references/{image_id}").status_code == 200
+
+
+@pytest.mark.parametrize(("path", "params", "name"), [
+    ("/admin/references", {"limit": 1001}, "limit"),
+    ("/admin/references", {"offset": -1}, "offset"),
+])  # fmt: skip
+def test_listing_limits_are_said(admin: httpx.Client, path: str, params: dict, name: str) -> None:
+    r = admin.get(path, params=params)
+    assert r.status_code == 422 and name in r.json()["detail"]
+
+
+def test_k_above_20_is_said(live: Any, client: httpx.Client) -> None:
+    r = client.post("/localize", params={"k": 21}, content=live.jpeg(live.held_out[0]),
+                    headers={"content-type": "image/jpeg"})  # fmt: skip
+    assert r.status_code == 422
+    assert "k" in r.json()["detail"] and "20" in r.json()["detail"]
+
+
 BAD_FORMS = {
     "nan x": ({"x": "nan", "y": "0", "z": "0"}, "x"),
     "inf y": ({"x": "0", "y": "inf", "z": "0"}, "y"),
