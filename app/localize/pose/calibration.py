@@ -17,7 +17,7 @@ it is built, leave-one-out, each held-out photo posed as an upload would be:
    camera from it, for the position and for the orientation (3 degrees of freedom each).
 
 Were the covariance honest, d^2 would follow a chi-square law with 3 degrees of freedom.
-It does not, and the more inliers the worse (README "Pose covariance"): the errors of the
+It does not, and the more inliers the worse (docs/pose.md, "Pose covariance"): the errors of the
 map's points and cameras are shared by the inliers, so the evidence of N inliers is worth
 fewer independent ones: the covariance is taken as (1 + c N) times the propagated one
 (``app.localize.pose.covariance.inflate``), and c, for each part, is the smallest value >= 0

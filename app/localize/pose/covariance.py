@@ -33,7 +33,7 @@ from app.rotations import rotation_vector
 
 DOF = 6
 # Inflation per inlier (position, orientation) of a map without its own calibration: the
-# largest measured on the maps of README "Pose covariance", rounded up.
+# largest measured on the maps of docs/pose.md, "Pose covariance", rounded up.
 DEFAULT_INFLATION = (0.08, 0.08)
 
 

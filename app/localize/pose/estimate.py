@@ -22,7 +22,7 @@ The inlier floor is a chance level, as place recognition's is (``app.localize.pl
 most ``NULL_INLIERS`` PnP inliers, whatever their pose's other checks say; a pose needs
 ``MIN_INLIERS`` = 1.5 x that, a count chance did not come near. RANSAC's minimal sample
 (5 points) agrees with itself, so chance is never below 5. The measurement, per map and set
-of photos, and the command: README "The inlier floor".
+of photos, and the command: docs/pose.md, "The inlier floor".
 """
 
 from __future__ import annotations
@@ -42,7 +42,7 @@ from app.maps.model import ReferenceMap
 from app.maps.pose_points import PosePoints
 from app.rotations import quaternion_from_matrix
 
-NULL_INLIERS = 7  # the most PnP inliers a photo of another place reached (README)
+NULL_INLIERS = 7  # the most PnP inliers a photo of another place reached (docs/pose.md)
 MIN_INLIERS = math.ceil(1.5 * NULL_INLIERS)
 
 
