@@ -120,7 +120,8 @@ def test_bad_source_is_one_line_exit_2(tiny_source: Path, tmp_path: Path) -> Non
     assert proc.returncode == 2
     lines = proc.stderr.strip().splitlines()
     assert lines == [
-        f"error: poses.csv line 4: image 'missing.png' not found in {tiny_source / 'images'}"
+        f"error: poses.csv line 4: image 'missing.png' not found in {tiny_source / 'images'} "
+        "(the photos sit beside poses.csv or in an images/ folder beside it)"
     ]
 
 
