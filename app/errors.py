@@ -37,6 +37,10 @@ class NotFound(VprError, KeyError):
         return str(self.args[0]) if self.args else "not found"
 
 
+class MapNotChosen(VprError):
+    """A request that needs a map did not name one (``?map=``) while several are served."""
+
+
 class InvalidSource(VprError, ValueError):
     """An import source (folder, poses file, model) is malformed; the message names the item."""
 

@@ -35,6 +35,7 @@ class Job:
     result: Any
     error: str | None
     files_dir: Path
+    map: str | None = None  # the map it works on, by its served name
 
 
 class JobRunner:
@@ -53,13 +54,14 @@ class JobRunner:
         self._max_jobs = max_jobs
         self._single = frozenset(one_at_a_time)  # kinds of which one job runs at a time
 
-    def submit(self, kind: str, fn: JobFn) -> Job:
-        """Start ``fn(progress, files_dir)`` in a new thread; returns the queued job.
+    def submit(self, kind: str, fn: JobFn, map_name: str | None = None) -> Job:
+        """Start ``fn(progress, files_dir)`` in a new thread (a job on map ``map_name``);
+        returns the queued job.
         Conflict (with the running job's id) for a kind of ``one_at_a_time`` while one of
         that kind has not finished."""
         job_id = uuid.uuid4().hex[:16]
         files = self.root / job_id
-        job = Job(job_id, kind, "queued", 0.0, time.time(), None, None, None, files)
+        job = Job(job_id, kind, "queued", 0.0, time.time(), None, None, None, files, map_name)
         with self._lock:
             running = [j for j in self._jobs.values() if j.kind == kind and j.finished is None]
             if kind in self._single and running:

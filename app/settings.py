@@ -6,6 +6,9 @@ explicitly (tests and ``create_app(settings=...)`` do).
 | variable              | default | meaning                                                    |
 |-----------------------|---------|------------------------------------------------------------|
 | VPR_MAP               | (none)  | map directory to serve; none = the embedded default map    |
+| VPR_MAPS              | (none)  | several maps: name=dir,name2=dir2, or a folder whose       |
+|                       |         | subfolders are maps (``app.api.map_set``); not with VPR_MAP|
+| VPR_MAPS_READ_ONLY    | (none)  | names of VPR_MAPS served read-only (comma-separated)       |
 | VPR_ADMIN_TOKEN       | (none)  | Bearer token of the admin API; none = admin disabled (403) |
 | VPR_MAX_UPLOAD_MB     | 10      | largest accepted request body, in MiB (413 above)          |
 | VPR_MAX_PIXELS        | 25e6    | largest accepted image, width x height (413 above)         |
@@ -27,7 +30,8 @@ explicitly (tests and ``create_app(settings=...)`` do).
 | VPR_SESSION_DIR       | (none)  | sessions in DIR/sessions.sqlite, shared by all workers;    |
 |                       |         | none = in memory (`serve` makes a temp dir for >1 worker)  |
 | VPR_MAP_READ_ONLY     | false   | serve the map read-only (also when its folder is not       |
-|                       |         | writable): SQLite opened immutable, admin writes 409       |
+|                       |         | writable): SQLite opened immutable, admin writes 409;      |
+|                       |         | with VPR_MAPS, every map                                   |
 | VPR_HOST, VPR_PORT    | 127.0.0.1, 8000 | address `serve` binds (its --host/--port win)      |
 """
 
@@ -47,6 +51,12 @@ class Settings(BaseSettings):
     model_config = SettingsConfigDict(env_prefix="VPR_", env_file=".env", extra="ignore")
 
     map: Path | None = Field(default=None, description="map directory; none = default map")
+    maps: str | None = Field(
+        default=None, description="several maps: name=dir,name2=dir2 or a folder of maps"
+    )
+    maps_read_only: str | None = Field(
+        default=None, description="names of VPR_MAPS served read-only, comma-separated"
+    )
     admin_token: SecretStr | None = Field(default=None, description="admin Bearer token")
     max_upload_mb: float = Field(default=10.0, gt=0, description="largest request body, MiB")
     max_pixels: int = Field(default=25_000_000, gt=0, description="largest image, pixels")

@@ -30,8 +30,11 @@ def position_out(p: np.ndarray) -> Position:
     return Position(x=float(p[0]), y=float(p[1]), z=float(p[2]))
 
 
-def localize_response(done: Localized, ref_map: ReferenceMap, total_ms: float) -> LocalizeResponse:
-    """The answer to one upload localized against ``ref_map``, ``total_ms`` after it came in."""
+def localize_response(
+    done: Localized, ref_map: ReferenceMap, total_ms: float, map_name: str | None = None
+) -> LocalizeResponse:
+    """The answer to one upload localized against ``ref_map``, ``total_ms`` after it came in;
+    ``map_name``: the name it is served by (VPR_MAPS), else the map's own."""
     result, photo = done.result, done.photo
     return LocalizeResponse(
         localized=result.localized,
@@ -76,7 +79,7 @@ def localize_response(done: Localized, ref_map: ReferenceMap, total_ms: float) -
             total=round(total_ms, 3),
             track=None if done.track_ms is None else round(done.track_ms, 3),
         ),
-        map=MapRef(name=ref_map.name, generation=int(ref_map.generation)),
+        map=MapRef(name=map_name or ref_map.name, generation=int(ref_map.generation)),
         image=ImageOut(
             width=photo.width,
             height=photo.height,

@@ -13,11 +13,11 @@ import app as package
 from app.api.admin_gate import AdminGateMiddleware
 from app.api.admission import Admission
 from app.api.errors import UnhandledErrorMiddleware, install_error_handlers
-from app.api.holder import MapHolder
+from app.api.map_set import MapSet
+from app.api.map_specs import map_specs
 from app.api.metrics import Metrics, RequestLogMiddleware
 from app.api.protocol import STATE_CALLBACK, STATE_TIMEOUT
-from app.api.routes import admin, localize, ops, sessions
-from app.api.sessions import Sessions, make_store
+from app.api.routes import admin, localize, maps, ops, sessions
 from app.api.threads import numpy_blas_single_thread
 from app.api.uploads import BodyLimitMiddleware
 from app.api.workers import Workers
@@ -35,12 +35,14 @@ answer 403. Every error is JSON `{"detail": "..."}`."""
 
 def create_app(settings: Settings | None = None, ref_map: ReferenceMap | None = None) -> FastAPI:
     """A new app. With ``ref_map`` it serves that snapshot at once; otherwise it loads
-    ``settings.map`` (or the embedded default map) in the background, answering /ready 503
-    meanwhile."""
+    ``settings.map`` (or the embedded default map), or every map of ``settings.maps``, in the
+    background, answering /ready 503 meanwhile. ``app.api.map_specs.MapsSettingError`` when
+    VPR_MAPS cannot be served."""
     settings = settings or get_settings()
-    holder = MapHolder(
-        settings.map, ref_map, max_side=settings.max_side, read_only=settings.map_read_only
-    )
+    specs, several = map_specs(settings)
+    if several and ref_map is not None:
+        raise ValueError("a map given in memory is served alone; leave VPR_MAPS unset")
+    served = MapSet.of(specs, several, settings, ref_map)
     metrics = Metrics()
     workers = Workers(settings.inflight_limit)
 
@@ -54,10 +56,10 @@ def create_app(settings: Settings | None = None, ref_map: ReferenceMap | None = 
         # OpenMP's count is per thread and the event loop's does not reach the thread pool.
         faiss.omp_set_num_threads(settings.search_threads or 1)
         numpy_blas_single_thread()
-        holder.start_loading()
+        served.start_loading()
         # read by app.api.protocol.DeadlineH11Protocol, on each connection of this worker
         yield {STATE_TIMEOUT: settings.read_timeout_s, STATE_CALLBACK: on_read_timeout}
-        holder.stop()
+        served.stop()
         workers.shutdown()
 
     api = FastAPI(
@@ -67,17 +69,18 @@ def create_app(settings: Settings | None = None, ref_map: ReferenceMap | None = 
         lifespan=lifespan,
     )
     api.state.settings = settings
-    api.state.holder = holder
+    api.state.maps = served
+    api.state.holder = served.served[0].holder  # the single map's (the `warm` command)
     # a comparison keeps a core busy for minutes: one at a time (409 with its job_id)
     api.state.jobs = JobRunner(settings.jobs_dir, one_at_a_time=("compare",))
     api.state.metrics = metrics
     api.state.admission = Admission(settings.inflight_limit, settings.max_queue)
     api.state.workers = workers
-    api.state.sessions = Sessions(make_store(settings))
     install_error_handlers(api)
     api.include_router(localize.router)
     api.include_router(admin.router)
     api.include_router(ops.router)
+    api.include_router(maps.router)
     api.include_router(sessions.router)
     # innermost first: the body limit, the admin token (before any body is read), a JSON 500
     # for a bug, the request log around them all

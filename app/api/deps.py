@@ -1,5 +1,6 @@
-"""FastAPI dependencies as ``Annotated`` aliases: settings, the map snapshot, the app's shared
-state (jobs, metrics, sessions, admission, workers), and the admin check.
+"""FastAPI dependencies as ``Annotated`` aliases: settings, the map a request names
+(``?map=NAME``, ``app.api.map_set``), its snapshot and sessions, the app's shared state (jobs,
+metrics, admission, workers), and the admin check.
 
 The state is made once per app by ``app.api.app.create_app``; these are the only readers of
 ``request.app.state``. The compute gate built from them is ``app.api.compute.ComputeDep``.
@@ -11,12 +12,13 @@ from __future__ import annotations
 
 from typing import Annotated
 
-from fastapi import Depends, Request
+from fastapi import Depends, Query, Request
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 
 from app.api.admin_gate import check_admin
 from app.api.admission import Admission
 from app.api.holder import MapHolder
+from app.api.map_set import MapSet, ServedMap
 from app.api.metrics import Metrics
 from app.api.sessions import Sessions
 from app.api.workers import Workers
@@ -31,8 +33,28 @@ async def get_app_settings(request: Request) -> Settings:
     return request.app.state.settings
 
 
-async def get_holder(request: Request) -> MapHolder:
-    return request.app.state.holder
+async def get_maps(request: Request) -> MapSet:
+    return request.app.state.maps
+
+
+MapName = Annotated[
+    str | None,
+    Query(
+        alias="map",
+        description="the map to use, by name (GET /maps); may be left out when one map is served",
+    ),
+]
+
+
+async def get_served(maps: Annotated[MapSet, Depends(get_maps)], map_name: MapName = None
+                     ) -> ServedMap:  # fmt: skip
+    """The map ``?map=`` names (400 when several are served and none is named, 404 when it
+    is not served)."""
+    return maps.pick(map_name)
+
+
+async def get_holder(served: Annotated[ServedMap, Depends(get_served)]) -> MapHolder:
+    return served.holder
 
 
 async def get_map(holder: Annotated[MapHolder, Depends(get_holder)]) -> ReferenceMap:
@@ -48,8 +70,9 @@ async def get_metrics(request: Request) -> Metrics:
     return request.app.state.metrics
 
 
-async def get_sessions(request: Request) -> Sessions:
-    return request.app.state.sessions
+async def get_sessions(served: Annotated[ServedMap, Depends(get_served)]) -> Sessions:
+    """The sessions of the map the request names: each map keeps its own."""
+    return served.sessions
 
 
 async def get_admission(request: Request) -> Admission:
@@ -61,6 +84,8 @@ async def get_workers(request: Request) -> Workers:
 
 
 SettingsDep = Annotated[Settings, Depends(get_app_settings)]
+MapsDep = Annotated[MapSet, Depends(get_maps)]
+ServedDep = Annotated[ServedMap, Depends(get_served)]
 HolderDep = Annotated[MapHolder, Depends(get_holder)]
 MapDep = Annotated[ReferenceMap, Depends(get_map)]
 JobsDep = Annotated[JobRunner, Depends(get_jobs)]

@@ -8,7 +8,8 @@ validation errors add ``errors`` with FastAPI's per-field list.
 | InvalidImage (empty, not an image, ...) | 400    |
 | ImageTooLarge, body over the limit      | 413    |
 | wrong content type                      | 415    |
-| NotFound                                | 404    |
+| MapNotChosen (several maps, no ?map=)   | 400    |
+| NotFound (a map, image, job, session)   | 404    |
 | BackendUnavailable (map lacks data)     | 422    |
 | request validation (k, pose fields...)  | 422    |
 | BackendNotImplemented                   | 501    |
@@ -45,6 +46,7 @@ from app.errors import (
     ImageTooLarge,
     InvalidImage,
     MapError,
+    MapNotChosen,
     MapNotReady,
     NoFeaturesError,
     NotFound,
@@ -79,6 +81,7 @@ STATUS: tuple[tuple[type[Exception], int], ...] = (
     (ImageTooLarge, 413),
     (UnsupportedMediaType, 415),
     (InvalidImage, 400),
+    (MapNotChosen, 400),
     (NotFound, 404),
     (BackendNotImplemented, 501),
     (BackendUnavailable, 422),

@@ -52,8 +52,10 @@ class MapHolder:
         ref_map: ReferenceMap | None = None,
         max_side: int | None = None,
         read_only: bool = False,
+        name: str | None = None,
     ) -> None:
         self._map = ref_map
+        self.name = name  # the name it is served by among several (VPR_MAPS), for the log
         self.path = Path(ref_map.path) if ref_map is not None else path
         self.state = "ready" if ref_map is not None else "loading"
         self.error: str | None = None
@@ -114,11 +116,14 @@ class MapHolder:
             self.warm_up_result = warm_up(ref_map, self.max_side)
         except Exception as exc:
             self.state, self.error = "failed", str(exc)
-            log.error("map could not be loaded: %s", exc)
+            log.error("map %scould not be loaded: %s", self._named(), exc)
             return
         self._map, self.state = ref_map, "ready"
-        log.info("map %s loaded (generation %s); warm-up %s", ref_map.name, ref_map.generation,
-                 self.warm_up_result)  # fmt: skip
+        log.info("map %s%s loaded (generation %s); warm-up %s", self._named(), ref_map.name,
+                 ref_map.generation, self.warm_up_result)  # fmt: skip
+
+    def _named(self) -> str:
+        return "" if self.name is None else f"{self.name}: "
 
     def stop(self) -> None:
         """Stop watching the map (the server is shutting down)."""
@@ -179,14 +184,21 @@ class MapHolder:
             return True
 
     # -- reading -----------------------------------------------------------------------
+    @property
+    def snapshot(self) -> ReferenceMap | None:
+        """The current snapshot, None while it loads (or when loading failed)."""
+        return self._map
+
     def get(self) -> ReferenceMap:
         """The current snapshot; MapNotReady while loading, MapError if loading failed."""
         ref_map = self._map
         if ref_map is not None:
             return ref_map
         if self.state == "failed":
-            raise MapError(f"the map could not be loaded: {self.error}")
-        raise MapNotReady("the map is still loading; retry in a few seconds (see GET /ready)")
+            raise MapError(f"the map {self._named()}could not be loaded: {self.error}")
+        raise MapNotReady(
+            f"the map {self._named()}is still loading; retry in a few seconds (see GET /ready)"
+        )
 
     @property
     def rebuild_job(self) -> str | None:

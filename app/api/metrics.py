@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import logging
 import time
+from urllib.parse import parse_qs
 
 from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram, generate_latest
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
@@ -35,13 +36,21 @@ class Metrics:
             registry=self.registry,
         )
         self.localize = Counter(
-            "vpr_localize", "localize answers by outcome", ["outcome"], registry=self.registry
+            "vpr_localize",
+            "localize answers by map and outcome",
+            ["map", "outcome"],
+            registry=self.registry,
         )
-        self.map_images = Gauge("vpr_map_images", "reference photos", registry=self.registry)
+        # labelled by the served names only (never by what a client wrote in ?map=)
+        self.map_images = Gauge(
+            "vpr_map_images", "reference photos", ["map"], registry=self.registry
+        )
         self.map_descriptors = Gauge(
-            "vpr_map_descriptors", "reference descriptors", registry=self.registry
+            "vpr_map_descriptors", "reference descriptors", ["map"], registry=self.registry
         )
-        self.map_generation = Gauge("vpr_map_generation", "map generation", registry=self.registry)
+        self.map_generation = Gauge(
+            "vpr_map_generation", "map generation", ["map"], registry=self.registry
+        )
         self.inflight = Gauge(
             "vpr_localize_inflight", "localize requests at work", registry=self.registry
         )
@@ -67,8 +76,17 @@ class Metrics:
         return generate_latest(self.registry)
 
 
+def map_of(query: bytes) -> str | None:
+    """The ``map`` a query string names (its first 64 characters), None when it names none."""
+    if b"map=" not in query:
+        return None
+    values = parse_qs(query.decode("latin-1")).get("map")
+    return values[0][:64] if values else None
+
+
 class RequestLogMiddleware:
-    """One JSON log line and one metrics sample per HTTP request (no headers, no tokens).
+    """One JSON log line and one metrics sample per HTTP request (no headers, no tokens;
+    the ``map`` the query names, when it names one).
 
     A client that goes away before its request is complete is recorded as 499 (nginx's
     "client closed request") and one that missed the body's read deadline as 408, whatever
@@ -121,6 +139,9 @@ class RequestLogMiddleware:
                 "status": status,
                 "ms": round(seconds * 1e3, 2),
             }
+            map_name = map_of(scope.get("query_string", b""))
+            if map_name is not None:
+                line["map"] = map_name
             if timed_out:
                 line["event"] = f"{timed_out} not complete within VPR_READ_TIMEOUT_S"
             elif status == 499:

@@ -1,6 +1,8 @@
 """`python -m app serve [--map MAPDIR] [--host HOST] [--port PORT]`: run the API.
 
 The address defaults to VPR_HOST and VPR_PORT (127.0.0.1:8000); the flags win over them.
+Several maps are served with VPR_MAPS (``app.api.map_specs``), checked before any server
+starts: a value that cannot be served prints what is wrong and exits 2.
 """
 
 from __future__ import annotations
@@ -54,6 +56,13 @@ def main(args: argparse.Namespace) -> int:
     if args.map:
         os.environ["VPR_MAP"] = str(args.map)  # worker processes read settings from env
     settings = Settings()
+    from app.api.map_specs import MapsSettingError, map_specs
+
+    try:
+        map_specs(settings)
+    except MapsSettingError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
     level = args.log_level or settings.log_level
     os.environ["VPR_LOG_LEVEL"] = level
     workers = args.workers or settings.workers

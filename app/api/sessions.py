@@ -74,12 +74,12 @@ def references_key(ref_map: ReferenceMap) -> str:
     return h.hexdigest()
 
 
-def make_store(settings: Settings) -> SessionStore:
-    """SQLite in VPR_SESSION_DIR when set (shared by workers), else this process's memory."""
-    if settings.session_dir is not None:
-        return SqliteStore(
-            Path(settings.session_dir), settings.session_ttl_s, settings.max_sessions
-        )
+def make_store(settings: Settings, folder: Path | None = None) -> SessionStore:
+    """SQLite in VPR_SESSION_DIR (or ``folder``, one map's among several) when set (shared
+    by workers), else this process's memory."""
+    folder = settings.session_dir if folder is None else folder
+    if folder is not None:
+        return SqliteStore(Path(folder), settings.session_ttl_s, settings.max_sessions)
     return MemoryStore(settings.session_ttl_s, settings.max_sessions)
 
 

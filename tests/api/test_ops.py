@@ -59,8 +59,9 @@ def test_metrics_count_requests_per_route(live: Any, client: httpx.Client) -> No
     assert 'vpr_requests_total{method="POST",route="/localize",status="200"}' in text
     assert 'vpr_requests_total{method="POST",route="/localize",status="400"}' in text
     assert 'vpr_request_seconds_bucket{le="0.5",method="POST",route="/localize"}' in text
-    assert 'vpr_localize_total{outcome="localized"}' in text
-    images = next(line for line in text.splitlines() if line.startswith("vpr_map_images "))
+    assert 'vpr_localize_total{map="api-small",outcome="localized"}' in text
+    images = next(line for line in text.splitlines() if line.startswith("vpr_map_images{"))
+    assert 'map="api-small"' in images
     assert float(images.split()[1]) >= 50
 
 

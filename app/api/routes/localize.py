@@ -9,7 +9,7 @@ from fastapi import APIRouter, Query, Request
 
 from app.api.answers import localize_response
 from app.api.compute import ComputeDep
-from app.api.deps import MapDep, MetricsDep, SessionsDep, SettingsDep
+from app.api.deps import MapDep, MetricsDep, ServedDep, SessionsDep, SettingsDep
 from app.api.localize_upload import LocalizeParams, localize_upload
 from app.api.schemas import ErrorResponse, LocalizeQuery, LocalizeResponse
 from app.api.uploads import IMAGE_TYPES, read_image_bytes
@@ -33,7 +33,8 @@ _BODY = {
 _ERRORS = {
     s: {"model": ErrorResponse, "description": d}
     for s, d in {
-        400: "empty or unreadable image",
+        400: "empty or unreadable image, or several maps served and none named (?map=)",
+        404: "no map of that name is served (?map=)",
         413: "body or image too large",
         415: "wrong content type",
         422: "invalid parameter",
@@ -53,6 +54,7 @@ _ERRORS = {
 )
 async def localize_photo(
     request: Request,
+    served: ServedDep,
     ref_map: MapDep,
     settings: SettingsDep,
     metrics: MetricsDep,
@@ -72,6 +74,8 @@ async def localize_photo(
 
     With ``near=x,y,z`` (or ``lat``, ``lon`` on a map with a geodetic origin: a horizontal
     distance) and ``radius``, only the references within the radius are candidates.
+
+    With several maps served (GET /maps), ``map`` names the one to localize on.
     """
     start = time.perf_counter()
     # 422 before the body is read
@@ -81,5 +85,6 @@ async def localize_photo(
         compute.cost_of(data),  # 400/413 before taking a turn
         lambda: localize_upload(data, ref_map, params, settings, sessions),
     )
-    metrics.localize.labels("localized" if done.result.localized else "not_localized").inc()
-    return localize_response(done, ref_map, (time.perf_counter() - start) * 1e3)
+    name = served.name or ref_map.name
+    metrics.localize.labels(name, "localized" if done.result.localized else "not_localized").inc()
+    return localize_response(done, ref_map, (time.perf_counter() - start) * 1e3, name)

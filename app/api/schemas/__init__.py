@@ -29,6 +29,8 @@ from app.api.schemas.localize import PriorOut as PriorOut
 from app.api.schemas.localize import TimingOut as TimingOut
 from app.api.schemas.localize import TrackOut as TrackOut
 from app.api.schemas.localize_query import LocalizeQuery as LocalizeQuery
+from app.api.schemas.maps import MapOut as MapOut
+from app.api.schemas.maps import MapsOut as MapsOut
 from app.api.schemas.sessions import BeliefOut as BeliefOut
 from app.api.schemas.sessions import PlaceOut as PlaceOut
 from app.api.schemas.sessions import SessionDeleted as SessionDeleted
@@ -63,3 +65,6 @@ class Ready(BaseModel):
     read_only: bool | None = None
     pid: int | None = None
     warm_up: dict[str, Any] | None = None
+    maps: list[str] | None = Field(
+        default=None, description="the maps served, when several are and none was named"
+    )

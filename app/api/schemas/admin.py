@@ -105,6 +105,7 @@ class JobOut(BaseModel):
                 "files": [],
                 "created": 1765526400.0,
                 "finished": None,
+                "map": "floor1",
             }
         }
     )
@@ -117,6 +118,7 @@ class JobOut(BaseModel):
     files: list[str] = Field(default_factory=list, description="URLs of the job's files")
     created: float
     finished: float | None
+    map: str | None = Field(default=None, description="the map the job works on")
 
 
 class CompareRequest(BaseModel):

@@ -17,6 +17,8 @@ from app.api.routes.admin import compare, index, jobs, references
 from app.api.schemas import ErrorResponse
 
 AUTH: dict[int | str, dict[str, Any]] = {
+    400: {"model": ErrorResponse, "description": "several maps served, none named (?map=)"},
+    404: {"model": ErrorResponse, "description": "no map of that name served (?map=)"},
     401: {"model": ErrorResponse, "description": "missing or wrong token"},
     403: {"model": ErrorResponse, "description": "admin disabled (set VPR_ADMIN_TOKEN)"},
 }

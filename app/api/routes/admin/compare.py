@@ -10,7 +10,7 @@ from typing import Any
 
 from fastapi import APIRouter
 
-from app.api.deps import JobsDep, MapDep
+from app.api.deps import JobsDep, MapDep, ServedDep
 from app.api.schemas import CompareRequest, ErrorResponse, JobAccepted
 from app.api.workers import lower_priority
 from app.backends.base import backend_names
@@ -30,7 +30,7 @@ router = APIRouter()
     },
 )
 def compare_backends(
-    jobs: JobsDep, ref_map: MapDep, body: CompareRequest | None = None
+    jobs: JobsDep, served: ServedDep, ref_map: MapDep, body: CompareRequest | None = None
 ) -> JobAccepted:
     """Run the paper's SURF / ICP-BP / EMD comparison on this map as a job (the files of
     ``python -m app evaluate`` with the same options). Where matplotlib is not installed
@@ -57,5 +57,5 @@ def compare_backends(
             refusals=request.refusals,
         )
 
-    job = jobs.submit("compare", run)
+    job = jobs.submit("compare", run, map_name=served.name or ref_map.name)
     return JobAccepted(job_id=job.id, url=f"/admin/jobs/{job.id}")

@@ -11,7 +11,7 @@ from typing import Any
 
 from fastapi import APIRouter
 
-from app.api.deps import HolderDep, JobsDep, MapDep
+from app.api.deps import HolderDep, JobsDep, MapDep, ServedDep
 from app.api.schemas import ErrorResponse, JobAccepted
 from app.api.workers import lower_priority
 from app.localize.prepare import rebuild_map
@@ -28,9 +28,13 @@ router = APIRouter()
         409: {"model": ErrorResponse, "description": "a rebuild is running, or map read-only"}
     },
 )
-def rebuild_index(holder: HolderDep, jobs: JobsDep, ref_map: MapDep) -> JobAccepted:
+def rebuild_index(
+    served: ServedDep, holder: HolderDep, jobs: JobsDep, ref_map: MapDep
+) -> JobAccepted:
     """Re-extract every reference in the background; localize keeps serving the old map,
-    and adds and deletes meanwhile answer at once. 409 (with its ``job_id``) while one runs."""
+    and adds and deletes meanwhile answer at once. 409 (with its ``job_id``) while one runs
+    on this map; with several maps, each rebuilds on its own (``?map=``) and the others'
+    answers do not wait for it."""
 
     def run(progress: Any, files: Path) -> dict[str, Any]:
         def on_progress(done: int, total: int) -> None:
@@ -45,5 +49,6 @@ def rebuild_index(holder: HolderDep, jobs: JobsDep, ref_map: MapDep) -> JobAccep
             holder.end_rebuild()
         return {"generation": int(new_map.generation), "images": int(len(new_map.image_ids))}
 
-    job = holder.begin_rebuild(lambda: jobs.submit("rebuild", run))
+    name = served.name or ref_map.name
+    job = holder.begin_rebuild(lambda: jobs.submit("rebuild", run, map_name=name))
     return JobAccepted(job_id=job.id, url=f"/admin/jobs/{job.id}")

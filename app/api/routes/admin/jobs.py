@@ -8,10 +8,11 @@ from __future__ import annotations
 from fastapi import APIRouter
 from fastapi.responses import FileResponse
 
-from app.api.deps import JobsDep
+from app.api.deps import JobsDep, MapName, MapsDep
+from app.api.map_set import MapSet
 from app.api.schemas import ErrorResponse, JobOut
 from app.errors import NotFound
-from app.jobs import Job
+from app.jobs import Job, JobRunner
 
 router = APIRouter()
 
@@ -31,7 +32,20 @@ def job_out(job: Job) -> JobOut:
         files=urls,
         created=job.created,
         finished=job.finished,
+        map=job.map,
     )
+
+
+def job_of(jobs: JobRunner, job_id: str, maps: MapSet, map_name: str | None) -> Job:
+    """The job; NotFound when there is none, or when ``?map=`` names a map (404 when not
+    served) other than the one it works on."""
+    job = jobs.get(job_id)
+    if map_name is None:
+        return job
+    served = maps.pick(map_name)
+    if job.map is not None and served.name is not None and job.map != served.name:
+        raise NotFound(f"job {job_id} works on map {job.map!r}, not {served.name!r}")
+    return job
 
 
 @router.get(
@@ -40,8 +54,9 @@ def job_out(job: Job) -> JobOut:
     operation_id="get_job",
     responses=_NOT_FOUND,  # type: ignore[arg-type]
 )
-def get_job(jobs: JobsDep, job_id: str) -> JobOut:
-    return job_out(jobs.get(job_id))
+def get_job(jobs: JobsDep, maps: MapsDep, job_id: str, map_name: MapName = None) -> JobOut:
+    """A job's state and result (``?map=``, optional: the map it must work on)."""
+    return job_out(job_of(jobs, job_id, maps, map_name))
 
 
 @router.get(
@@ -50,8 +65,10 @@ def get_job(jobs: JobsDep, job_id: str) -> JobOut:
     operation_id="get_job_file",
     responses=_NOT_FOUND,  # type: ignore[arg-type]
 )
-def get_job_file(jobs: JobsDep, job_id: str, path: str) -> FileResponse:
-    root = jobs.get(job_id).files_dir.resolve()
+def get_job_file(
+    jobs: JobsDep, maps: MapsDep, job_id: str, path: str, map_name: MapName = None
+) -> FileResponse:
+    root = job_of(jobs, job_id, maps, map_name).files_dir.resolve()
     target = (root / path).resolve()
     if not target.is_relative_to(root) or not target.is_file():
         raise NotFound(
