@@ -66,6 +66,10 @@ COMMANDS: dict[tuple[str | None, str], tuple[str, str]] = {
         "app.bench.scale",
         "maps of N references: RSS, disk, build, first-stage recall, HTTP p50, R@1",
     ),
+    ("bench", "maps-serve"): (
+        "app.bench.maps_serve",
+        "two maps in one server: map A's p50 idle and while map B rebuilds, their ratio",
+    ),
     ("bench", "sessions"): (
         "app.bench.sessions",
         "what a robot session adds to a frame: filter, in-memory and SQLite steps, memory",
