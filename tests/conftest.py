@@ -99,6 +99,21 @@ def small_even_map_dir(small_scene_dir: Path, tmp_path_factory: pytest.TempPathF
     return out
 
 
+@pytest.fixture(scope="session")
+def tiny_map_dir(small_scene_dir: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A calibrated map of ten photos of the small scene (sequences 0, 2, ..., 18), quick to
+    rebuild (read-only: copy it to write)."""
+    from app.localize.prepare import prepare_map
+    from app.maps.importers import load_source
+    from app.maps.model import MapSource
+
+    src = load_source(small_scene_dir)
+    ten = tuple(im for im in src.images if im.sequence % 2 == 0)[:10]
+    out = tmp_path_factory.mktemp("tiny-map") / "map"
+    prepare_map(MapSource(images=ten, name="tiny"), out)
+    return out
+
+
 @dataclass(frozen=True)
 class Views:
     """Seeded synthetic views of random 3D points with known cameras (no images).

@@ -9,21 +9,28 @@ Each of ``--rounds`` rounds sends ``--requests`` frames one after another to
 ``POST /admin/index/rebuild?map=b`` and sends frames to ``a`` again until the rebuild ends
 (starting another rebuild when one ends before ``--requests`` frames were answered). Only
 requests sent while a rebuild was running count as "during". Rounds alternate so that both
-figures see the same drift of a shared machine. Prints both p50s and their ratio (the target:
-at most 1.3).
+figures see the same drift of a shared machine; the machine's load average during each phase
+is printed beside them (other work on the machine moves a p50 more than a rebuild does).
+Prints both p50s and their ratio (the target: at most 1.3). ``--external`` adds a phase
+with b rebuilt by another process: what the shared cores alone cost, beside the rebuild
+inside the server (which would also show a lock or the interpreter's lock held).
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import secrets
 import shutil
+import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
 from typing import Any
 
 import httpx
+import numpy as np
 
 from app.bench.harness import (
     add_json_argument,
@@ -50,6 +57,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--rounds", type=int, default=2, help="idle / rebuild rounds")
     parser.add_argument("--max-rebuilds", type=int, default=3,
                         help="rebuilds of B per round at most")  # fmt: skip
+    parser.add_argument("--external", action="store_true",
+                        help="also time map A while B is rebuilt by another process "
+                        "(`map rebuild`, at the nice of the server's rebuild): the cores "
+                        "shared, nothing else of the server")  # fmt: skip
     parser.add_argument("--keep-size", action="store_true",
                         help="send the frames at their own size (default 640x480)")  # fmt: skip
     add_json_argument(parser)
@@ -64,6 +75,7 @@ class Client:
         self.frames = frames
         self.sent = 0
         self.errors = 0
+        self.load: list[float] = []  # the machine's 1-minute load average at each request
         self.answers: dict[int, Any] = {}  # frame -> its first answer (best match, position)
         self.changed = 0  # answers that differ from that frame's first one
 
@@ -72,6 +84,7 @@ class Client:
         index = self.sent % len(self.frames)
         frame = self.frames[index]
         self.sent += 1
+        self.load.append(os.getloadavg()[0])
         t0 = time.perf_counter()
         r = self.http.post("/localize", params={"map": "a"}, content=frame,
                            headers={"content-type": "image/jpeg"})  # fmt: skip
@@ -121,6 +134,31 @@ def rebuild_phase(client: Client, n: int, max_rebuilds: int) -> tuple[list[float
     return during, rebuilds
 
 
+def external_phase(client: Client, map_b: Path, n: int, max_rebuilds: int
+                   ) -> tuple[list[float], list[float]]:  # fmt: skip
+    """As ``rebuild_phase``, with b rebuilt by ``python -m app map rebuild`` in a process of
+    its own at the server's rebuild nice (the server then loads the generation it wrote)."""
+    from app.api.workers import HEAVY_NICE
+
+    root = Path(__file__).resolve().parents[2]
+    during: list[float] = []
+    rebuilds: list[float] = []
+    while len(during) < n and len(rebuilds) < max_rebuilds:
+        t0 = time.perf_counter()
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "app", "map", "rebuild", str(map_b), "--quiet"],
+            cwd=root, stdout=subprocess.DEVNULL, preexec_fn=lambda: os.nice(HEAVY_NICE),
+        )  # fmt: skip
+        while proc.poll() is None:
+            ms = client.localize_a()
+            if ms is not None and proc.poll() is None:
+                during.append(ms)
+        if proc.returncode != 0:
+            raise SystemExit(f"`map rebuild {map_b}` exited {proc.returncode}")
+        rebuilds.append(time.perf_counter() - t0)
+    return during, rebuilds
+
+
 def main(args: argparse.Namespace) -> int:
     map_a = bench_map(args.map).resolve()
     frames = load_frames(args.frames or map_a / "images", args.n_frames, args.keep_size)
@@ -140,15 +178,27 @@ def main(args: argparse.Namespace) -> int:
     idle: list[float] = []
     during: list[float] = []
     rebuilds: list[float] = []
+    external: list[float] = []
+    external_s: list[float] = []
     try:
         wait_ready(url, proc)
         client = Client(url, token, frames)
         idle_phase(client, min(4, len(frames)))  # warm-up
         before = client.maps()
+        load: dict[str, list[float]] = {"idle": [], "during": [], "external": []}
         for _ in range(max(1, args.rounds)):
+            start = len(client.load)
             idle += idle_phase(client, args.requests)
+            load["idle"] += client.load[start:]
+            start = len(client.load)
             got, took = rebuild_phase(client, args.requests, args.max_rebuilds)
             during, rebuilds = during + got, rebuilds + took
+            load["during"] += client.load[start:]
+            if args.external:
+                start = len(client.load)
+                got, took = external_phase(client, map_b, args.requests, args.max_rebuilds)
+                external, external_s = external + got, external_s + took
+                load["external"] += client.load[start:]
         after = client.maps()
     finally:
         proc.terminate()
@@ -173,6 +223,12 @@ def main(args: argparse.Namespace) -> int:
         "rebuild_s": rebuilds,
         "generation_b": {"before": before["b"]["generation"], "after": after["b"]["generation"]},
         "generation_a": {"before": before["a"]["generation"], "after": after["a"]["generation"]},
+        "during_external_rebuild_ms": (
+            percentiles_ms(external) | {"n": len(external), "rebuild_s": external_s}
+            if args.external
+            else None
+        ),
+        "load_1min": {k: float(np.mean(v)) if v else None for k, v in load.items()},
         "answers_changed": client.changed,
         "errors": client.errors,
     }
@@ -192,6 +248,15 @@ def _print(fig: dict[str, Any]) -> None:
     print(f"map a, b rebuilding   p50 {during['p50'] or nan:7.1f} ms  p95 "
           f"{during['p95'] or nan:7.1f} ms  ({during['n']} requests, {fig['rebuilds']} "
           f"rebuilds of b, {sum(fig['rebuild_s']):.1f} s)")  # fmt: skip
+    ext = fig["during_external_rebuild_ms"]
+    if ext is not None:
+        ratio = (ext["p50"] or nan) / (idle["p50"] or nan)
+        print(f"map a, b rebuilt by another process  p50 {ext['p50'] or nan:7.1f} ms  "
+              f"({ext['n']} requests, {sum(ext['rebuild_s']):.1f} s): ratio "
+              f"{ratio:.2f}")  # fmt: skip
+    load = fig["load_1min"]
+    print("machine load (1 min, mean): " + ", ".join(
+        f"{k} {v:.1f}" for k, v in load.items() if v is not None))  # fmt: skip
     print(f"ratio p50 during / idle = {fig['ratio_p50'] or nan:.2f} (target <= "
           f"{fig['target_ratio']}); answers of a changed {fig['answers_changed']}, errors "
           f"{fig['errors']}")  # fmt: skip

@@ -28,14 +28,14 @@ JPEG = {"content-type": "image/jpeg"}
 
 @pytest.fixture(scope="module")
 def two_maps(
-    api_map_dir: Path, small_even_map_dir: Path, tmp_path_factory: pytest.TempPathFactory
+    api_map_dir: Path, tiny_map_dir: Path, tmp_path_factory: pytest.TempPathFactory
 ) -> tuple[Path, Path]:
-    """Writable copies: ``a`` (the API map: photos but the held-out ones), ``b`` (the even
-    photos only)."""
+    """Writable copies: ``a`` (the API map: photos but the held-out ones), ``b`` (ten even
+    photos: quick to rebuild)."""
     root = tmp_path_factory.mktemp("two-maps")
     a, b = root / "a", root / "b"
     shutil.copytree(api_map_dir, a)
-    shutil.copytree(small_even_map_dir, b)
+    shutil.copytree(tiny_map_dir, b)
     return a, b
 
 
@@ -159,6 +159,7 @@ def test_one_map_rebuilds_while_the_other_answers(multi: Live, http: httpx.Clien
         answer = _localize(http, multi, 31, map="a")
         statuses.append(answer.status_code)
         during += answer.status_code == 200 and answer.json()["localized"]
+        time.sleep(0.2)  # a robot's pace: the rebuild, at lower priority, gets the cores too
     assert job["state"] == "succeeded", job["error"]
     assert job["map"] == "b"
     assert set(statuses) == {200} and during >= 1
@@ -180,7 +181,7 @@ def test_sessions_are_per_map(multi: Live, http: httpx.Client) -> None:
     on_a = http.get(f"/sessions/{sid}", params={"map": "a"}).json()
     on_b = http.get(f"/sessions/{sid}", params={"map": "b"}).json()
     assert on_a["frames"] == 2 and on_a["map"]["name"] == "api-small"
-    assert on_b["frames"] == 1 and on_b["map"]["name"] == "small-even"
+    assert on_b["frames"] == 1 and on_b["map"]["name"] == "tiny"
     r = _localize(http, multi, 13, map="a", session=sid)
     assert r.json()["track"]["frames"] == 3  # frames on b did not move a's track
     assert http.delete(f"/sessions/{sid}", params={"map": "b"}).status_code == 200

@@ -7,19 +7,6 @@ from pathlib import Path
 import pytest
 
 
-@pytest.fixture(scope="module")
-def tiny_map_dir(small_scene_dir: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """A map of ten photos of the small scene: quick to rebuild."""
-    from app.localize.prepare import prepare_map
-    from app.maps.importers import load_source
-    from app.maps.model import MapSource
-
-    src = load_source(small_scene_dir)
-    out = tmp_path_factory.mktemp("tiny-map") / "map"
-    prepare_map(MapSource(images=src.images[:20:2], name="tiny"), out)
-    return out
-
-
 def test_bench_maps_serve_figures(bench, tiny_map_dir: Path, small_scene_dir: Path):
     fig = bench(
         "maps-serve", "--map", tiny_map_dir, "--frames", small_scene_dir / "images",
@@ -31,6 +18,7 @@ def test_bench_maps_serve_figures(bench, tiny_map_dir: Path, small_scene_dir: Pa
     assert 1 <= fig["rebuilds"] <= 2 and all(s > 0 for s in fig["rebuild_s"])
     assert fig["generation_b"]["after"] > fig["generation_b"]["before"]
     assert fig["generation_a"]["after"] == fig["generation_a"]["before"]
+    assert fig["load_1min"]["idle"] is not None and fig["during_external_rebuild_ms"] is None
     assert fig["ratio_p50"] == pytest.approx(
         fig["during_rebuild_ms"]["p50"] / fig["idle_ms"]["p50"]
     )
