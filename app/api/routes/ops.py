@@ -10,7 +10,7 @@ from prometheus_client import CONTENT_TYPE_LATEST
 
 from app.api.deps import AdmissionDep, MapName, MapsDep, MetricsDep
 from app.api.map_set import MapSet, ServedMap
-from app.api.schemas import Health, Ready
+from app.api.schemas import ErrorResponse, Health, Ready
 from app.describe.extract import map_extract_config
 
 router = APIRouter(tags=["ops"])
@@ -26,7 +26,10 @@ def health() -> Health:
     "/ready",
     response_model=Ready,
     operation_id="ready",
-    responses={503: {"model": Ready, "description": "map loading or failed"}},
+    responses={
+        404: {"model": ErrorResponse, "description": "no map of that name served (?map=)"},
+        503: {"model": Ready, "description": "map loading or failed"},
+    },
 )
 def ready(maps: MapsDep, map_name: MapName = None) -> Ready | JSONResponse:
     """200 once a map is loaded, its kernels compiled and one of its photos localized; 503

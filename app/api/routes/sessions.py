@@ -16,7 +16,8 @@ from app.api.schemas.sessions import SESSION_ID
 router = APIRouter(tags=["sessions"])
 
 _ERRORS: dict[int | str, dict[str, Any]] = {
-    404: {"model": ErrorResponse, "description": "no such session (or it expired)"},
+    400: {"model": ErrorResponse, "description": "several maps served, none named (?map=)"},
+    404: {"model": ErrorResponse, "description": "no such session (or it expired), or map"},
     422: {"model": ErrorResponse, "description": "not a session id"},
 }
 
