@@ -42,11 +42,15 @@ def post_frame(
     k: int = 4,
     backend: str = "surf",
     session: str | None = None,
+    map_name: str | None = None,
 ) -> tuple[int, dict[str, Any]]:
-    """(status, JSON answer) of one frame sent as a raw image/* body, in ``session`` if set."""
+    """(status, JSON answer) of one frame sent as a raw image/* body, in ``session`` if set,
+    on the map named ``map_name`` if set (a server of several maps)."""
     params: dict[str, Any] = {"k": k, "backend": backend}
     if session is not None:
         params["session"] = session
+    if map_name is not None:
+        params["map"] = map_name
     data = path.read_bytes()
     resp = client.post(
         "/localize",
@@ -75,6 +79,8 @@ def add_localize_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--url", default=DEFAULT_URL, help=f"server (default {DEFAULT_URL})")
     parser.add_argument("-k", type=int, default=4, help="best references to return (1..20)")
     parser.add_argument("--backend", default="surf", help="surf, icp_bp or emd")
+    parser.add_argument("--map", dest="map_name", default=None, metavar="NAME",
+                        help="the map to use, on a server of several (GET /maps)")  # fmt: skip
 
 
 def cmd_localize(args: argparse.Namespace) -> int:
@@ -87,7 +93,9 @@ def cmd_localize(args: argparse.Namespace) -> int:
         return 2
     try:
         with httpx.Client(base_url=args.url, timeout=60.0) as client:
-            status, body = post_frame(client, args.image, args.k, args.backend)
+            status, body = post_frame(
+                client, args.image, args.k, args.backend, map_name=getattr(args, "map_name", None)
+            )
     except httpx.HTTPError as exc:
         print(f"cannot reach {args.url}: {exc}", file=sys.stderr)
         return 1
@@ -101,6 +109,8 @@ def add_replay_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--url", default=DEFAULT_URL, help=f"server (default {DEFAULT_URL})")
     parser.add_argument("-k", type=int, default=4, help="best references per frame")
     parser.add_argument("--limit", type=int, default=None, help="play at most N frames")
+    parser.add_argument("--map", dest="map_name", default=None, metavar="NAME",
+                        help="the map to use, on a server of several (GET /maps)")  # fmt: skip
     parser.add_argument(
         "--session",
         default=None,
@@ -167,7 +177,9 @@ def cmd_replay(args: argparse.Namespace) -> int:
                     time.sleep(delay)
                 next_t = max(next_t + period, time.perf_counter())
                 t0 = time.perf_counter()
-                status, body = post_frame(client, path, args.k, session=session)
+                status, body = post_frame(
+                    client, path, args.k, session=session, map_name=getattr(args, "map_name", None)
+                )
                 ms = (time.perf_counter() - t0) * 1e3
                 latencies.append(ms)
                 errors += status != 200
@@ -178,7 +190,9 @@ def cmd_replay(args: argparse.Namespace) -> int:
                     line += "  |  " + track_line(body)
                 print(line, flush=True)
             if session and not getattr(args, "keep", False):
-                client.delete(f"/sessions/{session}")
+                name = getattr(args, "map_name", None)
+                where = {} if name is None else {"map": name}
+                client.delete(f"/sessions/{session}", params=where)
     except httpx.HTTPError as exc:
         print(f"cannot reach {args.url}: {exc}", file=sys.stderr)
         return 1

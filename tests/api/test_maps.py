@@ -261,3 +261,16 @@ def test_serve_refuses_a_bad_vpr_maps_without_a_traceback(two_maps: tuple[Path, 
                           env=env, capture_output=True, text=True, timeout=60)  # fmt: skip
     assert done.returncode == 2
     assert "names map 'a' twice" in done.stderr and "Traceback" not in done.stderr
+
+
+def test_the_client_names_its_map(multi: Live, capsys: pytest.CaptureFixture[str]) -> None:
+    import argparse
+    import json
+
+    from app.client import cmd_localize
+
+    args = argparse.Namespace(image=multi.photo(9), url=multi.url, k=2, backend="surf")
+    assert cmd_localize(args) == 1 and "?map=" in capsys.readouterr().out
+    args.map_name = "b"
+    assert cmd_localize(args) == 0
+    assert json.loads(capsys.readouterr().out)["map"]["name"] == "b"
