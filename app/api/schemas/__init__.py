@@ -29,6 +29,8 @@ from app.api.schemas.localize import PriorOut as PriorOut
 from app.api.schemas.localize import TimingOut as TimingOut
 from app.api.schemas.localize import TrackOut as TrackOut
 from app.api.schemas.localize_query import LocalizeQuery as LocalizeQuery
+from app.api.schemas.maps import MapOut as MapOut
+from app.api.schemas.maps import MapsOut as MapsOut
 from app.api.schemas.sessions import BeliefOut as BeliefOut
 from app.api.schemas.sessions import PlaceOut as PlaceOut
 from app.api.schemas.sessions import SessionDeleted as SessionDeleted
@@ -73,4 +75,7 @@ class Ready(BaseModel):
     )
     progress: float | None = Field(
         default=None, ge=0, le=1, description="503 while loading: that stage's share done"
+    )
+    maps: list[str] | None = Field(
+        default=None, description="the maps served, when several are and none was named"
     )
