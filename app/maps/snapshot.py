@@ -22,16 +22,12 @@ from app.maps import db
 from app.maps import first_stage as fs
 from app.maps import index as fx
 from app.maps import pose_points as pose
+from app.maps import two_stage_view as ts
 from app.maps.delta_index import DeltaIndex, delta_index
 from app.maps.descriptor_buffer import DescriptorBuffer, grow_descriptors
 from app.maps.generation import TWO_STAGE
-from app.maps.global_index import Projection, joined
 from app.maps.model import ImageRecord
 from app.maps.records import record_of
-
-# References the first stage hands a bare k-NN search (``Map.search`` on a two-stage map,
-# for callers that have descriptors alone: the paper's SURF voting, the calibration).
-SEARCH_SHORTLIST = 32
 
 
 @dataclass(frozen=True)
@@ -175,37 +171,11 @@ class Map:
         self, order: list[db.ImageRow], words: np.ndarray, known: dict[int, np.ndarray]
     ) -> None:
         """A two-stage map's whole-image descriptors, read by row from storage, and its first
-        stage (``app.maps.first_stage``)."""
-        ba = self._base.arrays
-        delta = dict(self._delta)
-        base_row_of = np.full(len(order), -1, np.int64)
-        row_of_base = np.full(len(ba["image_ids"]), -1, np.int64)
-        vl, hog, rows = {}, {}, []
-        for n, r in enumerate(order):
-            f = delta.get(r.id)
-            if f is None:
-                base_row_of[n] = self._base_row[r.id]
-                row_of_base[base_row_of[n]] = n
-                continue
-            if r.id not in known:
-                known = {**known, r.id: vlad(f.descriptors, words)}
-            vl[n] = self._delta_vlad.setdefault(r.id, known[r.id])
-            if f.hog is not None:
-                hog[n] = np.asarray(f.hog, np.float32)
-            rows.append(n)
+        stage (``app.maps.two_stage_view``)."""
         self.vlad_words = words
-        self.global_vlad = fs.Rows(ba["global_vlad"], base_row_of, vl)
-        self.global_hog = fs.Rows(ba["global_hog"], base_row_of, hog)
-        proj = Projection(np.asarray(ba["global_mean"]), np.asarray(ba["global_axes"]))
-        d = int(proj.axes.shape[1])
-        added = np.zeros((len(rows), d), np.float32)
-        if rows:
-            hogs = np.stack([hog.get(n, np.zeros(self.global_hog.shape[1], np.float32))
-                             for n in rows])  # fmt: skip
-            added = proj.encode(joined(np.stack([vl[n] for n in rows]), hogs))
-        self.first_stage = fs.FirstStage(
-            self._base.index, proj, ba["global_codes"], words, row_of_base,
-            added, np.array(rows, np.int64),
+        self.global_vlad, self.global_hog, self.first_stage = ts.load(
+            self._base.arrays, self._base.index, order, self._base_row, dict(self._delta),
+            words, known, self._delta_vlad,
         )  # fmt: skip
 
     def _init_pose_points(self, parent: Map | None) -> None:
@@ -376,20 +346,8 @@ class Map:
         return res
 
     def _two_stage_search(self, q: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
-        """A two-stage map's k-NN of descriptors ``q`` of one photo: the references the
-        first stage finds for their VLAD alone (``SEARCH_SHORTLIST``), searched exactly."""
-        import faiss
-
         assert self.first_stage is not None
-        _, rows = self.first_stage.search(self.first_stage.encode(q, None), SEARCH_SHORTLIST)
-        xb, gids = self.descriptor_block(self.image_ids[rows[rows >= 0]])
-        dist = np.full((len(q), k), np.finfo(np.float32).max, np.float32)
-        out = np.full((len(q), k), -1, np.int64)
-        kk = min(k, len(gids))
-        if kk and len(q):
-            d, i = faiss.knn(q, xb, kk)
-            dist[:, :kk], out[:, :kk] = d, np.where(i >= 0, gids[np.maximum(i, 0)], -1)
-        return dist, out
+        return ts.knn(self.first_stage, self.image_ids, self.descriptor_block, q, k)
 
     def info(self) -> dict[str, Any]:
         """Counts and settings (what ``map info`` prints)."""
@@ -414,18 +372,8 @@ class Map:
         } | ({"first_stage": self._first_stage_info()} if self.first_stage is not None else {})
 
     def _first_stage_info(self) -> dict[str, Any]:
-        """What a two-stage map keeps in memory and reads per query (``map info``)."""
         assert self.first_stage is not None
-        n = max(len(self.image_ids), 1)
-        fixed, grows = self.first_stage.memory_bytes()
-        per_desc = self.dim * 2 + 25  # float16 descriptor + keypoint fields on disk
-        return {
-            "codes": int(self.first_stage.projection.axes.shape[1]),
-            "code_index": type(self.first_stage.index).__name__,
-            "memory_bytes_fixed": fixed,
-            "memory_bytes_per_reference": round(grows / n, 1),
-            "local_bytes_per_reference_on_disk": round(self.n_descriptors * per_desc / n, 1),
-        }
+        return ts.info(self.first_stage, len(self.image_ids), self.n_descriptors, self.dim)
 
     def with_changes(
         self,
