@@ -16,13 +16,11 @@ import numpy as np
 
 from app.describe.config import ExtractConfig
 from app.describe.extract import KEYPOINT_FIELDS, ImageFeatures
-from app.describe.global_desc import vlad
 from app.errors import MapError, NotFound
 from app.maps import db
-from app.maps import first_stage as fs
 from app.maps import index as fx
 from app.maps import pose_points as pose
-from app.maps import two_stage_view as ts
+from app.maps import snapshot_globals as sg
 from app.maps.delta_index import DeltaIndex, delta_index
 from app.maps.descriptor_buffer import DescriptorBuffer, grow_descriptors
 from app.maps.generation import TWO_STAGE
@@ -129,54 +127,17 @@ class Map:
     def _init_globals(
         self, order: list[db.ImageRow], base_row: dict[int, int], parent: Map | None
     ) -> None:
-        """Whole-image descriptors by row (``app.describe.global_desc``): ``global_hog`` (M, H)
-        and ``global_vlad`` (M, V) float32 unit rows, ``vlad_words`` (K, D); each None when
-        the map lacks it (generations before version 4; HOG also when a photo's stored
-        features predate it: then no photo's HOG is used)."""
-        ba = self._base.arrays
-        self.global_hog: np.ndarray | fs.Rows | None = None
-        self.global_vlad: np.ndarray | fs.Rows | None = None
-        self.vlad_words: np.ndarray | None = None
-        self.first_stage: fs.FirstStage | None = None
+        """Whole-image descriptors by row (``app.maps.snapshot_globals``): ``global_hog``,
+        ``global_vlad``, ``vlad_words`` and, on a two-stage map, ``first_stage``."""
         self._base_row = base_row
         self._delta_vlad: dict[int, np.ndarray] = {}
-        if "global_hog" not in ba:
-            return
-        words = np.asarray(ba["vlad_words"], np.float32)
-        delta = dict(self._delta)
         known = parent._delta_vlad if parent is not None else {}
-        if self.two_stage:
-            self._init_first_stage(order, words, known)
-            return
-        hog = np.zeros((len(order), ba["global_hog"].shape[1]), np.float32)
-        vl = np.zeros((len(order), ba["global_vlad"].shape[1]), np.float32)
-        for n, r in enumerate(order):
-            f = delta.get(r.id)
-            if f is None:
-                hog[n] = ba["global_hog"][base_row[r.id]]
-                vl[n] = ba["global_vlad"][base_row[r.id]]
-                continue
-            if f.hog is not None and f.hog.shape == hog.shape[1:]:
-                hog[n] = f.hog
-            if len(words):
-                if r.id not in known:
-                    known = {**known, r.id: vlad(f.descriptors, words)}
-                vl[n] = self._delta_vlad.setdefault(r.id, known[r.id])
-        has_hog = len(order) > 0 and bool(np.all(np.linalg.norm(hog, axis=1) > 0))
-        self.global_hog = hog if has_hog else None
-        if len(words):
-            self.vlad_words, self.global_vlad = words, vl
-
-    def _init_first_stage(
-        self, order: list[db.ImageRow], words: np.ndarray, known: dict[int, np.ndarray]
-    ) -> None:
-        """A two-stage map's whole-image descriptors, read by row from storage, and its first
-        stage (``app.maps.two_stage_view``)."""
-        self.vlad_words = words
-        self.global_vlad, self.global_hog, self.first_stage = ts.load(
-            self._base.arrays, self._base.index, order, self._base_row, dict(self._delta),
-            words, known, self._delta_vlad,
+        g = sg.load(
+            self._base.arrays, self._base.index, order, base_row, dict(self._delta), known,
+            self._delta_vlad, self.two_stage,
         )  # fmt: skip
+        self.global_hog, self.global_vlad = g.hog, g.vlad
+        self.vlad_words, self.first_stage = g.words, g.first_stage
 
     def _init_pose_points(self, parent: Map | None) -> None:
         """``pose_points``: the base generation's, then those of each image added since."""
@@ -347,7 +308,7 @@ class Map:
 
     def _two_stage_search(self, q: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
         assert self.first_stage is not None
-        return ts.knn(self.first_stage, self.image_ids, self.descriptor_block, q, k)
+        return sg.knn(self.first_stage, self.image_ids, self.descriptor_block, q, k)
 
     def info(self) -> dict[str, Any]:
         """Counts and settings (what ``map info`` prints)."""
@@ -373,7 +334,7 @@ class Map:
 
     def _first_stage_info(self) -> dict[str, Any]:
         assert self.first_stage is not None
-        return ts.info(self.first_stage, len(self.image_ids), self.n_descriptors, self.dim)
+        return sg.info(self.first_stage, len(self.image_ids), self.n_descriptors, self.dim)
 
     def with_changes(
         self,

@@ -1,12 +1,14 @@
-"""What a loaded two-stage map adds to its snapshot (``app.maps.snapshot.Map``): its
-whole-image descriptors read by row from storage and its first stage (``load``), the bare
-k-NN search of a photo's descriptors over the first stage's references (``knn``), and what
-it keeps in memory and reads per query (``info``, for ``map info``).
+"""A snapshot's whole-image descriptors (``app.maps.snapshot.Map``,
+``app.describe.global_desc``): ``load`` gives them by row, in memory on a small map, read by
+row from storage with the first stage on a two-stage one; ``knn`` is a two-stage map's bare
+k-NN search of a photo's descriptors over the first stage's references; ``info`` what such
+a map keeps in memory and reads per query (``map info``).
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -22,7 +24,62 @@ from app.maps.global_index import Projection, joined
 SEARCH_SHORTLIST = 32
 
 
+@dataclass(frozen=True)
+class Globals:
+    """``hog`` (M, H) and ``vlad`` (M, V) float32 unit rows (arrays, or ``first_stage.Rows``
+    read from storage), ``words`` (K, D); each None when the map lacks it (generations
+    before version 4; HOG also when a photo's stored features predate it: then no photo's
+    HOG is used); ``first_stage`` on a two-stage map."""
+
+    hog: np.ndarray | fs.Rows | None
+    vlad: np.ndarray | fs.Rows | None
+    words: np.ndarray | None
+    first_stage: fs.FirstStage | None
+
+
 def load(
+    arrays: dict[str, np.ndarray],
+    index: Any,
+    order: list[db.ImageRow],
+    base_row: dict[int, int],
+    delta: dict[int, ImageFeatures],
+    known: dict[int, np.ndarray],
+    delta_vlad: dict[int, np.ndarray],
+    two_stage: bool,
+) -> Globals:
+    """The whole-image descriptors of the snapshot's rows ``order`` (``base_row``: a base
+    image's row in the generation's ``arrays``; ``delta``: the added images' features); an
+    added image's VLAD is taken from ``known`` (its parent snapshot's) or computed, and kept
+    in ``delta_vlad``."""
+    if "global_hog" not in arrays:
+        return Globals(None, None, None, None)
+    words = np.asarray(arrays["vlad_words"], np.float32)
+    if two_stage:
+        vl_rows, hog_rows, stage = _two_stage(
+            arrays, index, order, base_row, delta, words, known, delta_vlad
+        )  # fmt: skip
+        return Globals(hog_rows, vl_rows, words, stage)
+    hog = np.zeros((len(order), arrays["global_hog"].shape[1]), np.float32)
+    vl = np.zeros((len(order), arrays["global_vlad"].shape[1]), np.float32)
+    for n, r in enumerate(order):
+        f = delta.get(r.id)
+        if f is None:
+            hog[n] = arrays["global_hog"][base_row[r.id]]
+            vl[n] = arrays["global_vlad"][base_row[r.id]]
+            continue
+        if f.hog is not None and f.hog.shape == hog.shape[1:]:
+            hog[n] = f.hog
+        if len(words):
+            if r.id not in known:
+                known = {**known, r.id: vlad(f.descriptors, words)}
+            vl[n] = delta_vlad.setdefault(r.id, known[r.id])
+    has_hog = len(order) > 0 and bool(np.all(np.linalg.norm(hog, axis=1) > 0))
+    if not len(words):
+        return Globals(hog if has_hog else None, None, None, None)
+    return Globals(hog if has_hog else None, vl, words, None)
+
+
+def _two_stage(
     arrays: dict[str, np.ndarray],
     index: Any,
     order: list[db.ImageRow],
