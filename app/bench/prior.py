@@ -40,7 +40,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--reuse", action="store_true", help="reuse a map already built at --out")
     p.add_argument("--workers", type=int, default=None, help="extraction processes")
     p.add_argument(
-        "--index", default="auto", help="the big map's index kind: auto (HNSW), ivf, flat"
+        "--index",
+        default="auto",
+        help="the big map's index kind: auto (HNSW; two-stage past 1M descriptors), ivf, flat",
     )
 
 
