@@ -70,13 +70,26 @@ def load(
         if f.hog is not None and f.hog.shape == hog.shape[1:]:
             hog[n] = f.hog
         if len(words):
-            if r.id not in known:
-                known = {**known, r.id: vlad(f.descriptors, words)}
-            vl[n] = delta_vlad.setdefault(r.id, known[r.id])
+            vl[n] = _added_vlad(r.id, f, words, known, delta_vlad)
     has_hog = len(order) > 0 and bool(np.all(np.linalg.norm(hog, axis=1) > 0))
     if not len(words):
         return Globals(hog if has_hog else None, None, None, None)
     return Globals(hog if has_hog else None, vl, words, None)
+
+
+def _added_vlad(
+    image_id: int,
+    features: ImageFeatures,
+    words: np.ndarray,
+    known: dict[int, np.ndarray],
+    delta_vlad: dict[int, np.ndarray],
+) -> np.ndarray:
+    """An added image's VLAD: its parent snapshot's (``known``), else computed; kept in
+    ``delta_vlad`` for the snapshots made from this one."""
+    got = known.get(image_id)
+    if got is None:
+        got = vlad(features.descriptors, words)
+    return delta_vlad.setdefault(image_id, got)
 
 
 def _two_stage(
@@ -101,9 +114,7 @@ def _two_stage(
             base_row_of[n] = base_row[r.id]
             row_of_base[base_row_of[n]] = n
             continue
-        if r.id not in known:
-            known = {**known, r.id: vlad(f.descriptors, words)}
-        vl[n] = delta_vlad.setdefault(r.id, known[r.id])
+        vl[n] = _added_vlad(r.id, f, words, known, delta_vlad)
         if f.hog is not None:
             hog[n] = np.asarray(f.hog, np.float32)
         rows.append(n)

@@ -133,7 +133,8 @@ def recognize(
         vlad_sim, hog_sim = _spread(vlad_sim, pool, n), _spread(hog_sim, pool, n)
     if prior is not None and answerable is not None and not prior.compare:
         # the prior's best places verified beside the map's
-        seen = answerable if pool is None else answerable[np.isin(answerable, pool)]
+        seen = answerable_rows(pool, answerable)
+        assert seen is not None
         near = seen[shortlist(fused[seen], refs.conditions[seen], cfg.shortlist)]
         cand = np.concatenate([near, cand[~np.isin(cand, near)]])
     t1 = time.perf_counter()
