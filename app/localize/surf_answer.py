@@ -122,9 +122,7 @@ def localize_place(
             f"the pose lies outside the prior ({prior.describe()}): the photo is not where "
             "the prior says"
         )
-        return refused_result(
-            off, timings, n_features, backend, matches, ev, f"not localized: {off}"
-        )
+        return refused_result(off, timings, n_features, backend, matches, ev)
     if reason is not None and geo.pose is None:
         why = f"not localized: {reason}; no pose either: {geo.reason}"
         return refused_result(reason, timings, n_features, backend, matches, ev, why)
