@@ -153,7 +153,7 @@ def build_map(
     if features is not None and len(features) != len(source.images):
         raise ValueError(f"{len(features)} features for {len(source.images)} photos")
     feats = (
-        list(features)
+        features  # read as needed: a benchmark's may be made on demand, too many to hold
         if features is not None
         else extract_all(
             [im.path for im in source.images], config, workers, progress, bar, ray_address
