@@ -51,6 +51,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", type=Path, required=True, help="the answers' bag (a new folder)")
     p.add_argument("--url", default=DEFAULT_URL, help=f"server (default {DEFAULT_URL})")
     p.add_argument("--rate", type=float, default=1.0, help="x recorded speed; 0: no waiting")
+    p.add_argument("--map", dest="map_name", default=None, metavar="NAME",
+                   help="the map to use, on a server of several (GET /maps)")  # fmt: skip
     p.add_argument("-k", type=int, default=4, help="best references per frame")
     p.add_argument("--limit", type=int, default=None, help="play at most N frames")
     p.add_argument(
@@ -119,16 +121,49 @@ def _odometry(bag: Any, topic: str | None) -> Any:
 
 
 def _play(bag: Any, args: argparse.Namespace) -> int:
-    from app.bags.messages import IMAGE_TYPES, frame_file
-    from app.bags.write import AnswerBag
+    from app.bags.messages import IMAGE_TYPES
 
     bag.require(args.image_topic, IMAGE_TYPES, "camera")
     odom = _odometry(bag, args.odom_topic)
+    name = getattr(args, "map_name", None)
+    where = {} if name is None else {"map": name}
+    try:
+        with httpx.Client(base_url=args.url, timeout=60.0) as client:
+            problem = _map_problem(client, name)
+            if problem:
+                print(f"error: {problem}", file=sys.stderr)
+                return 2
+            return _send(bag, args, client, odom, where)
+    except httpx.HTTPError as exc:
+        print(f"cannot reach {args.url}: {exc}", file=sys.stderr)
+        return 1
+
+
+def _map_problem(client: httpx.Client, name: str | None) -> str | None:
+    """Why the server cannot take this replay's frames on its map (GET /maps), or None:
+    told before anything is sent or written."""
+    resp = client.get("/maps")
+    if resp.status_code != 200:
+        return None  # an older server without GET /maps: its answers will say
+    names = [m.get("name") for m in resp.json().get("maps", [])]
+    if name is None and len(names) > 1:
+        return f"the server serves several maps ({', '.join(names)}); name one with --map"
+    if name is not None and name not in names:
+        return f"the server serves no map {name!r} (it serves {', '.join(names)})"
+    return None
+
+
+def _send(
+    bag: Any, args: argparse.Namespace, client: httpx.Client, odom: Any, where: dict[str, str]
+) -> int:
+    from app.bags.messages import frame_file
+    from app.bags.write import AnswerBag
+
     latencies: list[float] = []
     n = localized = errors = poses = 0
     last: np.ndarray | None = None
     try:
-        with httpx.Client(base_url=args.url, timeout=60.0) as client, AnswerBag(args.out) as out:
+        with AnswerBag(args.out) as out:
             t0_wall = time.perf_counter()
             t0_bag: int | None = None
             for stamp, msg in bag.read(args.image_topic):
@@ -141,7 +176,7 @@ def _play(bag: Any, args: argparse.Namespace) -> int:
                     if delay > 0:
                         time.sleep(delay)
                 data, suffix = frame_file(msg)
-                params: dict[str, Any] = {"k": args.k, "session": args.session}
+                params: dict[str, Any] = {"k": args.k, "session": args.session, **where}
                 here = None if odom is None else odom.at(stamp)[0]
                 if here is not None and last is not None:
                     params.update(dx=float(here[0] - last[0]), dy=float(here[1] - last[1]),
@@ -163,7 +198,7 @@ def _play(bag: Any, args: argparse.Namespace) -> int:
                     line += "  |  " + track_line(body)
                 print(line, flush=True)
             if not args.keep:
-                client.delete(f"/sessions/{args.session}")
+                client.delete(f"/sessions/{args.session}", params=where)
     except httpx.HTTPError as exc:
         print(f"cannot reach {args.url}: {exc}", file=sys.stderr)
         return 1

@@ -274,3 +274,33 @@ def test_the_client_names_its_map(multi: Live, capsys: pytest.CaptureFixture[str
     args.map_name = "b"
     assert cmd_localize(args) == 0
     assert json.loads(capsys.readouterr().out)["map"]["name"] == "b"
+
+
+def test_a_bag_replays_on_the_map_named(
+    multi: Live, scene_recording: Any, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """``client replay-bag --map``: the frames go to that map (and its session); without a
+    name among several maps, or with a name not served, nothing is sent or written."""
+    import json
+
+    from rosbags.highlevel import AnyReader
+
+    from app.bags.record import record_bag
+    from app.cli import main
+
+    rec, _ = scene_recording(3)
+    bag = record_bag(tmp_path / "run", rec, "mcap")
+    base = ["client", "replay-bag", str(bag), "--image-topic", "/camera/image_raw/compressed",
+            "--session", "floor-b", "--url", multi.url, "--rate", "0"]  # fmt: skip
+    assert main([*base, "--out", str(tmp_path / "none")]) == 2
+    assert "serves several maps (a, b); name one with --map" in capsys.readouterr().err
+    assert main([*base, "--out", str(tmp_path / "none"), "--map", "c"]) == 2
+    assert "serves no map 'c'" in capsys.readouterr().err
+    assert not (tmp_path / "none").exists()
+    assert main([*base, "--out", str(tmp_path / "b"), "--map", "b"]) == 0
+    assert "frames 3" in capsys.readouterr().out
+    with AnyReader([tmp_path / "b"]) as reader:
+        bodies = [json.loads(reader.deserialize(raw, c.msgtype).data)
+                  for c, _, raw in reader.messages() if c.topic == "/vpr/answer"]  # fmt: skip
+    assert len(bodies) == 3 and {b["map"]["name"] for b in bodies} == {"b"}
+    assert bodies[-1]["track"]["frames"] == 3  # one session on map b
