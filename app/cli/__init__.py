@@ -78,6 +78,10 @@ COMMANDS: dict[tuple[str | None, str], tuple[str, str]] = {
         "app.bench.prior",
         "what near=x,y,z&radius=R saves on a big map of look-alike copies, and its radius",
     ),
+    ("bench", "knn"): (
+        "app.bench.knn",
+        "FAISS's exact k-NN of a photo's descriptors: pair by pair vs one matrix product",
+    ),
     ("bench", "bags"): (
         "app.bench.bags",
         "maps from bags vs poses.csv: recognition, and a replay read back against its answers",

@@ -37,6 +37,14 @@ HNSW_EF_CONSTRUCTION = 100
 HNSW_EF_SEARCH = 8
 PROGRESS_POLL_S = 0.5  # how often a long HNSW build reports its progress
 
+# FAISS's exact search (IndexFlatL2, faiss.knn) computes distances one pair at a time for
+# fewer queries than this, and as one matrix product (BLAS) from it on. FAISS 1.16's own
+# default (128,000) keeps a photo's 1,000 descriptors on the first path, 2-3x slower on one
+# core here than the product against a shortlist's 12k descriptors (`python -m app bench
+# knn`); 20 was FAISS's default before. Set once for the process, on import.
+EXACT_BLAS_FROM = 20
+faiss.cvar.distance_compute_blas_threshold = EXACT_BLAS_FROM
+
 
 @dataclass(frozen=True)
 class IndexSpec:

@@ -17,6 +17,7 @@ from app.describe.extract import ImageFeatures
 from app.describe.global_desc import vlad
 from app.maps import db
 from app.maps import first_stage as fs
+from app.maps.exact_knn import exact_knn
 from app.maps.global_index import Projection, joined
 
 # References the first stage hands a bare k-NN search (``Map.search`` on a two-stage map,
@@ -143,15 +144,13 @@ def knn(
     """A two-stage map's k-NN of descriptors ``q`` of one photo: the references the first
     stage finds for their VLAD alone (``SEARCH_SHORTLIST``), their descriptors
     (``descriptor_block``) searched exactly."""
-    import faiss
-
     _, rows = stage.search(stage.encode(q, None), SEARCH_SHORTLIST)
     xb, gids = descriptor_block(image_ids[rows[rows >= 0]])
     dist = np.full((len(q), k), np.finfo(np.float32).max, np.float32)
     out = np.full((len(q), k), -1, np.int64)
     kk = min(k, len(gids))
     if kk and len(q):
-        d, i = faiss.knn(q, xb, kk)
+        d, i = exact_knn(q, xb, kk)
         dist[:, :kk], out[:, :kk] = d, np.where(i >= 0, gids[np.maximum(i, 0)], -1)
     return dist, out
 

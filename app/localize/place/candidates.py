@@ -12,15 +12,42 @@ import numpy as np
 
 from app.localize.place.confidence import ConfidenceTable
 from app.localize.place.decision import Decision, decide
+from app.localize.place.fusion import fuse, shortlist
 from app.localize.place.prior import Prior, descriptor_rows
 from app.localize.place.references import References
 from app.localize.place.settings import RecognitionConfig
+from app.maps.exact_knn import exact_knn
 from app.maps.model import ReferenceMap
 
 # A prior's candidates are searched exactly up to this many descriptors (a few ms); beyond,
 # the map's own index is searched and the other references' matches are dropped.
 PRIOR_EXACT_LIMIT = 300_000
 PRIOR_BESIDE_LIMIT = 200  # a session prior's references compared beside a first stage's
+
+
+def prior_best(
+    refs: References,
+    answerable: np.ndarray,
+    query_vlad: np.ndarray | None,
+    query_hog: np.ndarray | None,
+    cfg: RecognitionConfig,
+) -> np.ndarray:
+    """The rows of a comparing prior the photo's local features are searched over: all of
+    them when they are no more than ``cfg.first_stage`` a condition, else the
+    ``cfg.first_stage`` best of each condition by whole-image likeness (VLAD, HOG), as a
+    two-stage map's first stage hands on. So a wide radius costs the search of a shortlist,
+    not of every reference it holds (which, past a few dozen, is slower than no prior)."""
+    if len(answerable) <= cfg.first_stage:
+        return answerable
+    cues = []
+    if refs.vlad is not None and query_vlad is not None:
+        cues.append(np.asarray(refs.vlad[answerable], np.float64) @ query_vlad)
+    if refs.hog is not None and query_hog is not None:
+        cues.append(np.asarray(refs.hog[answerable], np.float64) @ np.asarray(query_hog))
+    if not cues:
+        return answerable
+    best = shortlist(fuse(cues), refs.conditions[answerable], cfg.first_stage)
+    return answerable[np.sort(best)]
 
 
 def compared_rows(
@@ -30,16 +57,13 @@ def compared_rows(
     cfg: RecognitionConfig,
 ) -> np.ndarray | None:
     """The reference rows the photo is compared with (None: every reference): the first
-    stage's on a two-stage map (``first``), those of a comparing prior (``answerable``; on a
-    two-stage map the first stage's within it, or all of the prior's when none is), and
-    beside the first stage's those of a prior that only verifies, when they are few."""
+    stage's on a two-stage map (``first``), those of a comparing prior (``answerable``, its
+    best by ``prior_best``), and beside the first stage's those of a prior that only
+    verifies, when they are few."""
     if prior is None or answerable is None:
         return first
     if prior.compare:
-        if first is None:
-            return answerable
-        within = first[np.isin(first, answerable)]
-        return within if len(within) else answerable
+        return answerable
     if first is None or len(answerable) > PRIOR_BESIDE_LIMIT:
         return first
     return np.concatenate([first, answerable[~np.isin(answerable, first)]])
@@ -98,8 +122,6 @@ def pool_search(
 ) -> tuple[np.ndarray, np.ndarray] | None:
     """(dist, ids) (Q, knn) of an exact search over the ``pool`` rows' descriptors alone
     (None when they are more than ``PRIOR_EXACT_LIMIT``)."""
-    import faiss
-
     ids = descriptor_rows(ref_map, refs.row_of_image, len(refs.image_ids)).of(pool)
     if len(ids) > PRIOR_EXACT_LIMIT:
         return None
@@ -108,6 +130,6 @@ def pool_search(
     k = min(cfg.knn, len(ids))
     if k:
         xb = np.ascontiguousarray(np.asarray(ref_map.descriptors)[ids], np.float32)
-        d, i = faiss.knn(desc, xb, k)
+        d, i = exact_knn(desc, xb, k)
         dist[:, :k], out[:, :k] = d, np.where(i >= 0, ids[np.maximum(i, 0)], -1)
     return dist, out

@@ -22,16 +22,17 @@ Everything the decision saw is kept in ``app.localize.evidence.Evidence``, over 
 references: a caller that follows a robot over many frames can weigh it itself.
 
 With a ``Prior`` (``app.localize.place.prior``) only the references within its radius are
-candidates: the k-NN search runs over their descriptors alone (exactly, or over the whole
-index with the others' matches dropped when they are too many), the cues are z-scored among
-them, and the answer never names another reference; in the evidence the others carry no
-votes and the candidates' lowest appearance. A prior that does not ``compare`` (a robot
-session's own) leaves the search and the cues as without it and narrows the verified
-shortlist, and the answer, to its references.
+candidates, and of those, when they are many, the best by whole-image likeness
+(``app.localize.place.candidates.prior_best``): the k-NN search runs over their descriptors
+alone (exactly, or over the whole index with the others' matches dropped when they are too
+many), the cues are z-scored among them, and the answer never names another reference; in
+the evidence the others carry no votes and the candidates' lowest appearance. A prior that
+does not ``compare`` (a robot session's own) leaves the search and the cues as without it
+and narrows the verified shortlist, and the answer, to its references.
 
 On a two-stage map (``app.localize.place.shortlist``) the first stage's references are the
-candidates (the pool; with a comparing prior, those of them within it): the k-NN search runs
-over their local descriptors alone, read from storage, the cues are z-scored among them, and
+candidates (the pool; with a comparing prior, the prior's best as above): the k-NN search
+runs over their local descriptors alone, read from storage, the cues are z-scored among them, and
 the answer names one of them; in the evidence the others carry no votes and the candidates'
 lowest appearance.
 """
@@ -48,7 +49,13 @@ from app.describe.extract import ImageFeatures
 from app.describe.global_desc import vlad
 from app.describe.photo_prep import to_working_pixels
 from app.localize.evidence import Evidence
-from app.localize.place.candidates import answerable_rows, compared_rows, pool_search, within_prior
+from app.localize.place.candidates import (
+    answerable_rows,
+    compared_rows,
+    pool_search,
+    prior_best,
+    within_prior,
+)
 from app.localize.place.confidence import ConfidenceTable
 from app.localize.place.decision import (
     Decision,
@@ -64,6 +71,7 @@ from app.localize.place.shortlist import candidate_rows, pool_knn
 from app.localize.place.zoom import along_route, log_spread_zoom, log_zoom
 from app.localize.verify import (
     MIN_MATCHES,
+    each_candidate,
     fundamental_mask,
     knn_putatives,
     mutual_matches,
@@ -112,12 +120,17 @@ def recognize(
         raise ValueError(f"no reference of the map lies {prior.describe() if prior else ''}")
     t0 = time.perf_counter()
     desc = np.ascontiguousarray(query.descriptors[: cfg.query_descriptors], np.float32)
-    wants = cfg.use_vlad or getattr(ref_map, "first_stage", None) is not None
+    two_stage = getattr(ref_map, "first_stage", None) is not None
+    wants = cfg.use_vlad or two_stage
     qv = vlad(desc, refs.words) if wants and refs.words is not None and len(refs.words) else None
-    first = candidate_rows(ref_map, query, desc, cfg, qv)  # None: every reference a candidate
+    if prior is not None and prior.compare and answerable is not None:
+        answerable = prior_best(refs, answerable, qv, query.hog, cfg)
+        first = None  # the prior's own best by whole-image likeness stand for the first stage
+    else:
+        first = candidate_rows(ref_map, query, desc, cfg, qv)  # None: every reference
     pool = compared_rows(first, answerable, prior, cfg)
     rows, cand_of, dids, d1, votes, knn_ms = _search(
-        ref_map, refs, desc, cfg, pool, two_stage=first is not None
+        ref_map, refs, desc, cfg, pool, two_stage=two_stage
     )  # fmt: skip
     sub = slice(None) if pool is None else pool
     vlad_sim = hog_sim = None
@@ -243,9 +256,11 @@ def _verify(
     out = np.zeros(len(cand), np.int64)
     zoom = np.full(len(cand), np.nan)
     zoom_se = np.full(len(cand), np.nan)
-    for j, c in enumerate(cand):
+
+    def one(j: int) -> None:
+        c = cand[j]
         if cfg.pair_ratio is None and hi[j] - lo[j] < MIN_MATCHES:
-            continue
+            return
         ref = ref_map.features(int(refs.image_ids[c]))
         if cfg.pair_ratio is not None:
             qi, ri = mutual_matches(desc, ref.descriptors, cfg.pair_ratio)
@@ -258,7 +273,7 @@ def _verify(
         mask = fundamental_mask(xa, xb, px)
         out[j] = int(mask.sum())
         if not out[j]:
-            continue
+            return
         if cfg.zoom_cue == "spread":
             zoom[j], zoom_se[j] = log_spread_zoom(xa[mask], xb[mask], SPREAD_MIN_RADIUS * width)
         else:
@@ -266,6 +281,8 @@ def _verify(
                 np.asarray(query.size)[qi[mask]] / float(query.width),
                 np.asarray(ref.size)[ri[mask]] / float(refs.widths[c]),
             )
+
+    each_candidate(one, len(cand))
     return out, zoom, zoom_se
 
 

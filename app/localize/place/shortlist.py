@@ -12,12 +12,12 @@ a candidate and the map's own index is searched.
 
 from __future__ import annotations
 
-import faiss
 import numpy as np
 
 from app.describe.extract import ImageFeatures
 from app.localize.place.references import References
 from app.localize.place.settings import RecognitionConfig
+from app.maps.exact_knn import exact_knn
 from app.maps.model import ReferenceMap
 
 
@@ -53,6 +53,6 @@ def pool_knn(
     out = np.full((len(desc), cfg.knn), -1, np.int64)
     k = min(cfg.knn, len(gids))
     if k and len(desc):
-        d, i = faiss.knn(np.ascontiguousarray(desc, np.float32), xb, k)
+        d, i = exact_knn(desc, xb, k)
         dist[:, :k], out[:, :k] = d, np.where(i >= 0, gids[np.maximum(i, 0)], -1)
     return dist, out

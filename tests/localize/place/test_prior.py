@@ -150,3 +150,34 @@ def test_a_prior_that_only_verifies_keeps_the_appearance_of_every_reference(
     assert not inside[only.evidence.winner]  # the track still reads where the photo is
     near = localize(ref_map, gray, k=4, prior=Prior(rec.position, 4.0, compare=False))
     assert near.localized and near.matches[0].image_id == free.matches[0].image_id
+
+
+def test_a_wide_prior_compares_its_best_by_appearance(small_map_dir: Path) -> None:
+    """A prior holding more references than a first stage's shortlist: the photo's local
+    features are searched over the prior's ``first_stage`` best of each condition by
+    whole-image likeness, and the right place is still among them and answers."""
+    from app.localize.place.candidates import prior_best
+    from app.localize.place.references import references
+    from app.localize.place.settings import recognition_config
+
+    ref_map = open_map(small_map_dir)
+    rec = ref_map.image(int(ref_map.image_ids[11]))
+    gray = _photo(small_map_dir, rec.name)
+    cfg = recognition_config(ref_map)
+    refs = references(ref_map)
+    prior = Prior(rec.position, 1e6)  # the whole map
+    inside = np.flatnonzero(prior.contains(ref_map.positions))
+    assert len(inside) > 2 * cfg.first_stage  # wide enough to be cut
+    wide = localize(ref_map, gray, k=10, prior=prior)
+    assert wide.localized and wide.matches[0].image_id == rec.id
+    ev = wide.evidence
+    assert ev is not None and ev.votes is not None
+    compared = np.flatnonzero(ev.votes > 0)
+    per_condition = np.bincount(refs.conditions[compared])
+    assert per_condition.max() <= cfg.first_stage
+    assert np.isin(ev.shortlist, compared).sum() >= 1
+    row = int(np.flatnonzero(refs.image_ids == rec.id)[0])
+    assert row in compared
+    # the cut is by whole-image likeness alone: a prior already small is left whole
+    small = inside[: cfg.first_stage]
+    assert prior_best(refs, small, None, None, cfg).tolist() == small.tolist()

@@ -119,3 +119,28 @@ def test_a_second_round_is_verified_and_can_answer(
     )
     assert top + 1 in ev.conditions.tolist()
     assert result.localized and result.matches[0].name == "n23.png"
+
+
+def test_verification_on_two_threads_is_the_one_thread_answer(small_map_dir: Path) -> None:
+    """A photo's candidates verify side by side on the request's threads (each RANSAC seeds
+    itself): the inliers, the shortlist and the answer are those of one thread."""
+    import faiss
+
+    from app.maps.store import open_map
+
+    ref_map = open_map(small_map_dir)
+    before = faiss.omp_get_max_threads()
+    try:
+        for seq in (3, 11, 20):
+            rec = ref_map.image(int(ref_map.image_ids[seq]))
+            gray = cv2.imread(str(small_map_dir / "images" / rec.name), cv2.IMREAD_GRAYSCALE)
+            got = []
+            for threads in (1, 2):
+                faiss.omp_set_num_threads(threads)
+                res = localize(ref_map, gray, k=3, with_pose=False)
+                ev = res.evidence
+                assert ev is not None
+                got.append((ev.inliers.tolist(), ev.shortlist.tolist(), res.matches[0].image_id))
+            assert got[0] == got[1] and max(got[0][0]) > 0
+    finally:
+        faiss.omp_set_num_threads(before)
