@@ -100,6 +100,31 @@ class FirstStage:
         order = np.argsort(-s, kind="stable")[:k]
         return s[order], np.where(np.isfinite(s[order]), rows[order], -1)
 
+    def scores(self, code: np.ndarray, rows: np.ndarray) -> np.ndarray:
+        """(n,) float64 likeness of a (1, d) code to each of the given map rows (their exact
+        codes: the base's read from storage, 2 bytes a value; an added image's from memory);
+        -inf for a row that has no code."""
+        rows = np.asarray(rows, np.int64)
+        n = int(max(rows.max(initial=-1), self.row_of_base.max(initial=-1),
+                    self.delta_rows.max(initial=-1))) + 1  # fmt: skip
+        base_of = np.full(n, -1, np.int64)
+        valid = np.flatnonzero(self.row_of_base >= 0)
+        base_of[self.row_of_base[valid]] = valid
+        added = np.full(n, -1, np.int64)
+        added[self.delta_rows] = np.arange(len(self.delta_rows))
+        out = np.full(len(rows), -np.inf)
+        b = base_of[rows]
+        if (b >= 0).any():
+            sel = np.flatnonzero(b >= 0)
+            order = np.argsort(b[sel])  # read the memory-mapped codes in storage order
+            got = np.asarray(self.codes[b[sel][order]], np.float32) @ code[0].astype(np.float32)
+            out[sel[order]] = got
+        a = added[rows]
+        if (a >= 0).any():
+            sel = np.flatnonzero(a >= 0)
+            out[sel] = self.delta_codes[a[sel]] @ code[0]
+        return out
+
     def memory_bytes(self) -> tuple[int, int]:
         """(bytes this first stage keeps in memory whatever the map's size: the projection
         and the vocabulary; bytes that grow with the references: the code index, its row

@@ -26,26 +26,43 @@ PRIOR_BESIDE_LIMIT = 200  # a session prior's references compared beside a first
 
 
 def prior_best(
+    ref_map: ReferenceMap,
     refs: References,
     answerable: np.ndarray,
-    query_vlad: np.ndarray | None,
+    desc: np.ndarray,
     query_hog: np.ndarray | None,
+    query_vlad: np.ndarray | None,
     cfg: RecognitionConfig,
 ) -> np.ndarray:
     """The rows of a comparing prior the photo's local features are searched over: all of
-    them when they are no more than ``cfg.first_stage`` a condition, else the
-    ``cfg.first_stage`` best of each condition by whole-image likeness (VLAD, HOG), as a
-    two-stage map's first stage hands on. So a wide radius costs the search of a shortlist,
-    not of every reference it holds (which, past a few dozen, is slower than no prior)."""
+    them when they are no more than ``cfg.first_stage``, else the ``cfg.first_stage`` best of
+    each condition by whole-image likeness, as a two-stage map's first stage hands on: on
+    such a map by its codes (``FirstStage.scores``: 512 bytes a reference read; a prior
+    holding most of the map takes the first stage's own search within it instead), on a small
+    one by VLAD and HOG. So a wide radius costs the search of a shortlist, not of every
+    reference it holds (which, past a few dozen, is slower than no prior)."""
     if len(answerable) <= cfg.first_stage:
         return answerable
+    stage = getattr(ref_map, "first_stage", None)
     cues = []
-    if refs.vlad is not None and query_vlad is not None:
-        cues.append(np.asarray(refs.vlad[answerable], np.float64) @ query_vlad)
-    if refs.hog is not None and query_hog is not None:
-        cues.append(np.asarray(refs.hog[answerable], np.float64) @ np.asarray(query_hog))
+    if stage is not None and len(desc):
+        code = stage.encode(desc, query_hog, query_vlad)
+        if 2 * len(answerable) > len(refs.image_ids):
+            # a prior holding most of the map narrows little: the first stage's own search
+            # (its index, not every code read), kept within the prior
+            _, rows = stage.search(code, 4 * cfg.first_stage)
+            within = rows[(rows >= 0) & np.isin(rows, answerable)][: cfg.first_stage]
+            if len(within):
+                return np.sort(within).astype(np.int64)
+        cues.append(stage.scores(code, answerable))
+    else:
+        if refs.vlad is not None and query_vlad is not None:
+            cues.append(np.asarray(refs.vlad[answerable], np.float64) @ query_vlad)
+        if refs.hog is not None and query_hog is not None:
+            cues.append(np.asarray(refs.hog[answerable], np.float64) @ np.asarray(query_hog))
     if not cues:
         return answerable
+    cues = [np.where(np.isfinite(c), c, c[np.isfinite(c)].min(initial=0.0)) for c in cues]
     best = shortlist(fuse(cues), refs.conditions[answerable], cfg.first_stage)
     return answerable[np.sort(best)]
 

@@ -124,7 +124,7 @@ def recognize(
     wants = cfg.use_vlad or two_stage
     qv = vlad(desc, refs.words) if wants and refs.words is not None and len(refs.words) else None
     if prior is not None and prior.compare and answerable is not None:
-        answerable = prior_best(refs, answerable, qv, query.hog, cfg)
+        answerable = prior_best(ref_map, refs, answerable, desc, query.hog, qv, cfg)
         first = None  # the prior's own best by whole-image likeness stand for the first stage
     else:
         first = candidate_rows(ref_map, query, desc, cfg, qv)  # None: every reference

@@ -180,4 +180,5 @@ def test_a_wide_prior_compares_its_best_by_appearance(small_map_dir: Path) -> No
     assert row in compared
     # the cut is by whole-image likeness alone: a prior already small is left whole
     small = inside[: cfg.first_stage]
-    assert prior_best(refs, small, None, None, cfg).tolist() == small.tolist()
+    none = np.zeros((0, 64), np.float32)
+    assert prior_best(ref_map, refs, small, none, None, None, cfg).tolist() == small.tolist()

@@ -111,3 +111,29 @@ def test_opening_checks_the_local_arrays_by_size_and_deep_reads_them(
     kp.write_bytes(bytes(data[:-8]))
     with pytest.raises(MapError, match="size"):
         open_map(path)
+
+
+def test_a_wide_prior_on_a_two_stage_map_compares_its_best_by_code(halves: dict) -> None:
+    """A prior wider than the first stage's shortlist: its references ranked by their codes
+    (read for the prior's rows alone), the best ``first_stage`` searched; the answer stays
+    inside the ball and is the one the whole map gives where the ball holds it."""
+    from app.localize.place.prior import Prior
+    from app.localize.place.references import references
+
+    two = open_map(halves["two"])
+    stage = two.first_stage
+    assert stage is not None
+    cfg = replace(RecognitionConfig(), first_stage=6, shortlist=6)
+    refs = references(two)
+    # the codes of given rows are the ones the first stage searches
+    code = stage.encode(halves["queries"][0].descriptors[:1000], halves["queries"][0].hog)
+    top_scores, top_rows = stage.search(code, 5)
+    np.testing.assert_allclose(stage.scores(code, top_rows), top_scores, rtol=1e-3, atol=1e-4)
+    for q, im in zip(halves["queries"], halves["odd"], strict=True):
+        free = recognize(two, q, cfg)
+        prior = Prior(im.position, 1e6)  # every reference
+        rec = recognize(two, q, cfg, prior=prior)
+        assert rec.evidence.votes is not None
+        compared = np.flatnonzero(rec.evidence.votes > 0)  # only the searched get votes
+        assert np.bincount(refs.conditions[compared]).max() <= cfg.first_stage  # a round each
+        assert int(rec.order[0]) == int(free.order[0])
