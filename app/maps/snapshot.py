@@ -277,11 +277,26 @@ class Map:
         return hog if float(np.linalg.norm(hog)) > 0 else None
 
     def features(self, image_id: int) -> Any:
-        """``app.features.Features`` of a stored image (strongest first, as extracted)."""
+        """``app.features.Features`` of a stored image (strongest first, as extracted): its
+        keypoint arrays alone (no histogram or HOG read: a verification reads 10 of these)."""
         from app.features import Features
 
-        f = self.image_features(image_id)
-        return Features(**{k: getattr(f, k) for k in KEYPOINT_FIELDS})
+        if int(image_id) not in self._rows:
+            raise NotFound(f"image {image_id} is not in map {self.name!r}")
+        for i, f in self._delta:
+            if i == image_id:
+                return Features(**{k: getattr(f, k) for k in KEYPOINT_FIELDS})
+        s, e = self._span(int(image_id))
+        a = self._base.arrays
+        return Features(
+            xy=np.asarray(a["kp_xy"][s:e]),
+            size=np.asarray(a["kp_size"][s:e]),
+            angle=np.asarray(a["kp_angle"][s:e]),
+            response=np.asarray(a["kp_response"][s:e]),
+            octave=np.asarray(a["kp_octave"][s:e]),
+            laplacian=np.asarray(a["desc_laplacian"][s:e]),
+            descriptors=np.asarray(a["descriptors"][s:e], np.float32),
+        )
 
     def observed_points(self, image_id: int) -> np.ndarray:
         if int(image_id) not in self._rows:
