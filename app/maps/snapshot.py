@@ -252,22 +252,28 @@ class Map:
         for i, f in self._delta:
             if i == image_id:
                 return f
-        s, e = self._span(int(image_id))
-        a = self._base.arrays
         row = self._rows[int(image_id)]
         return ImageFeatures(
-            xy=np.asarray(a["kp_xy"][s:e]),
-            size=np.asarray(a["kp_size"][s:e]),
-            angle=np.asarray(a["kp_angle"][s:e]),
-            response=np.asarray(a["kp_response"][s:e]),
-            octave=np.asarray(a["kp_octave"][s:e]),
-            laplacian=np.asarray(a["desc_laplacian"][s:e]),
-            descriptors=np.asarray(a["descriptors"][s:e], np.float32),
+            **self._base_keypoints(int(image_id)),
             histogram=self._histogram(int(image_id)),
             width=row.width,
             height=row.height,
             hog=self._base_hog(int(image_id)),
         )
+
+    def _base_keypoints(self, image_id: int) -> dict[str, np.ndarray]:
+        """The keypoint arrays (``KEYPOINT_FIELDS``) of a base image, read from storage."""
+        s, e = self._span(image_id)
+        a = self._base.arrays
+        return {
+            "xy": np.asarray(a["kp_xy"][s:e]),
+            "size": np.asarray(a["kp_size"][s:e]),
+            "angle": np.asarray(a["kp_angle"][s:e]),
+            "response": np.asarray(a["kp_response"][s:e]),
+            "octave": np.asarray(a["kp_octave"][s:e]),
+            "laplacian": np.asarray(a["desc_laplacian"][s:e]),
+            "descriptors": np.asarray(a["descriptors"][s:e], np.float32),
+        }
 
     def _base_hog(self, image_id: int) -> np.ndarray | None:
         a = self._base.arrays
@@ -286,17 +292,7 @@ class Map:
         for i, f in self._delta:
             if i == image_id:
                 return Features(**{k: getattr(f, k) for k in KEYPOINT_FIELDS})
-        s, e = self._span(int(image_id))
-        a = self._base.arrays
-        return Features(
-            xy=np.asarray(a["kp_xy"][s:e]),
-            size=np.asarray(a["kp_size"][s:e]),
-            angle=np.asarray(a["kp_angle"][s:e]),
-            response=np.asarray(a["kp_response"][s:e]),
-            octave=np.asarray(a["kp_octave"][s:e]),
-            laplacian=np.asarray(a["desc_laplacian"][s:e]),
-            descriptors=np.asarray(a["descriptors"][s:e], np.float32),
-        )
+        return Features(**self._base_keypoints(int(image_id)))
 
     def observed_points(self, image_id: int) -> np.ndarray:
         if int(image_id) not in self._rows:
