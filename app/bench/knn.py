@@ -33,6 +33,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--map", type=Path, default=None, help="a map whose descriptors to use")
     p.add_argument("--repeats", type=int, default=7, help="timed searches per case (default 7)")
     p.add_argument("-k", type=int, default=16, help="neighbours (default 16)")
+    p.add_argument("--sizes", default=",".join(map(str, SIZES)),
+                   help="reference descriptors searched (comma list)")  # fmt: skip
     add_json_argument(p)
 
 
@@ -53,8 +55,11 @@ def main(args: argparse.Namespace) -> int:
     from app.maps.exact_knn import exact_knn
     from app.maps.index import EXACT_BLAS_FROM
 
+    sizes = [int(v) for v in str(args.sizes).split(",") if v.strip()]
+    if not sizes or min(sizes) < 1 or args.repeats < 1:
+        raise SystemExit("--sizes must list positive counts and --repeats be >= 1")
     rng = np.random.default_rng(0)
-    pool = _descriptors(args.map, 1_000 + max(SIZES), rng)
+    pool = _descriptors(args.map, 1_000 + max(sizes), rng)
     q, base = pool[:1_000], pool[1_000:]
     figures: dict[str, Any] = {"queries": len(q), "k": args.k}
     print(f"queries {len(q)}, k {args.k}; ms median of {args.repeats}")
@@ -63,7 +68,7 @@ def main(args: argparse.Namespace) -> int:
     try:
         for threads in (1, 2):
             faiss.omp_set_num_threads(threads)
-            for n in SIZES:
+            for n in sizes:
                 xb = base[:n]
                 ms: dict[str, list[float]] = {kind: [] for kind in kinds}
                 for r in range(args.repeats + 1):
