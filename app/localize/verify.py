@@ -13,25 +13,15 @@ alike; it needs no camera intrinsics. The threshold is relative to the photo's s
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from typing import Any
 
 import cv2
 import faiss
 import numpy as np
 
-from app.maps.exact_knn import spread
 from app.maps.model import ReferenceMap
 
 MIN_MATCHES = 8  # the fundamental matrix needs 8 correspondences (7 minimal, 8 stable)
-
-
-def each_candidate(one: Callable[[int], None], n: int) -> None:
-    """Runs ``one(j)`` for j in 0..n-1 (each writes its own result slots), spread over the
-    request's threads (``app.maps.exact_knn.spread``). OpenCV's RANSAC releases the GIL, so
-    one photo's candidates verify side by side; each candidate's RANSAC seeds itself, so the
-    inliers are those of one thread."""
-    spread(one, n)
 
 
 def search_one_thread(index: faiss.Index, queries: np.ndarray, k: int) -> tuple[Any, Any]:

@@ -76,3 +76,18 @@ def exact_knn(q: np.ndarray, xb: np.ndarray, k: int) -> tuple[np.ndarray, np.nda
 
     spread(one, len(bounds) - 1)
     return dist, ids
+
+
+def block_knn(
+    q: np.ndarray, xb: np.ndarray, ids: np.ndarray, k: int, fill: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """(dist (Q, k) float32, ids (Q, k) int64) of each row of ``q`` among a block of
+    reference descriptors ``xb`` (N, D) whose global descriptor ids are ``ids`` (N,): the
+    ``exact_knn`` neighbours named by those ids; past the block's end ``fill`` and -1."""
+    dist = np.full((len(q), k), fill, np.float32)
+    out = np.full((len(q), k), -1, np.int64)
+    kk = min(k, len(ids))
+    if kk and len(q):
+        d, i = exact_knn(q, xb, kk)
+        dist[:, :kk], out[:, :kk] = d, np.where(i >= 0, ids[np.maximum(i, 0)], -1)
+    return dist, out

@@ -17,7 +17,7 @@ from app.describe.extract import ImageFeatures
 from app.describe.global_desc import vlad
 from app.maps import db
 from app.maps import first_stage as fs
-from app.maps.exact_knn import exact_knn
+from app.maps.exact_knn import block_knn
 from app.maps.global_index import Projection, joined
 
 # References the first stage hands a bare k-NN search (``Map.search`` on a two-stage map,
@@ -146,13 +146,7 @@ def knn(
     (``descriptor_block``) searched exactly."""
     _, rows = stage.search(stage.encode(q, None), SEARCH_SHORTLIST)
     xb, gids = descriptor_block(image_ids[rows[rows >= 0]])
-    dist = np.full((len(q), k), np.finfo(np.float32).max, np.float32)
-    out = np.full((len(q), k), -1, np.int64)
-    kk = min(k, len(gids))
-    if kk and len(q):
-        d, i = exact_knn(q, xb, kk)
-        dist[:, :kk], out[:, :kk] = d, np.where(i >= 0, gids[np.maximum(i, 0)], -1)
-    return dist, out
+    return block_knn(q, xb, gids, k, float(np.finfo(np.float32).max))
 
 
 def info(stage: fs.FirstStage, n_images: int, n_descriptors: int, dim: int) -> dict[str, Any]:

@@ -16,7 +16,7 @@ from app.localize.place.fusion import fuse, shortlist
 from app.localize.place.prior import Prior, descriptor_rows
 from app.localize.place.references import References
 from app.localize.place.settings import RecognitionConfig
-from app.maps.exact_knn import exact_knn
+from app.maps.exact_knn import block_knn
 from app.maps.model import ReferenceMap
 
 # A prior's candidates are searched exactly up to this many descriptors (a few ms); beyond,
@@ -142,11 +142,5 @@ def pool_search(
     ids = descriptor_rows(ref_map, refs.row_of_image, len(refs.image_ids)).of(pool)
     if len(ids) > PRIOR_EXACT_LIMIT:
         return None
-    dist = np.full((len(desc), cfg.knn), np.inf, np.float32)
-    out = np.full((len(desc), cfg.knn), -1, np.int64)
-    k = min(cfg.knn, len(ids))
-    if k:
-        xb = np.ascontiguousarray(np.asarray(ref_map.descriptors)[ids], np.float32)
-        d, i = exact_knn(desc, xb, k)
-        dist[:, :k], out[:, :k] = d, np.where(i >= 0, ids[np.maximum(i, 0)], -1)
-    return dist, out
+    xb = np.ascontiguousarray(np.asarray(ref_map.descriptors)[ids], np.float32)
+    return block_knn(desc, xb, ids, cfg.knn, np.inf)

@@ -71,13 +71,13 @@ from app.localize.place.shortlist import candidate_rows, pool_knn
 from app.localize.place.zoom import along_route, log_spread_zoom, log_zoom
 from app.localize.verify import (
     MIN_MATCHES,
-    each_candidate,
     fundamental_mask,
     knn_putatives,
     mutual_matches,
     one_to_one,
 )
 from app.maps.calibration_meta import MapCalibration
+from app.maps.exact_knn import spread
 from app.maps.model import ReferenceMap
 
 # Inliers nearer their centre than this share of the working width are left out of the
@@ -282,7 +282,9 @@ def _verify(
                 np.asarray(ref.size)[ri[mask]] / float(refs.widths[c]),
             )
 
-    each_candidate(one, len(cand))
+    # side by side on the request's threads: OpenCV's RANSAC releases the GIL and seeds
+    # itself per candidate, so the inliers are those of one thread
+    spread(one, len(cand))
     return out, zoom, zoom_se
 
 

@@ -17,7 +17,7 @@ import numpy as np
 from app.describe.extract import ImageFeatures
 from app.localize.place.references import References
 from app.localize.place.settings import RecognitionConfig
-from app.maps.exact_knn import exact_knn
+from app.maps.exact_knn import block_knn
 from app.maps.model import ReferenceMap
 
 
@@ -49,10 +49,4 @@ def pool_knn(
     """(dist (Q, knn) float32 squared L2, ids (Q, knn) int64 global descriptor ids; -1 past
     the end) of an exact search over the local descriptors of the ``pool`` rows alone."""
     xb, gids = ref_map.descriptor_block(refs.image_ids[pool])
-    dist = np.full((len(desc), cfg.knn), np.finfo(np.float32).max, np.float32)
-    out = np.full((len(desc), cfg.knn), -1, np.int64)
-    k = min(cfg.knn, len(gids))
-    if k and len(desc):
-        d, i = exact_knn(desc, xb, k)
-        dist[:, :k], out[:, :k] = d, np.where(i >= 0, gids[np.maximum(i, 0)], -1)
-    return dist, out
+    return block_knn(desc, xb, gids, cfg.knn, float(np.finfo(np.float32).max))
