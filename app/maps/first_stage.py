@@ -11,6 +11,7 @@ beside it; removed ones are skipped.
 
 from __future__ import annotations
 
+from functools import cached_property
 from typing import Any
 
 import numpy as np
@@ -104,26 +105,33 @@ class FirstStage:
         """(n,) float64 likeness of a (1, d) code to each of the given map rows (their exact
         codes: the base's read from storage, 2 bytes a value; an added image's from memory);
         -inf for a row that has no code."""
+        base_of, added = self._code_of_row
         rows = np.asarray(rows, np.int64)
-        n = int(max(rows.max(initial=-1), self.row_of_base.max(initial=-1),
-                    self.delta_rows.max(initial=-1))) + 1  # fmt: skip
-        base_of = np.full(n, -1, np.int64)
-        valid = np.flatnonzero(self.row_of_base >= 0)
-        base_of[self.row_of_base[valid]] = valid
-        added = np.full(n, -1, np.int64)
-        added[self.delta_rows] = np.arange(len(self.delta_rows))
+        rows = np.where((rows >= 0) & (rows < len(base_of) - 1), rows, len(base_of) - 1)
         out = np.full(len(rows), -np.inf)
-        b = base_of[rows]
+        b, a = base_of[rows], added[rows]
         if (b >= 0).any():
             sel = np.flatnonzero(b >= 0)
             order = np.argsort(b[sel])  # read the memory-mapped codes in storage order
             got = np.asarray(self.codes[b[sel][order]], np.float32) @ code[0].astype(np.float32)
             out[sel[order]] = got
-        a = added[rows]
         if (a >= 0).any():
             sel = np.flatnonzero(a >= 0)
             out[sel] = self.delta_codes[a[sel]] @ code[0]
         return out
+
+    @cached_property
+    def _code_of_row(self) -> tuple[np.ndarray, np.ndarray]:
+        """((R + 1,) base code of each map row, (R + 1,) added code of each map row; -1:
+        none, and the last entry -1 for any row beyond), made once: ``scores`` looks rows up
+        on every query with a prior."""
+        n = int(max(self.row_of_base.max(initial=-1), self.delta_rows.max(initial=-1))) + 2
+        base_of = np.full(n, -1, np.int64)
+        valid = np.flatnonzero(self.row_of_base >= 0)
+        base_of[self.row_of_base[valid]] = valid
+        added = np.full(n, -1, np.int64)
+        added[self.delta_rows] = np.arange(len(self.delta_rows))
+        return base_of, added
 
     def memory_bytes(self) -> tuple[int, int]:
         """(bytes this first stage keeps in memory whatever the map's size: the projection
