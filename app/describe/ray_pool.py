@@ -9,11 +9,17 @@ counts the photos done over the whole cluster, in the order they finish. A task 
 dies (a lost node, a killed process) is run again elsewhere, up to ``MAX_RETRIES`` times;
 only a photo that fails every time fails the build, naming it.
 
+A task's result is copied out of the object store as it arrives: Ray hands its numpy arrays
+back as read-only views of the store, which keep the result pinned there while the build holds
+it (5,160 photos' features are ~1 GB, a worker's store a few hundred MB: the store spills to
+disk and the build crawls). Photo bytes in flight are bounded too (``IN_FLIGHT_BYTES``).
+
 Ray is an optional extra: ``pip install '.[cluster]'``.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -24,6 +30,7 @@ from app.progress import ProgressFn
 
 MAX_RETRIES = 4  # runs of a task whose worker died, beyond the first
 IN_FLIGHT = 64  # tasks submitted ahead of those done: bounds the photos held by the cluster
+IN_FLIGHT_BYTES = 64 << 20  # and their photos' bytes (at least one task whatever its size)
 
 
 def _ray() -> Any:
@@ -52,11 +59,20 @@ def describe_bytes(data: bytes, name: str, config: ExtractConfig) -> ImageFeatur
     return describe_gray(np.ascontiguousarray(to_gray(image)), config)
 
 
+def _owned(f: ImageFeatures) -> ImageFeatures:
+    """The features in this process's own memory, not views of the object store."""
+    import numpy as np
+
+    copies: dict[str, Any] = {k: np.array(v) for k, v in f.arrays().items()}
+    return dataclasses.replace(f, **copies)
+
+
 def _result(ray: Any, ref: Any, path: Path) -> ImageFeatures:
-    """A task's features; its own error as it was raised (an unreadable photo), or one naming
-    the photo when its worker died more than ``MAX_RETRIES`` times."""
+    """A task's features, copied out of the object store; its own error as it was raised (an
+    unreadable photo), or one naming the photo when its worker died more than ``MAX_RETRIES``
+    times."""
     try:
-        return ray.get(ref)
+        return _owned(ray.get(ref))
     except ray.exceptions.RayTaskError as exc:
         cause = getattr(exc, "cause", None)
         raise (cause if isinstance(cause, Exception) else exc) from None
@@ -88,16 +104,21 @@ def extract_on_ray(
 
         tq = tqdm(total=total, desc="extract (ray)", unit="img")
     try:
-        pending: dict[Any, int] = {}
-        nxt = done = 0
+        pending: dict[Any, tuple[int, int]] = {}  # ref -> (photo, its bytes)
+        nxt = done = held = 0
         while done < total:
-            while nxt < total and len(pending) < IN_FLIGHT:
+            while (
+                nxt < total and len(pending) < IN_FLIGHT and (not pending or held < IN_FLIGHT_BYTES)
+            ):
                 p = Path(paths[nxt])
-                pending[task.remote(p.read_bytes(), p.name, config)] = nxt
+                data = p.read_bytes()
+                pending[task.remote(data, p.name, config)] = (nxt, len(data))
+                held += len(data)
                 nxt += 1
             ready, _ = ray.wait(list(pending), num_returns=1)
             for ref in ready:
-                n = pending.pop(ref)
+                n, size = pending.pop(ref)
+                held -= size
                 out[n] = _result(ray, ref, Path(paths[n]))
                 done += 1
                 if tq is not None:

@@ -115,3 +115,22 @@ def test_a_ray_build_is_the_local_build_even_with_a_worker_lost(
                       progress=lose_worker)  # fmt: skip
     assert worker.poll() is not None or worker.wait(timeout=60) is not None
     assert _files(again) == _files(local)
+
+
+def test_features_from_the_cluster_are_the_builders_own(
+    cluster: dict, small_scene_dir: Path
+) -> None:
+    """Ray returns numpy arrays as read-only views of its object store, which keep the result
+    pinned there while the build holds it; the features handed back are copies, equal to a
+    local extraction's."""
+    from app.describe.extract import describe_file
+    from app.describe.ray_pool import extract_on_ray
+
+    cfg = preset_config("robust")
+    paths = [im.path for im in load_source(small_scene_dir).images[:3]]
+    got = extract_on_ray(paths, cfg, cluster["address"])
+    for path, f in zip(paths, got, strict=True):
+        want = describe_file(Path(path), cfg)
+        for name, arr in f.arrays().items():
+            assert arr.flags.writeable and arr.flags.owndata, name
+            assert arr.tobytes() == want.arrays()[name].tobytes(), name
