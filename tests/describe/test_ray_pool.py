@@ -120,15 +120,19 @@ def test_a_ray_build_is_the_local_build_even_with_a_worker_lost(
 def test_features_from_the_cluster_are_the_builders_own(
     cluster: dict, small_scene_dir: Path
 ) -> None:
-    """Ray returns numpy arrays as read-only views of its object store, which keep the result
-    pinned there while the build holds it; the features handed back are copies, equal to a
-    local extraction's."""
+    """Ray returns numpy arrays as read-only views of its object store: they kept the result
+    pinned there while the build held it, and once the build's connection ended the store
+    reused that memory, so features held from one build changed under the next one's (on
+    day_left photos 9-26 of 40). The features handed back are copies and stay equal to a
+    local extraction's after another build on the same cluster."""
     from app.describe.extract import describe_file
     from app.describe.ray_pool import extract_on_ray
 
     cfg = preset_config("robust")
-    paths = [im.path for im in load_source(small_scene_dir).images[:3]]
+    images = load_source(small_scene_dir).images
+    paths = [im.path for im in images[:4]]
     got = extract_on_ray(paths, cfg, cluster["address"])
+    extract_on_ray([im.path for im in images[4:10]], cfg, cluster["address"])
     for path, f in zip(paths, got, strict=True):
         want = describe_file(Path(path), cfg)
         for name, arr in f.arrays().items():
