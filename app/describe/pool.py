@@ -13,6 +13,7 @@ from typing import Any
 
 from app.describe.config import ExtractConfig
 from app.describe.extract import ImageFeatures, describe_file, single_threaded
+from app.describe.spool import FeatureSpool, finished, stored_or_list
 from app.progress import ProgressFn
 
 
@@ -39,17 +40,19 @@ def extract_all(
     progress: ProgressFn | None = None,
     bar: bool = False,
     ray_address: str | None = None,
-) -> list[ImageFeatures]:
+    spool: FeatureSpool | None = None,
+) -> Sequence[ImageFeatures]:
     """Features of every path, in order; ``workers`` defaults to the number of cores. With
     ``ray_address``, described on that Ray cluster instead (``app.describe.ray_pool``: the
-    same features)."""
+    same features). With ``spool`` (as long as ``paths``), each photo's features go to it as
+    they arrive and the spool is returned: a list otherwise."""
     if ray_address:
         from app.describe.ray_pool import extract_on_ray
 
-        return extract_on_ray(paths, config, ray_address, progress, bar)
+        return extract_on_ray(paths, config, ray_address, progress, bar, spool)
     total = len(paths)
     workers = max(1, min(workers or os.cpu_count() or 1, total or 1))
-    out: list[ImageFeatures | None] = [None] * total
+    out = stored_or_list(spool, total)
     tq = None
     if bar:
         from tqdm import tqdm
@@ -78,4 +81,4 @@ def extract_all(
     finally:
         if tq is not None:
             tq.close()
-    return [f for f in out if f is not None]
+    return finished(out)

@@ -26,6 +26,7 @@ from typing import Any
 
 from app.describe.config import ExtractConfig
 from app.describe.extract import ImageFeatures
+from app.describe.spool import FeatureSpool, finished, stored_or_list
 from app.progress import ProgressFn
 
 MAX_RETRIES = 4  # runs of a task whose worker died, beyond the first
@@ -89,15 +90,17 @@ def extract_on_ray(
     address: str,
     progress: ProgressFn | None = None,
     bar: bool = False,
-) -> list[ImageFeatures]:
-    """Features of every path, in order, described on the Ray cluster at ``address``."""
+    spool: FeatureSpool | None = None,
+) -> Sequence[ImageFeatures]:
+    """Features of every path, in order, described on the Ray cluster at ``address``; into
+    ``spool`` as they arrive when given (``app.describe.pool.extract_all``)."""
     ray = _ray()
     started = not ray.is_initialized()
     if started:
         ray.init(address=address, logging_level="ERROR", log_to_driver=False)
     task = ray.remote(num_cpus=1, max_retries=MAX_RETRIES, retry_exceptions=False)(describe_bytes)
     total = len(paths)
-    out: list[ImageFeatures | None] = [None] * total
+    out = stored_or_list(spool, total)
     tq = None
     if bar:
         from tqdm import tqdm
@@ -130,4 +133,4 @@ def extract_on_ray(
             tq.close()
         if started:
             ray.shutdown()
-    return [f for f in out if f is not None]
+    return finished(out)

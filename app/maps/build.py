@@ -18,6 +18,7 @@ import numpy as np
 from app.describe.config import ExtractConfig, narrow_photos_warning, resolve_working_width
 from app.describe.extract import ImageFeatures
 from app.describe.pool import extract_all
+from app.describe.spool import FeatureSpool
 from app.errors import InvalidSource, MapError
 from app.maps import db
 from app.maps import index as fx
@@ -132,8 +133,10 @@ def build_map(
     extracted, descriptors indexed and photo pairs matched for the pose points; ``bar`` draws
     a bar for each stage (unless its callback is given). ``features``: the photos' features
     already extracted with ``config`` (resolved), one per photo in order (a benchmark's copies
-    of one photo need it only once); None extracts them. ``seed``: of every training the
-    index and the whole-image descriptors need (the same photos and seed give the same map).
+    of one photo need it only once); None extracts them, each photo's features kept on disk
+    beside ``out`` until the map is written (``app.describe.spool``). ``seed``: of every
+    training the index and the whole-image descriptors need (the same photos and seed give the
+    same map).
     ``ray_address``: extract on that Ray cluster (``app.describe.ray_pool``), the same map.
     Storage only: the localizer's calibrations are made by ``app.localize.prepare.prepare_map``.
     """
@@ -152,13 +155,50 @@ def build_map(
         log.warning("%s: %s", source.name, warning)
     if features is not None and len(features) != len(source.images):
         raise ValueError(f"{len(features)} features for {len(source.images)} photos")
-    feats = (
-        features  # read as needed: a benchmark's may be made on demand, too many to hold
-        if features is not None
-        else extract_all(
-            [im.path for im in source.images], config, workers, progress, bar, ray_address
+    spool = None
+    if features is None:  # extracted here: each photo's features on disk until written
+        spool_dir = out.parent / f".{out.name}.features-{os.getpid()}"
+        shutil.rmtree(spool_dir, ignore_errors=True)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        spool = FeatureSpool(spool_dir, len(source.images))
+    try:
+        feats = (
+            features  # read as needed: a benchmark's may be made on demand, too many to hold
+            if features is not None
+            else extract_all(
+                [im.path for im in source.images],
+                config,
+                workers,
+                progress,
+                bar,
+                ray_address=ray_address,
+                spool=spool,
+            )  # fmt: skip
         )
-    )
+        _write_map(
+            source, out, config, feats, index_kind, seed, name, bar, index_progress,
+            pose_progress,
+        )  # fmt: skip
+    finally:
+        if spool is not None:
+            spool.remove()
+    return open_map(out)
+
+
+def _write_map(
+    source: MapSource,
+    out: Path,
+    config: ExtractConfig,
+    feats: Sequence[ImageFeatures],
+    index_kind: str,
+    seed: int,
+    name: str | None,
+    bar: bool,
+    index_progress: ProgressFn | None,
+    pose_progress: ProgressFn | None,
+) -> None:
+    """``build_map`` once the features are there: the map written in a directory beside
+    ``out`` and renamed onto it (replacing a map there)."""
     tmp = out.parent / f".{out.name}.building-{os.getpid()}"
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir(parents=True)
@@ -223,4 +263,3 @@ def build_map(
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
-    return open_map(out)
