@@ -9,7 +9,7 @@ from __future__ import annotations
 import logging
 import os
 import shutil
-from collections.abc import Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -83,6 +83,14 @@ class _Entries(Sequence[tuple[int, ImageFeatures]]):
     def __init__(self, ids: list[int], feats: Sequence[ImageFeatures]) -> None:
         self._ids, self._feats = ids, feats
 
+    @property
+    def ids(self) -> list[int]:
+        return self._ids
+
+    def by_id(self) -> Mapping[int, ImageFeatures]:
+        """The features by image id, each read when asked (not all held at once)."""
+        return _ById(self)
+
     def __len__(self) -> int:
         return len(self._ids)
 
@@ -90,6 +98,23 @@ class _Entries(Sequence[tuple[int, ImageFeatures]]):
         if isinstance(n, slice):
             return [self[i] for i in range(*n.indices(len(self)))]
         return self._ids[n], self._feats[n]
+
+
+class _ById(Mapping[int, ImageFeatures]):
+    """``_Entries.by_id``."""
+
+    def __init__(self, entries: _Entries) -> None:
+        self._entries = entries
+        self._row = {int(i): n for n, i in enumerate(entries.ids)}
+
+    def __getitem__(self, image_id: int) -> ImageFeatures:
+        return self._entries[self._row[int(image_id)]][1]
+
+    def __iter__(self) -> Iterator[int]:
+        return iter(self._row)
+
+    def __len__(self) -> int:
+        return len(self._row)
 
 
 def _points(
@@ -238,8 +263,7 @@ def _write_map(
         if len(dims) > 1:
             raise MapError("images gave descriptors of different lengths; check SURF settings")
         dim = dims.pop() if dims else 64
-        seen = dict(entries) if len(points[0]) else {}
-        pdesc = point_descriptors(len(points[0]), dim, seen, *points[1:4])
+        pdesc = point_descriptors(len(points[0]), dim, entries.by_id(), *points[1:4])
         spec = fx.choose_spec(n_desc, index_kind, seed)
         if bar:  # a bar for each stage whose callback is not given
             index_progress = index_progress or Stage("index", "descriptor", bar=True)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import os
 import shutil
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -32,7 +32,7 @@ POINT_RADIUS_PX = 3.0  # an observation takes the descriptor of a keypoint this 
 def point_descriptors(
     n_points: int,
     dim: int,
-    feats: dict[int, ImageFeatures],
+    feats: Mapping[int, ImageFeatures],
     obs_point: np.ndarray,
     obs_image: np.ndarray,
     obs_xy: np.ndarray,
