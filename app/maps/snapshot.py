@@ -21,6 +21,7 @@ from app.maps import db
 from app.maps import index as fx
 from app.maps import pose_points as pose
 from app.maps import snapshot_globals as sg
+from app.maps import snapshot_reads as rd
 from app.maps.delta_index import DeltaIndex, delta_index
 from app.maps.descriptor_buffer import DescriptorBuffer, grow_descriptors
 from app.maps.generation import TWO_STAGE
@@ -63,25 +64,19 @@ class Map:
         self.dim = int(manifest["dim"])
         self._base = base
         self._delta = delta
+        self._added = dict(delta)  # the photos added since the base, by image id
         ba = base.arrays
         base_ids = np.asarray(ba["image_ids"], np.int64)
         offsets = np.asarray(ba["offsets"], np.int64)
         nb = int(offsets[-1])
-        # descriptor ranges: image id -> (start, count) in the global id space
-        ranges = {
-            int(i): (int(offsets[r]), int(offsets[r + 1] - offsets[r]))
-            for r, i in enumerate(base_ids)
-        }
-        start = nb
-        for image_id, f in delta:
-            ranges[image_id] = (start, len(f.xy))
-            start += len(f.xy)
-        self.n_descriptors = start
+        # who owns each global descriptor id (the per-descriptor arrays below are made from
+        # it on demand: a two-stage map's search never needs them)
+        self._layout = rd.layout(base_ids, offsets, delta)
+        self.n_descriptors = self._layout.n_descriptors
         present = {r.id for r in rows}
-        missing = [r.id for r in rows if r.id not in ranges]
+        missing = [r.id for r in rows if r.id not in self._layout.ranges]
         if missing:
             raise MapError(f"{self.path}: images {missing[:5]} have no features; rebuild the map")
-        self._ranges = ranges
         self._rows = {r.id: r for r in rows}
         order = sorted(rows, key=lambda r: (r.sequence, r.id))
         self.image_ids = np.array([r.id for r in order], np.int64)
@@ -89,20 +84,9 @@ class Map:
         self._row_index = {int(i): n for n, i in enumerate(self.image_ids)}
         hist_of = {int(i): r for r, i in enumerate(base_ids)}
         self.two_stage = self.index_spec.kind == TWO_STAGE
-        gone = [i for i in ranges if i not in present]
-        self.removed_ids = np.array(sorted(gone), np.int64)
-        self._excluded = (
-            np.concatenate([np.arange(*self._span(i)) for i in gone])
-            if gone
-            else np.zeros(0, np.int64)
-        )
-        # who owns each global descriptor id: the image ids of the descriptor ranges in id
-        # order and their starts (the per-descriptor arrays below are made from them on
-        # demand: a two-stage map's search never needs them)
-        owners = [*base_ids.tolist(), *(i for i, _ in delta)]
-        starts = [*offsets[:-1].tolist(), *(ranges[i][0] for i, _ in delta)]
-        self.descriptor_owners = np.array(owners, np.int64)
-        self.descriptor_starts = np.array([*starts, start], np.int64)
+        self.removed_ids, self._excluded = self._layout.removed(present)
+        self.descriptor_owners = self._layout.owners
+        self.descriptor_starts = self._layout.starts
         self.config = self.extract_config.surf_config()
         self._delta_index: DeltaIndex | None = None
         self._grow: DescriptorBuffer | None = None
@@ -133,7 +117,7 @@ class Map:
         self._delta_vlad: dict[int, np.ndarray] = {}
         known = parent._delta_vlad if parent is not None else {}
         g = sg.load(
-            self._base.arrays, self._base.index, order, base_row, dict(self._delta), known,
+            self._base.arrays, self._base.index, order, base_row, self._added, known,
             self._delta_vlad, self.two_stage,
         )  # fmt: skip
         self.global_hog, self.global_vlad = g.hog, g.vlad
@@ -161,9 +145,9 @@ class Map:
         return out
 
     def _histogram(self, image_id: int) -> np.ndarray:
-        for i, f in self._delta:
-            if i == image_id:
-                return np.asarray(f.histogram, np.float32)
+        f = self._added.get(int(image_id))
+        if f is not None:
+            return np.asarray(f.histogram, np.float32)
         return np.asarray(self._base.arrays["histograms"][self._base_row[image_id]], np.float32)
 
     @cached_property
@@ -211,28 +195,18 @@ class Map:
         """(descriptors (n, D) float32, global ids (n,) int64) of the given images, read from
         storage (a base image's rows of the memory-mapped generation; an added one's from
         memory), in the order given."""
-        parts, ids = [], []
         base = self._base.arrays["descriptors"]
-        delta = dict(self._delta)
-        for i in np.asarray(image_ids, np.int64):
-            s, e = self._span(int(i))
-            f = delta.get(int(i))
-            parts.append(f.descriptors if f is not None else np.asarray(base[s:e], np.float32))
-            ids.append(np.arange(s, e, dtype=np.int64))
-        if not parts:
-            return np.zeros((0, self.dim), np.float32), np.zeros(0, np.int64)
-        return np.ascontiguousarray(np.concatenate(parts), np.float32), np.concatenate(ids)
+        return rd.descriptor_block(base, self._layout, self._added, image_ids, self.dim)
 
     # -- ReferenceMap ---------------------------------------------------------------------
     def _span(self, image_id: int) -> tuple[int, int]:
-        s, n = self._ranges[image_id]
-        return s, s + n
+        return self._layout.span(image_id)
 
     def image(self, image_id: int) -> ImageRecord:
         row = self._rows.get(int(image_id))
         if row is None:
             raise NotFound(f"image {image_id} is not in map {self.name!r}")
-        return record_of(row, self._ranges[row.id][1])
+        return record_of(row, self._layout.ranges[row.id][1])
 
     def images(self) -> list[ImageRecord]:
         """Every image record in row order."""
@@ -249,38 +223,17 @@ class Map:
         """Stored keypoints/descriptors/histogram of one image (``ImageFeatures``)."""
         if int(image_id) not in self._rows:
             raise NotFound(f"image {image_id} is not in map {self.name!r}")
-        for i, f in self._delta:
-            if i == image_id:
-                return f
+        f = self._added.get(int(image_id))
+        if f is not None:
+            return f
         row = self._rows[int(image_id)]
         return ImageFeatures(
-            **self._base_keypoints(int(image_id)),
+            **rd.base_keypoints(self._base.arrays, *self._span(int(image_id))),
             histogram=self._histogram(int(image_id)),
             width=row.width,
             height=row.height,
-            hog=self._base_hog(int(image_id)),
+            hog=rd.base_hog(self._base.arrays, self._base_row[int(image_id)]),
         )
-
-    def _base_keypoints(self, image_id: int) -> dict[str, np.ndarray]:
-        """The keypoint arrays (``KEYPOINT_FIELDS``) of a base image, read from storage."""
-        s, e = self._span(image_id)
-        a = self._base.arrays
-        return {
-            "xy": np.asarray(a["kp_xy"][s:e]),
-            "size": np.asarray(a["kp_size"][s:e]),
-            "angle": np.asarray(a["kp_angle"][s:e]),
-            "response": np.asarray(a["kp_response"][s:e]),
-            "octave": np.asarray(a["kp_octave"][s:e]),
-            "laplacian": np.asarray(a["desc_laplacian"][s:e]),
-            "descriptors": np.asarray(a["descriptors"][s:e], np.float32),
-        }
-
-    def _base_hog(self, image_id: int) -> np.ndarray | None:
-        a = self._base.arrays
-        if "global_hog" not in a:
-            return None
-        hog = np.asarray(a["global_hog"][self._base_row[image_id]])
-        return hog if float(np.linalg.norm(hog)) > 0 else None
 
     def features(self, image_id: int) -> Any:
         """``app.features.Features`` of a stored image (strongest first, as extracted): its
@@ -289,10 +242,10 @@ class Map:
 
         if int(image_id) not in self._rows:
             raise NotFound(f"image {image_id} is not in map {self.name!r}")
-        for i, f in self._delta:
-            if i == image_id:
-                return Features(**{k: getattr(f, k) for k in KEYPOINT_FIELDS})
-        return Features(**self._base_keypoints(int(image_id)))
+        f = self._added.get(int(image_id))
+        if f is not None:
+            return Features(**{k: getattr(f, k) for k in KEYPOINT_FIELDS})
+        return Features(**rd.base_keypoints(self._base.arrays, *self._span(int(image_id))))
 
     def observed_points(self, image_id: int) -> np.ndarray:
         if int(image_id) not in self._rows:

@@ -117,8 +117,7 @@ def test_a_round_added_to_an_hnsw_map_is_searched_through_its_own_graph(
     assert m._delta_index is not None and m._delta_index.approximate
     for snap in (writer.snapshot, m):
         for image_id in added[-3:]:
-            lo, count = snap._ranges[image_id]
-            q = np.asarray(snap.descriptors[lo : lo + count])
+            q, _ = snap.descriptor_block(np.array([image_id]))
             _, ids = snap.search(q, 2, 16)
             hit = np.asarray(snap.desc_image)[ids[:, 0]]
             assert np.mean(hit == image_id) > 0.9
