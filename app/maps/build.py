@@ -198,7 +198,7 @@ def build_map(
                 bar,
                 ray_address=ray_address,
                 spool=spool,
-            )  # fmt: skip
+            )
         )
         _write_map(
             source, out, config, feats, index_kind, seed, name, bar, index_progress,

@@ -3,8 +3,8 @@
 A snapshot (``app.maps.snapshot.Map``) numbers its descriptors globally: the base
 generation's rows 0..Nb-1 (memory-mapped arrays, ``offsets`` giving each base photo's
 span), then the photos added since, in order (in memory). ``layout`` makes the tables that say
-which photo owns which ids; the readers below take a photo's keypoints, HOG or histogram from
-the base arrays without touching any other photo's rows.
+which photo owns which ids; the readers below take a photo's keypoints, HOG or descriptor
+block from the base arrays without touching any other photo's rows.
 """
 
 from __future__ import annotations
