@@ -60,13 +60,16 @@ async def read_image_bytes(
     content_type = request.headers.get("content-type", "")
     if content_type.lower().startswith("multipart/form-data"):
         form = await request.form(max_files=2, max_fields=10)
-        refuse_repeated_fields(form)
-        field = form.get("image")
-        if field is None:
-            raise InvalidImage("missing multipart field 'image' (the photo to localize)")
-        if not isinstance(field, UploadFile):
-            raise InvalidImage("multipart field 'image' must be a file, not a text value")
-        return await field.read()
+        try:
+            refuse_repeated_fields(form)
+            field = form.get("image")
+            if field is None:
+                raise InvalidImage("missing multipart field 'image' (the photo to localize)")
+            if not isinstance(field, UploadFile):
+                raise InvalidImage("multipart field 'image' must be a file, not a text value")
+            return await field.read()
+        finally:  # its spooled files (on disk past 1 MB) go now, not when collected
+            await form.close()
     if not content_type:
         raise UnsupportedMediaType(f"no content type; {ACCEPTED}")
     check_image_content_type(content_type)

@@ -130,3 +130,31 @@ def test_what_is_no_photo_is_told_the_formats_that_work() -> None:
         ok, buf = cv2.imencode(ext, img, params)
         assert ok
         np.testing.assert_array_equal(decode_photo(buf.tobytes(), 10**8).gray, grey)
+
+
+def test_a_multipart_photo_leaves_no_spooled_file_open() -> None:
+    """The multipart form /localize parses itself is closed once its photo is read: an
+    upload past starlette's 1 MB spool is a temporary file on disk, held until then."""
+    import asyncio
+
+    import httpx
+    from starlette.requests import Request
+
+    from app.api.uploads import read_image_bytes
+
+    photo = bytes(range(256)) * (6 * 1024)  # 1.5 MB
+    built = httpx.Request("POST", "http://h/localize", files={"image": ("a.jpg", photo)})
+    body = built.read()
+    scope = {
+        "type": "http", "method": "POST", "path": "/localize", "query_string": b"",
+        "headers": [(k.lower(), v) for k, v in built.headers.raw],
+    }  # fmt: skip
+    sent = [{"type": "http.request", "body": body, "more_body": False}]
+
+    async def receive() -> dict[str, object]:
+        return sent.pop(0) if sent else {"type": "http.disconnect"}
+
+    request = Request(scope, receive)
+    assert asyncio.run(read_image_bytes(request)) == photo
+    upload = request._form["image"] if request._form is not None else None
+    assert upload is not None and upload.file.closed
