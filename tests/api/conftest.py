@@ -110,16 +110,18 @@ def jpeg_of(path: Path, quality: int = 92) -> bytes:
 
 
 @contextmanager
-def serve(settings: Settings, wait_ready: bool = True, app: Any = None) -> Iterator[str]:
+def serve(
+    settings: Settings, wait_ready: bool = True, app: Any = None, lifespan: str = "on"
+) -> Iterator[str]:
     """A real uvicorn server of ``app`` (default ``create_app(settings)``) on a free loopback
-    port; its URL."""
+    port; its URL. ``lifespan="off"``: the app's startup (the map's loader) never runs."""
     port = free_port()
     config = uvicorn.Config(
         app if app is not None else create_app(settings),
         host="127.0.0.1",
         port=port,
         log_level="warning",
-        lifespan="on",
+        lifespan=lifespan,
         **uvicorn_options(),
     )
     server = uvicorn.Server(config)

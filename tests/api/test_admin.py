@@ -8,12 +8,12 @@ from typing import Any
 
 import httpx
 import pytest
-from fastapi.testclient import TestClient
 
 from app.api.app import create_app
 from app.api.deps import get_app_settings
 from app.maps.store import open_map
 from app.settings import Settings
+from tests.api.conftest import serve
 
 ENDPOINTS = [
     ("GET", "/admin/references"),
@@ -54,8 +54,8 @@ def test_admin_with_wrong_token_is_401(client: httpx.Client, method: str, path: 
 def test_admin_disabled_without_configured_token_is_403(live: Any, method: str, path: str) -> None:
     app = create_app(Settings(map=live.map_dir), ref_map=open_map(live.map_dir))
     app.dependency_overrides[get_app_settings] = lambda: Settings(admin_token=None)
-    with TestClient(app) as tc:
-        r = tc.request(method, path, headers={"Authorization": f"Bearer {live.token}"})
+    with serve(live.settings, app=app) as url:
+        r = httpx.request(method, url + path, headers={"Authorization": f"Bearer {live.token}"})
     assert r.status_code == 403 and "VPR_ADMIN_TOKEN" in r.json()["detail"]
 
 
@@ -72,7 +72,7 @@ def test_every_admin_route_is_behind_the_token(live: Any) -> None:
         if path.startswith("/admin"):
             routes |= {(method.upper(), path) for method in ops}
     assert set(ENDPOINTS) <= routes
-    with TestClient(app) as tc:
+    with serve(live.settings, app=app) as url, httpx.Client(base_url=url) as tc:
         for method, path in sorted(routes):
             r = tc.request(method, path)
             assert r.status_code == 401, (method, path, r.text)

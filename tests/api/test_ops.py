@@ -11,10 +11,10 @@ from typing import Any
 
 import httpx
 import pytest
-from fastapi.testclient import TestClient
 
 from app.api.app import create_app
 from app.settings import Settings
+from tests.api.conftest import serve
 
 
 def test_health(client: httpx.Client) -> None:
@@ -66,23 +66,28 @@ def test_metrics_count_requests_per_route(live: Any, client: httpx.Client) -> No
 
 
 def test_ready_is_503_while_loading(small_map_dir: Path) -> None:
-    app = create_app(Settings(map=small_map_dir))
-    client = TestClient(app)  # not entered: the lifespan (the loader) has not started
-    r = client.get("/ready")
-    assert r.status_code == 503 and r.json()["status"] == "loading"
-    assert r.headers["retry-after"] == "5"
-    assert client.get("/health").status_code == 200
-    loc = client.post("/localize", content=b"x", headers={"content-type": "image/jpeg"})
-    assert loc.status_code == 503 and "loading" in loc.json()["detail"]
+    settings = Settings(map=small_map_dir)
+    # without its lifespan the loader never starts: the server stays "loading"
+    with (
+        serve(settings, wait_ready=False, lifespan="off") as url,
+        httpx.Client(base_url=url) as client,
+    ):
+        r = client.get("/ready")
+        assert r.status_code == 503 and r.json()["status"] == "loading"
+        assert r.headers["retry-after"] == "5"
+        assert client.get("/health").status_code == 200
+        loc = client.post("/localize", content=b"x", headers={"content-type": "image/jpeg"})
+        assert loc.status_code == 503 and "loading" in loc.json()["detail"]
 
 
 def test_ready_is_503_when_the_map_is_broken(tmp_path: Path) -> None:
     (tmp_path / "manifest.json").write_text("{not json")
-    with TestClient(create_app(Settings(map=tmp_path))) as client:
-        holder = client.app.state.holder  # type: ignore[attr-defined]
+    app = create_app(Settings(map=tmp_path))
+    with serve(Settings(map=tmp_path), wait_ready=False, app=app) as url:
+        holder = app.state.holder
         deadline = time.time() + 30
         while holder.state == "loading" and time.time() < deadline:
             time.sleep(0.05)
-        r = client.get("/ready")
+        r = httpx.get(url + "/ready")
         assert r.status_code == 503 and r.json()["status"] == "failed"
         assert "manifest" in r.json()["detail"]
