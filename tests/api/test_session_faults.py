@@ -78,6 +78,7 @@ def test_store_locked_by_another_process(live: Live, tmp_path: Path) -> None:
         finally:
             locker.kill()
             locker.wait()
+            locker.stdout.close()
         assert _frame(url, data)["track"]["frames"] == 2  # the same track goes on
 
 

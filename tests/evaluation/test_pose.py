@@ -70,7 +70,7 @@ def test_evaluate_pose_writes_the_report(
     assert 0 <= report["recognition"]["top1_votes"] <= 1
     assert report["coverage_95"] in (0.0, 0.25, 0.5, 0.75, 1.0)
     assert report["coverage_95"] >= 0.75 and report["coverage_95_orientation"] >= 0.75
-    rows = list(csv.DictReader(open(out / "queries.csv")))
+    rows = list(csv.DictReader((out / "queries.csv").read_text().splitlines()))
     assert [r["name"] for r in rows] == ["0007.png", "0015.png", "0023.png", "0031.png"]
     assert all(float(r["d2_position"]) >= 0 for r in rows)
     png = cv2.imread(str(out / "error_cdf.png"))
@@ -114,7 +114,7 @@ def test_photos_of_other_places_give_the_chance_level(
     assert chance["n_photos"] == 8 and chance["posed"] == 0
     assert chance["floor"] == report["pose_config"]["min_inliers"]
     assert 0 <= chance["pnp_inliers_max"] < chance["floor"]
-    rows = list(csv.DictReader(open(out / "outside.csv")))
+    rows = list(csv.DictReader((out / "outside.csv").read_text().splitlines()))
     assert len(rows) == 8 and {r["posed"] for r in rows} == {"False"}
     assert max(int(r["pnp_inliers"]) for r in rows) == chance["pnp_inliers_max"]
     assert (

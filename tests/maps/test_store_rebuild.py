@@ -129,6 +129,7 @@ def test_sigkill_during_a_rebuild_leaves_a_consistent_map_and_no_orphan(tiny_cop
     assert proc.stdout is not None and proc.stdout.readline().strip() == "staged"
     proc.send_signal(signal.SIGKILL)
     proc.wait(timeout=30)
+    proc.stdout.close()
     assert list(map_copy.glob(".building-*"))
     after = open_map(map_copy)
     assert after.generation == before.generation
