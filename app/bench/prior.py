@@ -8,11 +8,12 @@ hardest case for a prior to be useful, and one where recognition without it cann
 copies apart). Each reference is extracted and indexed as in any map (``map build``'s
 defaults: the robust preset, an HNSW index past 2k descriptors, or ``--index``; storage only, no
 calibration; each distinct photo is extracted once and its copies share its features).
-Then every photo of ``--queries`` (the same route, another walk) is localized
-in process twice, alternating which goes first: without a prior, and with
-``near`` = its true position in one copy and ``radius``. Printed: the medians of both and
-their ratio, the k-NN search's share, R@1 (within ``--tolerance`` of the truth in that copy)
-of both, and how many answered references lay outside the radius (must be 0).
+Then every photo of ``--queries`` (the same route, another walk) is localized in process
+(numpy's BLAS on one thread, as the server runs it) twice, alternating which goes first:
+without a prior, and with ``near`` = its true position in one copy and ``radius``. Printed:
+the medians of both and their ratio, the k-NN search's share, R@1 (within ``--tolerance`` of
+the truth in that copy) of both, and how many answered references lay outside the radius
+(must be 0).
 """
 
 from __future__ import annotations
@@ -89,6 +90,9 @@ def main(args: argparse.Namespace) -> int:
                   bar=True, overwrite=True, features=once * args.copies,
                   index_kind=args.index)  # fmt: skip
         print(f"built {args.out} in {time.perf_counter() - t0:.0f} s")
+    from app.api.threads import numpy_blas_single_thread
+
+    numpy_blas_single_thread()  # answers timed with the server's BLAS (app/api/app.py)
     ref_map = open_map(args.out)
     info = ref_map.info()
     print(f"map: {info['images']} references, {info['descriptors']} descriptors, "
