@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import os
 import threading
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
 
 import faiss
@@ -39,21 +39,31 @@ def threads() -> int:
     return max(1, int(faiss.omp_get_max_threads()))
 
 
-def spread(one: Callable[[int], None], n: int) -> None:
+def spread(one: Callable[[int], None], n: int, order: Sequence[int] | None = None) -> None:
     """Runs ``one(j)`` for j in 0..n-1 (each writing its own result slots) on ``threads()``
-    threads: the caller's alone when that is 1."""
+    threads: the caller's alone when that is 1. Each thread takes the next j in ``order``
+    (default 0..n-1) when done with its last, so unequal items (a RANSAC that ends early
+    beside one that runs to its cap) keep every thread busy to the end: give the costliest
+    first."""
+    todo = list(range(n)) if order is None else [int(j) for j in order]
     workers = min(n, threads())
     if workers <= 1:
-        for j in range(n):
+        for j in todo:
             one(j)
         return
+    items = iter(todo)
+    lock = threading.Lock()
 
-    def stride(w: int) -> None:
+    def drain() -> None:
         faiss.omp_set_num_threads(1)  # a part runs on its own thread, FAISS's too
-        for j in range(w, n, workers):
+        while True:
+            with lock:
+                j = next(items, None)
+            if j is None:
+                return
             one(j)
 
-    for f in [pool().submit(stride, w) for w in range(workers)]:
+    for f in [pool().submit(drain) for _ in range(workers)]:
         f.result()
 
 

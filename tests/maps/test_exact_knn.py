@@ -63,3 +63,31 @@ def test_spread_runs_every_part_once_and_raises_what_a_part_raises(two_threads: 
 
     with pytest.raises(ValueError, match="part 5"):
         spread(bad, 7)
+
+
+def test_spread_keeps_every_thread_busy_with_unequal_parts(two_threads: object) -> None:
+    """Parts taken in the order given, each by the next free thread: while one thread works
+    on a long part the other takes every short one (a fixed stride would leave half of them
+    waiting behind the long one)."""
+    import threading
+    import time
+
+    cost = [0.5] + [0.02] * 10  # the long one first, as the caller orders them
+    ran: list[tuple[int, str]] = []
+    lock = threading.Lock()
+
+    def one(j: int) -> None:
+        time.sleep(cost[j])
+        with lock:
+            ran.append((j, threading.current_thread().name))
+
+    spread(one, len(cost), order=range(len(cost)))
+    assert sorted(j for j, _ in ran) == list(range(len(cost)))
+    # the long part's thread did it alone; the other thread took all ten short ones
+    long_thread = next(name for j, name in ran if j == 0)
+    assert all(name != long_thread for j, name in ran if j != 0)
+
+    order: list[int] = []
+    faiss.omp_set_num_threads(1)  # one thread: in the order given
+    spread(order.append, 4, order=[2, 0, 3, 1])
+    assert order == [2, 0, 3, 1]

@@ -282,9 +282,9 @@ def _verify(
                 np.asarray(ref.size)[ri[mask]] / float(refs.widths[c]),
             )
 
-    # side by side on the request's threads: OpenCV's RANSAC releases the GIL and seeds
-    # itself per candidate, so the inliers are those of one thread
-    spread(one, len(cand))
+    # side by side on the request's threads, most putative matches first: OpenCV's RANSAC
+    # releases the GIL and seeds itself per candidate, so the inliers are those of one thread
+    spread(one, len(cand), np.argsort(lo - hi, kind="stable").tolist())
     return out, zoom, zoom_se
 
 
