@@ -10,6 +10,7 @@ and scale (Brown & Lowe 2002). The layer layout and the index arithmetic follow 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 from numba import prange
@@ -165,13 +166,66 @@ def _layer_tables(
     return geo, wts, shapes
 
 
+@lru_cache(maxsize=64)
 def _patterns(size: int) -> tuple[np.ndarray, ...]:
-    """(boxes, weights) of Dxx, Dyy and Dxy for a filter of side ``size``, flattened."""
-    return (
+    """(boxes, weights) of Dxx, Dyy and Dxy for a filter of side ``size``, flattened; made
+    once per size (read-only)."""
+    out = (
         *scale_pattern(DXX, SIZE0, size),
         *scale_pattern(DYY, SIZE0, size),
         *scale_pattern(DXY, SIZE0, size),
     )
+    for a in out:
+        a.setflags(write=False)
+    return out
+
+
+@dataclass(frozen=True)
+class _Plan:
+    """What the detection of an image of one size computes where: the layer tables, the
+    (layer, row) tasks of the responses, the middle layers searched for maxima and the
+    (below, offset, above, cols, row, margin) rows of that search. Read-only."""
+
+    geo: np.ndarray
+    wts: np.ndarray
+    shapes: tuple[tuple[int, int, int], ...]
+    tasks: np.ndarray
+    middle: tuple[int, ...]
+    rows: np.ndarray
+
+
+@lru_cache(maxsize=16)
+def _plan(
+    layers: tuple[tuple[int, int, int], ...], n_octave_layers: int, height: int, width: int
+) -> _Plan:
+    """The ``_Plan`` of ``layers`` (``layer_sizes``) on a height x width image, made once per
+    size (a map's photos and its queries share a working size)."""
+    geo, wts, shapes = _layer_tables(list(layers), height, width)
+    grid_rows = geo[:, 2]
+    tasks = np.column_stack([
+        np.repeat(np.arange(len(layers), dtype=np.int64), grid_rows),
+        np.concatenate([np.arange(r, dtype=np.int64) for r in grid_rows]),
+    ]) if len(layers) else np.zeros((0, 2), np.int64)  # fmt: skip
+    per_octave = n_octave_layers + 2
+    middle = tuple(
+        index
+        for index in range(len(layers))
+        if 0 < index % per_octave <= n_octave_layers and layers[index + 1][1] <= min(height, width)
+    )
+    parts = [np.zeros((0, 6), np.int64)]
+    for index in middle:
+        offset, rows, cols = shapes[index]
+        margin = (layers[index + 1][1] // 2) // layers[index][2] + 1
+        below, above = shapes[index - 1][0], shapes[index + 1][0]
+        i = np.arange(margin, rows - margin, dtype=np.int64)
+        part = np.empty((i.size, 6), np.int64)
+        part[:] = (below, offset, above, cols, 0, margin)
+        part[:, 4] = i
+        parts.append(part)
+    plan = _Plan(geo, wts, tuple(shapes), tasks, middle, np.concatenate(parts))
+    for a in (plan.geo, plan.wts, plan.tasks, plan.rows):
+        a.setflags(write=False)
+    return plan
 
 
 def _empty_keypoints() -> Keypoints:
@@ -186,37 +240,25 @@ def detect_keypoints(integral: np.ndarray, config: SurfConfig) -> Keypoints:
     """
     height, width = integral.shape[0] - 1, integral.shape[1] - 1
     layers = layer_sizes(config)
-    per_octave = config.n_octave_layers + 2
-    geo, wts, shapes = _layer_tables(layers, height, width)
+    plan = _plan(tuple(layers), config.n_octave_layers, height, width)
+    shapes = plan.shapes
     flat = np.zeros(shapes[-1][0] + shapes[-1][1] * shapes[-1][2], np.float32)
-    tasks = np.array([(index, i) for index in range(len(layers)) for i in range(geo[index, 2])],
-                     np.int64).reshape(-1, 2)  # fmt: skip
-    _responses(integral, geo, wts, tasks, flat)
+    _responses(integral, plan.geo, plan.wts, plan.tasks, flat)
     dets = [flat[o : o + r * c].reshape(r, c) for o, r, c in shapes]
-
-    middle = [
-        index
-        for index in range(len(layers))
-        if 0 < index % per_octave <= config.n_octave_layers
-        and layers[index + 1][1] <= min(height, width)
-    ]
-    rows_ = []
-    for index in middle:
-        offset, rows, cols = shapes[index]
-        margin = (layers[index + 1][1] // 2) // layers[index][2] + 1
-        below, above = shapes[index - 1][0], shapes[index + 1][0]
-        rows_ += [(below, offset, above, cols, i, margin) for i in range(margin, rows - margin)]
     mask = np.zeros(flat.shape, np.uint8)
-    if rows_:
-        _maxima(flat, np.array(rows_, np.int64), np.float32(config.hessian_threshold), mask)
+    if len(plan.rows):
+        _maxima(flat, plan.rows, np.float32(config.hessian_threshold), mask)
 
+    # the maxima of every layer at once, in each layer's row-major order
+    marked = np.flatnonzero(mask)
     found = []
-    for index in middle:
+    for index in plan.middle:
         octave, size, step = layers[index]
         offset, rows, cols = shapes[index]
-        ii, jj = np.nonzero(mask[offset : offset + rows * cols].reshape(rows, cols))
-        if ii.size == 0:
+        lo, hi = np.searchsorted(marked, [offset, offset + rows * cols])
+        if hi == lo:
             continue
+        ii, jj = np.divmod(marked[lo:hi] - offset, cols)
         d0, d1, d2 = dets[index - 1], dets[index], dets[index + 1]
         out = np.empty((ii.size, 6), np.float64)
         ds = size - layers[index - 1][1]
