@@ -18,6 +18,7 @@ images the distance to OpenCV's descriptors stays under 0.06 at the 90th percent
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 from numba import prange
 
@@ -210,12 +211,19 @@ def descriptor_weights() -> np.ndarray:
     return np.outer(g, g).astype(np.float32)
 
 
-def block_means(gray: np.ndarray, factor: int) -> np.ndarray:
+def block_means(gray: np.ndarray, factor: int, integral: np.ndarray | None = None) -> np.ndarray:
     """(H // f, W // f) float32 means of f x f pixel blocks; block (u, v) is centred on
-    original pixel coordinates (f u + (f - 1) / 2, f v + (f - 1) / 2)."""
+    original pixel coordinates (f u + (f - 1) / 2, f v + (f - 1) / 2).
+
+    From the (H + 1, W + 1) float64 ``integral`` of the uint8 image (made here when not
+    given): four lookups a block. Its sums are whole numbers and f * f a power of two, so
+    every mean is exact, the same as averaging the pixels."""
     h, w = gray.shape[0] // factor, gray.shape[1] // factor
-    crop = gray[: h * factor, : w * factor].astype(np.float32)
-    return crop.reshape(h, factor, w, factor).mean(axis=(1, 3), dtype=np.float32)
+    s = cv2.integral(gray, sdepth=cv2.CV_64F) if integral is None else integral
+    f, hf, wf = factor, h * factor, w * factor
+    sums = s[f : hf + 1 : f, f : wf + 1 : f] - s[:hf:f, f : wf + 1 : f]
+    sums -= s[f : hf + 1 : f, :wf:f] - s[:hf:f, :wf:f]
+    return (sums / (f * f)).astype(np.float32)
 
 
 def sampling_plan(size: np.ndarray, max_level: int = MAX_LEVEL) -> tuple[np.ndarray, ...]:
@@ -253,10 +261,11 @@ def descriptors(
     weights = descriptor_weights()
     max_level = int(np.clip(np.floor(np.log2(min(gray.shape) / 2.0)), 0, MAX_LEVEL))
     level, samples, spacing = sampling_plan(np.asarray(size), max_level)
+    integral = cv2.integral(gray, sdepth=cv2.CV_64F) if level.max(initial=0) > 0 else None
     for lev in np.unique(level):
         idx = np.flatnonzero(level == lev)
         f = 1 << int(lev)
-        img = gray if f == 1 else block_means(gray, f)
+        img = gray if f == 1 else block_means(gray, f, integral)
         part = np.zeros((idx.size, out.shape[1]), np.float32)
         _descriptors(
             img,
