@@ -249,8 +249,9 @@ def detect_keypoints(integral: np.ndarray, config: SurfConfig) -> Keypoints:
     if len(plan.rows):
         _maxima(flat, plan.rows, np.float32(config.hessian_threshold), mask)
 
-    # the maxima of every layer at once, in each layer's row-major order
-    marked = np.flatnonzero(mask)
+    # the maxima of every layer at once, in each layer's row-major order (read as bool, which
+    # numpy scans ~10x faster than uint8: the mask holds 0 and 1 alone)
+    marked = np.flatnonzero(mask.view(np.bool_))
     found = []
     for index in plan.middle:
         octave, size, step = layers[index]
