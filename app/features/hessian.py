@@ -133,13 +133,17 @@ def _maxima(flat, tasks, threshold, mask):  # pragma: no cover
             if v <= threshold:
                 continue
             ok = True
-            for di in range(-1, 2):
+            for di in range(-1, 2):  # stops at the first neighbour not below v
                 for dj in range(-1, 2):
                     n = k + di * cols + dj
                     if v <= flat[o0 + n] or v <= flat[o2 + n]:
                         ok = False
+                        break
                     if (di != 0 or dj != 0) and v <= flat[o1 + n]:
                         ok = False
+                        break
+                if not ok:
+                    break
             if ok:
                 mask[o1 + k] = 1
 
