@@ -18,11 +18,11 @@ images the distance to OpenCV's descriptors stays under 0.06 at the 90th percent
 
 from __future__ import annotations
 
-import cv2
 import numpy as np
 from numba import prange
 
 from app.features._jit import jit
+from app.features.integral import integral_image
 from app.features.orientation import gaussian_kernel
 
 PATCH = 20  # samples per side of the descriptor window
@@ -219,7 +219,7 @@ def block_means(gray: np.ndarray, factor: int, integral: np.ndarray | None = Non
     given): four lookups a block. Its sums are whole numbers and f * f a power of two, so
     every mean is exact, the same as averaging the pixels."""
     h, w = gray.shape[0] // factor, gray.shape[1] // factor
-    s = cv2.integral(gray, sdepth=cv2.CV_64F) if integral is None else integral
+    s = integral_image(gray) if integral is None else integral
     f, hf, wf = factor, h * factor, w * factor
     sums = s[f : hf + 1 : f, f : wf + 1 : f] - s[:hf:f, f : wf + 1 : f]
     sums -= s[f : hf + 1 : f, :wf:f] - s[:hf:f, :wf:f]
@@ -250,8 +250,10 @@ def descriptors(
     angle: np.ndarray,
     upright: bool,
     extended: bool,
+    integral: np.ndarray | None = None,
 ) -> np.ndarray:
-    """(N, 64|128) float32 unit descriptors at keypoints (xy (N, 2), size (N,), angle (N,) deg)."""
+    """(N, 64|128) float32 unit descriptors at keypoints (xy (N, 2), size (N,), angle (N,) deg);
+    ``integral``: the image's ``integral_image`` when the caller has it (made here if needed)."""
     n = xy.shape[0]
     out = np.zeros((n, 128 if extended else 64), np.float32)
     if n == 0:
@@ -261,7 +263,8 @@ def descriptors(
     weights = descriptor_weights()
     max_level = int(np.clip(np.floor(np.log2(min(gray.shape) / 2.0)), 0, MAX_LEVEL))
     level, samples, spacing = sampling_plan(np.asarray(size), max_level)
-    integral = cv2.integral(gray, sdepth=cv2.CV_64F) if level.max(initial=0) > 0 else None
+    if integral is None and level.max(initial=0) > 0:
+        integral = integral_image(gray)
     for lev in np.unique(level):
         idx = np.flatnonzero(level == lev)
         f = 1 << int(lev)

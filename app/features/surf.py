@@ -47,7 +47,7 @@ def _detect_and_describe(gray: np.ndarray, config: SurfConfig) -> Features:
     if keep.size == 0:
         return Features.empty(config.descriptor_size)
     xy, size, angle = kps.xy[keep], kps.size[keep], angle[keep]
-    desc = _descriptors(gray, xy, size, angle, config.upright, config.extended)
+    desc = _descriptors(gray, xy, size, angle, config.upright, config.extended, integral)
     return Features(
         xy=xy,
         size=size,
@@ -155,7 +155,9 @@ def _describe(
         if angle_.shape != (n,) or not np.isfinite(angle_).all():
             raise ValueError(f"angle must be None or ({n},) finite degrees")
         angle_ = np.mod(angle_, np.float32(360.0)).astype(np.float32)
-    desc = _descriptors(gray, xy, size, angle_, config.upright and angle is None, config.extended)
+    desc = _descriptors(
+        gray, xy, size, angle_, config.upright and angle is None, config.extended, integral
+    )
     response, octave, lap = _hessian_at(integral, xy, size, config)
     return Features(
         xy=xy,
